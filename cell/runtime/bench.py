@@ -1,24 +1,43 @@
-"""``paperbot bench``: strategies x seeds x design spaces on the simulated physics, like the paper's Fig. 5 and 6.
+"""``paperbot bench``: strategies x seeds x design spaces, on the simulated physics or on test functions.
 
-Each (strategy, space, seed) is one run of ``trials`` asks and tells against the simulated throw
-(:func:`cell.sim.airplane.fly_design`) or pull test on the 5 cm object
-(:func:`cell.sim.gripper.pull_test`), with the physics noise drawn from a stream derived from the
-seed and the trial, without the tree and the cell's clock: the bench measures the
-strategies, the tree-level machinery is exercised by ``paperbot run``. Seeds run in parallel
-processes (spawned, one torch thread each, so two workers fit two cores).
+Two suites (``--suite``):
+
+- ``cell`` (the default), like the paper's Fig. 5 and 6: each (strategy, space, seed) is one run
+  of ``trials`` asks and tells against the simulated throw (:func:`cell.sim.airplane.fly_design`)
+  or pull test on the 5 cm object (:func:`cell.sim.gripper.pull_test`) on ``airplane5``,
+  ``airplane3`` or ``gripper4``, with the physics noise drawn from a stream derived from the
+  seed and the trial;
+- ``functions``: the same runs on BoTorch's synthetic test functions on shifted boxes
+  (:mod:`optimizer.benchmark_functions`: ``branin``, ``rosenbrock4``, ``shekel4``,
+  ``styblinski_tang5``, ``griewank5``), whose known optimum gives each trial a simple regret
+  ``f(best x so far) - f*``: how far a strategy is from the best, not only how it ranks::
+
+      paperbot bench --suite functions --optimizers random,gp --seeds 10 --trials 60
+
+Both run without the tree and the cell's clock: the bench measures the strategies, the
+tree-level machinery is exercised by ``paperbot run``. Runs go to parallel processes (spawned,
+one torch thread each, so two workers fit two cores); with ``--workers 1`` they run one after
+the other in the calling process, with the same results.
 
 Outputs in ``--out`` (default ``bench/``); ``runs.jsonl`` grows as runs finish, so an interrupted
-bench resumes where it stopped when the same command is given again:
+bench resumes where it stopped when the same command is given again (a record is keyed by
+strategy, space, seed and trials; function names and cell spaces never collide, so one folder
+may hold both suites' runs):
 
 - ``curves.json``: for every run, the reward of each trial and its best-so-far curve, the best
-  observed design, that design's noiseless distance, and the strategy's think time per ask;
-- ``fig5.png``: best-so-far reward against trial, median and interquartile band across seeds,
-  one line per strategy (one panel per space);
-- ``fig6.png``: the same for 3 against 5 parameters, per strategy;
-- ``table.md``: median and interquartile range at the last trial, per strategy and space.
+  observed design, that design's noiseless reward, and the strategy's think time per ask; for
+  the functions suite also each trial's regret and the best-so-far regret (``regret_so_far``);
+- cell suite: ``fig5.png``, best-so-far reward against trial, median and interquartile band
+  across seeds, one line per strategy (one panel per space); ``fig6.png``, the same for 3
+  against 5 parameters, per strategy; ``table.md``, median and interquartile range at the last
+  trial, per strategy and space;
+- functions suite: ``regret.png``, best-so-far regret against evaluation on a log scale,
+  median and interquartile band, one panel per function; ``table.md``, median and IQR of the
+  simple regret at 30 evaluations and at the last, the ratio of each strategy's median regret
+  at the last evaluation to gp's, and the think time per ask.
 
 The answer of a run is its best observed trial (the paper's rule). Because a single noisy throw
-can flatter a design, the table also gives the noiseless distance of that chosen design.
+can flatter a design, the cell table also gives the noiseless reward of that chosen design.
 """
 
 from __future__ import annotations
@@ -26,13 +45,15 @@ from __future__ import annotations
 import json
 import multiprocessing
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
 
 
 @dataclass(frozen=True)
@@ -78,13 +99,15 @@ OBJECTIVES: dict[str, Callable[[str], Callable[[np.ndarray, np.random.Generator 
 
 
 def run_one(run: BenchRun) -> dict[str, Any]:
-    """Execute one bench run (in a worker process) and return its record."""
+    """Execute one bench run (in a worker process, or in this one) and return its record."""
     import torch
 
+    torch.set_num_threads(1)
+    if run.space in FUNCTIONS:
+        return _run_function(run)
     from optimizer import make_optimizer
     from optimizer.spaces import get_space
 
-    torch.set_num_threads(1)
     space = get_space(run.space)
     objective = OBJECTIVES[run.space](run.space)
     opt = make_optimizer(run.optimizer, space, seed=run.seed)
@@ -108,6 +131,46 @@ def run_one(run: BenchRun) -> dict[str, Any]:
         "best_design": space.as_dict(np.array(designs[best])),
         "best_noiseless": objective(np.array(designs[best]), None),
         "think_s": think,
+    }
+
+
+def _run_function(run: BenchRun) -> dict[str, Any]:
+    """A run on a test function: the cell record's fields, plus each trial's regret and its best so far.
+
+    The functions are noiseless, so the reward told is ``-f(z)`` itself and the regret
+    ``f(z) - f*`` comes from the same value.
+    """
+    from optimizer import make_optimizer
+
+    function = get_function(run.space)
+    space = function.space()
+    opt = make_optimizer(run.optimizer, space, seed=run.seed)
+    rewards: list[float] = []
+    regrets: list[float] = []
+    designs: list[list[float]] = []
+    think: list[float] = []
+    for _ in range(run.trials):
+        start = time.perf_counter()
+        z = opt.ask()
+        think.append(time.perf_counter() - start)
+        value = function.value(z)
+        opt.tell(z, -value)
+        rewards.append(-value)
+        regrets.append(function.regret_of_value(value))
+        designs.append([float(v) for v in z])
+    best = int(np.argmax(rewards))
+    return {
+        **asdict(run),
+        "suite": "functions",
+        "rewards": rewards,
+        "best_so_far": np.maximum.accumulate(rewards).tolist(),
+        "best_trial": best + 1,
+        "best_design": space.as_dict(np.array(designs[best])),
+        "best_noiseless": rewards[best],
+        "think_s": think,
+        "f_star": function.f_star,
+        "regrets": regrets,
+        "regret_so_far": np.minimum.accumulate(regrets).tolist(),
     }
 
 
@@ -217,6 +280,200 @@ def plot(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     return written
 
 
+# -- the functions suite ------------------------------------------------------------------------
+
+REGRET_CHECKPOINT = 30  #: the table's first checkpoint; the second is the last trial
+REGRET_FLOOR = 1e-12  #: what a regret of exactly 0 is drawn as on the log scale
+FUNCTION_OPTIMIZERS = ("paperbot", "ensemble", "gp", "snes", "random")  #: the functions suite's default
+
+
+def regret_checkpoints(trials: int) -> list[int]:
+    """Evaluations at which the table reports the regret: 30 and the last, or only the last if fewer."""
+    return [c for c in (REGRET_CHECKPOINT,) if c < trials] + [trials]
+
+
+def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (function, strategy): seeds, median and IQR of the simple regret at each checkpoint, and more.
+
+    ``ratio_to_gp`` is the strategy's median regret at the last evaluation over gp's on the
+    same function (None when gp was not run, or its median is 0).
+    """
+    rows = []
+    functions = [f for f in available_functions() if any(r["space"] == f for r in records)]
+    for function in functions:
+        names = dict.fromkeys(r["optimizer"] for r in records if r["space"] == function)
+        for name in names:
+            group = [r for r in records if r["space"] == function and r["optimizer"] == name]
+            trials = group[0]["trials"]
+            regret = {}
+            for c in regret_checkpoints(trials):
+                at = np.array([r["regret_so_far"][c - 1] for r in group])
+                regret[c] = {
+                    "median": float(np.median(at)),
+                    "q25": float(np.percentile(at, 25)),
+                    "q75": float(np.percentile(at, 75)),
+                }
+            think = np.array([t for r in group for t in r["think_s"]])
+            rows.append(
+                {
+                    "space": function,
+                    "optimizer": name,
+                    "seeds": len(group),
+                    "trials": trials,
+                    "regret": regret,
+                    "think_median_s": float(np.median(think)),
+                }
+            )
+    for row in rows:
+        gp = next((g for g in rows if g["space"] == row["space"] and g["optimizer"] == "gp"), None)
+        last = row["trials"]
+        gp_median = gp["regret"][last]["median"] if gp is not None and last in gp["regret"] else 0.0
+        row["ratio_to_gp"] = row["regret"][last]["median"] / gp_median if gp_median > 0 else None
+    return rows
+
+
+def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
+    """The markdown table of :func:`summarise_functions`'s rows, with the command that produced it."""
+    checkpoints = regret_checkpoints(rows[0]["trials"]) if rows else []
+    last = checkpoints[-1] if checkpoints else 0
+    regret_columns = " | ".join(f"regret at {c} evaluations, median [IQR]" for c in checkpoints)
+    lines = [
+        f"`{command}`",
+        "",
+        "Simple regret: f(best design so far) - f*, lower is better (0 at the optimum); "
+        f"ratio: median regret at {last} evaluations over gp's on the same function.",
+        "",
+        f"| function | strategy | seeds | {regret_columns} | ratio to gp at {last} | think per ask, median (s) |",
+        "|---|---|---|" + "---|" * len(checkpoints) + "---|---|",
+    ]
+    for r in rows:
+        cells = " | ".join(
+            f"{q['median']:.3g} [{q['q25']:.3g}, {q['q75']:.3g}]" for q in r["regret"].values()
+        )
+        ratio = "-" if r["ratio_to_gp"] is None else f"{r['ratio_to_gp']:.2f}"
+        lines.append(
+            f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {cells} | {ratio} | {r['think_median_s']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_regret(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """regret.png: median best-so-far regret against evaluation, log scale, IQR band, one panel per function."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    functions = [f for f in available_functions() if any(r["space"] == f for r in records)]
+    names = list(dict.fromkeys(r["optimizer"] for r in records))
+    colours = {n: f"C{i}" for i, n in enumerate(names)}
+    columns = min(3, len(functions))
+    rows = -(-len(functions) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.8 * rows), squeeze=False)
+    for ax in axes.flat[len(functions) :]:
+        ax.set_visible(False)
+    for ax, function in zip(axes.flat, functions, strict=False):
+        for name in names:
+            curves = [
+                r["regret_so_far"] for r in records if r["space"] == function and r["optimizer"] == name
+            ]
+            if not curves:
+                continue
+            lo, mid, hi = (np.maximum(q, REGRET_FLOOR) for q in _quantiles(curves))
+            x = np.arange(1, len(mid) + 1)
+            ax.plot(x, mid, color=colours[name], label=f"{name} (n={len(curves)})")
+            ax.fill_between(x, lo, hi, color=colours[name], alpha=0.2)
+        ax.set_yscale("log")
+        ax.set(
+            title=function, xlabel="evaluation", ylabel=f"best regret so far (0 drawn at {REGRET_FLOOR:g})"
+        )
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(loc="upper right", fontsize="small")
+    fig.suptitle("Simple regret f(best x so far) - f*: median and interquartile band across seeds")
+    fig.tight_layout()
+    path = out_dir / "regret.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
+
+
+# -- suites -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A set of spaces the bench knows, with its defaults and how its results are reported."""
+
+    spaces: tuple[str, ...]  #: the spaces (or functions) it may run
+    default_spaces: tuple[str, ...]
+    default_trials: int
+    default_optimizers: tuple[str, ...] | None  #: None: every strategy but ``fixed``
+    summarise: Callable[[list[dict[str, Any]]], list[dict[str, Any]]]
+    format_table: Callable[[list[dict[str, Any]], str], str]
+    plot: Callable[[list[dict[str, Any]], Path], list[Path]]
+
+    def space(self, name: str) -> Any:
+        """The design space of ``name`` (a named cell space or a test function's box)."""
+        if name in FUNCTIONS:
+            return get_function(name).space()
+        from optimizer.spaces import get_space
+
+        return get_space(name)
+
+
+SUITES: dict[str, Suite] = {
+    "cell": Suite(
+        spaces=tuple(OBJECTIVES),
+        default_spaces=("airplane5", "airplane3"),
+        default_trials=100,
+        default_optimizers=None,
+        summarise=summarise,
+        format_table=format_table,
+        plot=plot,
+    ),
+    "functions": Suite(
+        spaces=tuple(available_functions()),
+        default_spaces=tuple(available_functions()),
+        default_trials=60,
+        default_optimizers=FUNCTION_OPTIMIZERS,
+        summarise=summarise_functions,
+        format_table=format_function_table,
+        plot=plot_regret,
+    ),
+}
+
+
+def get_suite(name: str) -> Suite:
+    """The suite called ``name``; ``ValueError`` naming the known suites otherwise."""
+    try:
+        return SUITES[name]
+    except KeyError:
+        raise ValueError(f"bench: unknown suite {name!r}; available: {', '.join(SUITES)}") from None
+
+
+def _execute(todo: Sequence[BenchRun], workers: int) -> Iterator[dict[str, Any]]:
+    """The records of ``todo`` as runs finish: in spawned processes, or here one by one if ``workers`` is 1.
+
+    In this process a run sets torch to one thread, as a worker does, so the results are the
+    same; the caller's thread count is put back afterwards.
+    """
+    if workers == 1:
+        import torch
+
+        threads = torch.get_num_threads()
+        try:
+            for run in todo:
+                yield run_one(run)
+        finally:
+            torch.set_num_threads(threads)
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = [pool.submit(run_one, run) for run in todo]
+        for future in as_completed(futures):
+            yield future.result()
+
+
 def bench(
     optimizers: Sequence[str],
     spaces: Sequence[str],
@@ -226,16 +483,29 @@ def bench(
     out_dir: Path,
     command: str,
     on_done: Callable[[dict[str, Any], int, int], None] | None = None,
+    suite: str = "cell",
 ) -> list[dict[str, Any]]:
-    """Run every combination, write curves.json, the figures and table.md; returns the summary rows."""
-    from optimizer import make_optimizer
-    from optimizer.spaces import get_space
+    """Run every combination, write curves.json, the suite's figures and table.md; returns the summary rows.
 
+    ``spaces`` must belong to ``suite`` (cell spaces for ``"cell"``, function names for
+    ``"functions"``); an unknown name raises ValueError listing the suite's.
+    """
+    from optimizer import make_optimizer
+
+    chosen = get_suite(suite)
+    if workers < 1:
+        raise ValueError(f"bench: workers must be at least 1, got {workers}")
     for space in spaces:
-        if space not in OBJECTIVES:
-            raise ValueError(f"bench: no objective for space {space!r}; available: {', '.join(OBJECTIVES)}")
+        if space not in chosen.spaces:
+            other = next((n for n, s in SUITES.items() if space in s.spaces), None)
+            hint = f" ({space!r} is in --suite {other})" if other is not None else ""
+            kind = "test function" if suite == "functions" else "objective for space"
+            raise ValueError(
+                f"bench: no {kind} {space!r} in suite {suite!r}{hint}; available: {', '.join(chosen.spaces)}"
+            )
         for name in optimizers:
-            make_optimizer(name, get_space(space), seed=0)  # fail now on an unknown or unavailable strategy
+            # fail now on an unknown or unavailable strategy
+            make_optimizer(name, chosen.space(space), seed=0)
     runs = [BenchRun(o, s, seed, trials) for s in spaces for o in optimizers for seed in seeds]
     out_dir.mkdir(parents=True, exist_ok=True)
     # every finished run is appended to runs.jsonl at once, so an interrupted bench keeps what it
@@ -253,11 +523,9 @@ def bench(
         finished[key] for key in ((r.optimizer, r.space, r.seed, r.trials) for r in runs) if key in finished
     ]
     todo = [r for r in runs if (r.optimizer, r.space, r.seed, r.trials) not in finished]
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool, done_file.open("a") as log:
-        futures = [pool.submit(run_one, run) for run in todo]
-        for future in as_completed(futures):
-            records.append(future.result())
+    with done_file.open("a") as log:
+        for record in _execute(todo, workers):
+            records.append(record)
             log.write(json.dumps(records[-1]) + "\n")
             log.flush()
             if on_done is not None:
@@ -265,7 +533,7 @@ def bench(
     order = {(r.optimizer, r.space, r.seed): i for i, r in enumerate(runs)}
     records.sort(key=lambda r: order[(r["optimizer"], r["space"], r["seed"])])
     (out_dir / "curves.json").write_text(json.dumps({"command": command, "runs": records}, indent=1))
-    rows = summarise(records)
-    (out_dir / "table.md").write_text(format_table(rows, command))
-    plot(records, out_dir)
+    rows = chosen.summarise(records)
+    (out_dir / "table.md").write_text(chosen.format_table(rows, command))
+    chosen.plot(records, out_dir)
     return rows

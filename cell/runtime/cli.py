@@ -254,27 +254,36 @@ def cmd_cell_check(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """``paperbot bench``."""
-    from cell.runtime.bench import bench, format_table
+    """``paperbot bench``: the defaults of --spaces, --trials and --optimizers depend on --suite."""
+    from cell.runtime.bench import bench, get_suite
     from optimizer import available_strategies
 
-    chosen = args.optimizers or ",".join(n for n in available_strategies() if n != "fixed")
+    suite = get_suite(args.suite)
+    default_optimizers = suite.default_optimizers or [n for n in available_strategies() if n != "fixed"]
+    chosen = args.optimizers or ",".join(default_optimizers)
     optimizers = [o.strip() for o in chosen.split(",") if o.strip()]
-    spaces = [s.strip() for s in args.spaces.split(",") if s.strip()]
+    spaces = [s.strip() for s in (args.spaces or ",".join(suite.default_spaces)).split(",") if s.strip()]
+    trials = suite.default_trials if args.trials is None else args.trials
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     command = "paperbot bench " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "paperbot bench"
 
     def done(record: dict[str, Any], n: int, total: int) -> None:
-        if not args.quiet:
-            print(
-                f"[{n}/{total}] {record['optimizer']:>8} {record['space']} seed {record['seed']}: "
-                f"best {record['best_so_far'][-1]:.2f}",
-                file=sys.stderr,
-                flush=True,
-            )
+        if args.quiet:
+            return
+        if "regret_so_far" in record:
+            best = f"best regret {record['regret_so_far'][-1]:.3g}"
+        else:
+            best = f"best {record['best_so_far'][-1]:.2f}"
+        print(
+            f"[{n}/{total}] {record['optimizer']:>8} {record['space']} seed {record['seed']}: {best}",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    rows = bench(optimizers, spaces, seeds, args.trials, args.workers, Path(args.out), command, done)
-    print(format_table(rows, command))
+    rows = bench(
+        optimizers, spaces, seeds, trials, args.workers, Path(args.out), command, done, suite=args.suite
+    )
+    print(suite.format_table(rows, command))
     print(f"curves, figures and table in {args.out}/", file=sys.stderr)
     return EXIT_OK
 
@@ -371,20 +380,41 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser(
         "bench",
-        help="compare strategies on the simulated physics",
-        description="Strategies x seeds x design spaces on the simulated throw; writes curves.json, "
-        "fig5.png, fig6.png and table.md.",
+        help="compare strategies on the simulated physics or on test functions",
+        description="Strategies x seeds x design spaces. --suite cell (default): the simulated throw "
+        "and pull test, writes curves.json, fig5.png, fig6.png and table.md. --suite functions: "
+        "BoTorch's test functions on boxes shifted by -20%% of their range (branin, rosenbrock4, "
+        "shekel4, styblinski_tang5, griewank5), reward -f(x); writes curves.json, regret.png and "
+        "table.md with the simple regret f(best x) - f* at 30 and at the last evaluation, e.g. "
+        "paperbot bench --suite functions --optimizers random,gp --seeds 10. runs.jsonl in --out "
+        "makes an interrupted bench resume.",
+    )
+    bench.add_argument(
+        "--suite",
+        choices=("cell", "functions"),
+        default="cell",
+        help="cell: simulated physics spaces (default); functions: synthetic test functions with known optimum",
     )
     bench.add_argument(
         "--optimizers",
         default=None,
-        help="comma-separated strategies (default: every optimizer: paperbot,random,grid,snes,gp)",
+        help="comma-separated strategies (default: cell suite, every optimizer but fixed; "
+        "functions suite, paperbot,ensemble,gp,snes,random)",
     )
-    bench.add_argument("--spaces", default="airplane5,airplane3", help="comma-separated design spaces")
+    bench.add_argument(
+        "--spaces",
+        default=None,
+        help="comma-separated design spaces of the suite (default: cell, airplane5,airplane3; "
+        "functions, all five: branin,rosenbrock4,shekel4,styblinski_tang5,griewank5)",
+    )
     bench.add_argument("--seeds", type=int, default=10, help="seeds per strategy and space (default 10)")
     bench.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    bench.add_argument("--trials", type=int, default=100, help="trials per run (default 100)")
-    bench.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    bench.add_argument(
+        "--trials", type=int, default=None, help="trials per run (default: cell 100, functions 60)"
+    )
+    bench.add_argument(
+        "--workers", type=int, default=2, help="parallel processes (default 2; 1 runs in this process)"
+    )
     bench.add_argument("--out", default="bench", help="output folder (default bench/)")
     bench.add_argument("--quiet", action="store_true", help="no per-run lines")
     bench.set_defaults(func=cmd_bench)
