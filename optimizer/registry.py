@@ -1,7 +1,7 @@
 """Strategies by name: ``make_optimizer("random", space, seed=0)``.
 
 ``paperbot`` (the paper's method, the default), ``random``, ``grid`` and ``snes`` are the
-paper's; ``gp`` is an addition. ``snes`` and ``gp`` need the optional ``baselines`` extra
+paper's; ``ensemble`` and ``gp`` are additions. ``snes`` and ``gp`` need the optional ``baselines`` extra
 (EvoTorch, BoTorch); their modules are imported only when asked for, and a missing library
 raises :class:`MissingDependencyError` saying what to install.
 """
@@ -50,6 +50,8 @@ def _lazy(module: str, attribute: str, libraries: dict[str, str]) -> Callable[..
 STRATEGIES: dict[str, Callable[..., Optimizer]] = {
     # imported on first use: torch is loaded only when a run needs the surrogate
     "paperbot": _lazy("optimizer.strategies.paperbot", "PaperBot", {}),
+    # beyond the paper: uncertainty from an ensemble of small networks (no optional library)
+    "ensemble": _lazy("optimizer.strategies.ensemble", "EnsembleBO", {}),
     "random": RandomSearch,
     "grid": GridSearch,
     "snes": _lazy("optimizer.strategies.snes", "SNES", {"evotorch": "evotorch"}),

@@ -21,6 +21,15 @@ needs_botorch = pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines
 # Cheap options per strategy for the shared rules (paperbot's surrogate kept tiny).
 OPTIONS = {
     "paperbot": {"fit_iterations": 20, "hidden_width": 8, "n_starts": 2, "design_steps": 3, "epsilon": 0.3},
+    "ensemble": {
+        "fit_steps": 20,
+        "width": 8,
+        "raw_samples": 16,
+        "restarts": 2,
+        "local_starts": 2,
+        "design_steps": 3,
+        "n_initial": 3,
+    },
     "gp": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3},
 }
 NEEDS = {"snes": needs_evotorch, "gp": needs_botorch}

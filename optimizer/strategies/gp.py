@@ -36,14 +36,13 @@ from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from botorch.optim import optimize_acqf
 from gpytorch.mlls import ExactMarginalLogLikelihood
-from torch.quasirandom import SobolEngine
 
 from optimizer.base import Optimizer
+from optimizer.initial_design import sobol_design
 from optimizer.space import DesignSpace
 
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
-_SOBOL_STREAM = 0x50B0  # the initial design's random stream, apart from the asks'
 
 
 class GaussianProcessBO(Optimizer):
@@ -74,11 +73,7 @@ class GaussianProcessBO(Optimizer):
             )
         self.num_restarts = int(num_restarts)
         self.raw_samples = int(raw_samples)
-        sobol_seed = int(np.random.default_rng([self.seed, _SOBOL_STREAM]).integers(2**31))
-        engine = SobolEngine(space.dim, scramble=True, seed=sobol_seed)
-        self.initial_designs = space.project(
-            space.from_unit(engine.draw(self.n_initial, dtype=torch.float64).numpy())
-        )
+        self.initial_designs = sobol_design(space, self.n_initial, self.seed)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         index = self.n_observations + self._asks_since_tell - 1

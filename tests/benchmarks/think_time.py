@@ -1,4 +1,4 @@
-"""Time to think for the ``paperbot`` strategy: the plain PyTorch loop against ours, same data.
+"""Time to think for the ``paperbot`` strategy (plain PyTorch loop against ours) and for ``ensemble`` and ``gp``.
 
 What it measures, at the paper's settings (4 Linear layers of width 512, 1000 AdamW steps on
 minibatches of 8, lr 0.01, weight decay 0.1, smooth-L1 loss) with 100 observations of 5
@@ -10,6 +10,11 @@ parameters:
 - ours: ``PaperBot.ask()`` (``optimizer.surrogate`` and ``inverse_design``), from the main
   thread and from a ``ThreadPoolExecutor`` worker (where the cell's ``ProposeDesign`` runs it),
   with the default one thread and, for comparison, two.
+
+The same 100 observations are then given to the ``ensemble`` strategy (fitted on all of them,
+``trust_region=False``, its slowest case; and with its trust region as those observations leave
+it) and, when BoTorch is installed, to ``gp``, each asked from a worker thread, so that the
+strategies' think times are compared in one process on one machine.
 
 Each figure is the median of ``--repeats`` runs. It then checks the mathematics: (1) both fits
 reach a similar training loss on all 100 observations, and (2) from the same initial weights
@@ -150,6 +155,24 @@ def time_ours(
     return statistics.median(times), losses
 
 
+def time_strategy(
+    name: str, z: np.ndarray, reward: np.ndarray, repeats: int, **options: object
+) -> tuple[float, dict]:
+    """Median think time of ``name``'s ask from a worker thread after all observations, and the last ask's info."""
+    from optimizer import make_optimizer
+
+    opt = make_optimizer(name, SPACE, seed=0, **options)
+    for design, r in zip(z, reward, strict=True):
+        opt.tell(design, float(r))
+    times = []
+    with ThreadPoolExecutor(max_workers=1) as executor:
+        for _ in range(repeats):
+            start = time.perf_counter()
+            executor.submit(opt.ask).result()
+            times.append(time.perf_counter() - start)
+    return statistics.median(times), dict(opt.last_ask_info)
+
+
 def same_minibatch_check(x: torch.Tensor, y: torch.Tensor) -> tuple[float, float, float, float]:
     """From one init and one minibatch sequence: max |param diff| (fused, fallback), losses (plain, fused)."""
     ours = MLPSurrogate(SPACE.dim)
@@ -212,6 +235,25 @@ def main() -> int:
         f"full-data loss plain {same_plain:.4f}, fused {same_fused:.4f}"
     )
 
+    ensemble_s, info = time_strategy("ensemble", z, reward, args.repeats, trust_region=False)
+    print(
+        f"ensemble, all {info['fit_observations']} observations fitted: {ensemble_s:6.3f} s "
+        f"(fit {info['fit_seconds']:.3f} s, candidate search {info['think_seconds'] - info['fit_seconds']:.3f} s)"
+        f"   ratio to paperbot (ours) {ours_s / ensemble_s:5.1f}x"
+    )
+    region_s, info = time_strategy("ensemble", z, reward, args.repeats)
+    print(
+        f"ensemble, trust region {info['region_length']:.3g} wide, {info['fit_observations']} observations fitted: "
+        f"{region_s:6.3f} s   ratio to paperbot (ours) {ours_s / region_s:5.1f}x"
+    )
+    try:
+        gp_s, _ = time_strategy("gp", z, reward, args.repeats)
+        print(
+            f"gp (BoTorch SingleTaskGP + LogEI): {gp_s:6.3f} s   ratio ensemble / gp {ensemble_s / gp_s:5.2f}"
+        )
+    except ImportError as error:
+        print(f"gp not timed: {error}")
+
     ok = True
     for what, a, b in [
         ("independent runs", float(np.median(plain_losses)), float(np.median(our_losses))),
@@ -225,7 +267,8 @@ def main() -> int:
         ok = False
     print(
         f"think time (default configuration, worker thread): plain {plain_s:.3f} s, ours {ours_s:.3f} s, "
-        f"ratio {plain_s / ours_s:.1f}x; checks {'passed' if ok else 'FAILED'}"
+        f"ratio {plain_s / ours_s:.1f}x; ensemble {ensemble_s:.3f} s (budget 1 s); "
+        f"checks {'passed' if ok else 'FAILED'}"
     )
     return 0 if ok else 1
 
