@@ -31,8 +31,9 @@ What happens at each ask:
 6. Candidates: 512 uniform feasible designs in the region are scored; the best 32, and 32
    perturbations of the five best designs observed so far (scales 0.005-0.1 of the region's
    width, for refinement near an optimum), climb the acquisition together for 100 Adam steps
-   (0.02 of the region's width), projected onto the region and the feasible set after every
-   step; the best final candidate is the design.
+   (0.02 of the region's width), kept in the region after every step and projected onto the
+   feasible set (after every step in a box, every 10th and the last where a constraint's
+   projection is costly); the best final candidate is the design.
 
 Which measurements chose these settings: runs of 60 evaluations on the bench's test functions
 (``paperbot bench --suite functions``), on seeds 100-103 (not the bench's seeds 0-9), medians of
@@ -79,6 +80,9 @@ from optimizer.trust_region import TrustRegion
 ACQUISITIONS = ("ucb", "ei")
 LOCAL_SCALES = (0.005, 0.02, 0.05, 0.1)  # perturbations of the best designs, in unit coordinates
 N_ELITE = 5  # how many of the best observed designs seed the local starts
+# A space with a constraint (the airplane's folds) has a costly projection (1.5 of 2.3 s per ask
+# on airplane5 when done after every step); between projections the climb stays in the region.
+CONSTRAINT_PROJECTION_INTERVAL = 10
 
 
 def warp_rewards(rewards: np.ndarray) -> np.ndarray:
@@ -301,12 +305,16 @@ class EnsembleBO(Optimizer):
         u = torch.tensor(self._feasible(starts), dtype=torch.float32, requires_grad=True)
         step = self.design_step_size * float(np.mean(self._frame[1] - self._frame[0]))
         optimiser = torch.optim.Adam([u], lr=step)
-        for _ in range(self.design_steps):
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in self._frame)
+        for t in range(self.design_steps):
             optimiser.zero_grad(set_to_none=True)
             (-self.score(ensemble, u, best).sum()).backward()
             optimiser.step()
             with torch.no_grad():
-                u.copy_(torch.as_tensor(self._feasible(u.numpy().astype(float)), dtype=torch.float32))
+                if self.space.constraint is None or (t + 1) % CONSTRAINT_PROJECTION_INTERVAL == 0:
+                    u.copy_(torch.as_tensor(self._feasible(u.numpy().astype(float)), dtype=torch.float32))
+                else:  # between projections onto the constraint, stay in the frame
+                    u.copy_(torch.minimum(torch.maximum(u, low), high))
         final = self._feasible(u.detach().numpy().astype(float))  # exactly feasible, in float64
         with torch.no_grad():
             scores = self.score(ensemble, torch.as_tensor(final, dtype=torch.float32), best)
