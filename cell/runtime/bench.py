@@ -350,7 +350,7 @@ def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
         cells = " | ".join(
             f"{q['median']:.3g} [{q['q25']:.3g}, {q['q75']:.3g}]" for q in r["regret"].values()
         )
-        ratio = "-" if r["ratio_to_gp"] is None else f"{r['ratio_to_gp']:.2f}"
+        ratio = "-" if r["ratio_to_gp"] is None else f"{r['ratio_to_gp']:.3g}"
         lines.append(
             f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {cells} | {ratio} | {r['think_median_s']:.3f} |"
         )
