@@ -154,7 +154,7 @@ def test_table_has_regret_at_30_and_the_last_and_the_ratio_to_gp(tmp_path):
     assert rows[0]["ratio_to_gp"] is None and rows[0]["regret"][35]["median"] == 0.0
     table = format_function_table(rows, "paperbot bench --suite functions")
     assert "regret at 30 evaluations, median [IQR]" in table and "regret at 35 evaluations" in table
-    assert "| shekel4 | random | 3 | " in table and "| 10.00 |" in table
+    assert "| shekel4 | random | 3 | " in table and "| 10 |" in table
     assert "| branin | random | 1 | 1 [1, 1] | 0 [0, 0] | - | 0.010 |" in table
     assert [p.name for p in plot_regret(records, tmp_path)] == ["regret.png"]
 
