@@ -26,4 +26,19 @@ def sobol_design(space: DesignSpace, n: int, seed: int) -> np.ndarray:
     return space.project(space.from_unit(engine.draw(n, dtype=torch.float64).numpy()))
 
 
-__all__ = ["sobol_design"]
+def initial_ask(
+    designs: np.ndarray, ask_index: int, n_observations: int, space: DesignSpace, rng: np.random.Generator
+) -> tuple[np.ndarray, dict[str, object]] | None:
+    """The design of an ask while a strategy's start lasts, with its ``last_ask_info``; None after.
+
+    ``ask_index`` counts asks from 0 (observations so far plus asks since the last tell, minus
+    one), so a re-asked trial gets the same point. The start lasts for the Sobol points and, since
+    a model needs two observations, until two have been told (uniform draws beyond the points).
+    """
+    if ask_index < len(designs) or n_observations < 2:
+        design = designs[ask_index] if ask_index < len(designs) else space.sample(rng)
+        return np.array(design, dtype=float), {"branch": "initial", "index": ask_index}
+    return None
+
+
+__all__ = ["initial_ask", "sobol_design"]

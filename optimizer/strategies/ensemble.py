@@ -72,7 +72,7 @@ import torch
 from optimizer.acquisition import log_expected_improvement, upper_confidence_bound
 from optimizer.base import Optimizer
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble
-from optimizer.initial_design import sobol_design
+from optimizer.initial_design import initial_ask, sobol_design
 from optimizer.space import DesignSpace
 from optimizer.surrogate import fast_cpu_math
 from optimizer.trust_region import TrustRegion
@@ -196,11 +196,11 @@ class EnsembleBO(Optimizer):
     # -- the strategy -------------------------------------------------------------------------
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        index = self.n_observations + self._asks_since_tell - 1
-        if index < self.n_initial or self.n_observations < 2:
-            design = self.initial_designs[index] if index < self.n_initial else self.space.sample(rng)
-            self.last_ask_info = {"branch": "initial", "index": index}
-            return design.copy()
+        ask_index = self.n_observations + self._asks_since_tell - 1
+        initial = initial_ask(self.initial_designs, ask_index, self.n_observations, self.space, rng)
+        if initial is not None:
+            design, self.last_ask_info = initial
+            return design
         start = time.perf_counter()
         generator = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
         chosen = self._choose_data()

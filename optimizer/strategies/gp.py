@@ -38,7 +38,7 @@ from botorch.optim import optimize_acqf
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from optimizer.base import Optimizer
-from optimizer.initial_design import sobol_design
+from optimizer.initial_design import initial_ask, sobol_design
 from optimizer.space import DesignSpace
 
 NUM_RESTARTS = 10
@@ -76,11 +76,11 @@ class GaussianProcessBO(Optimizer):
         self.initial_designs = sobol_design(space, self.n_initial, self.seed)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        index = self.n_observations + self._asks_since_tell - 1
-        if index < self.n_initial or self.n_observations < 2:
-            design = self.initial_designs[index] if index < self.n_initial else self.space.sample(rng)
-            self.last_ask_info = {"branch": "initial", "index": index}
-            return design.copy()
+        ask_index = self.n_observations + self._asks_since_tell - 1
+        initial = initial_ask(self.initial_designs, ask_index, self.n_observations, self.space, rng)
+        if initial is not None:
+            design, self.last_ask_info = initial
+            return design
         start = time.perf_counter()
         seed = int(rng.integers(2**31))
         x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
