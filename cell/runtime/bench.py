@@ -98,6 +98,39 @@ OBJECTIVES: dict[str, Callable[[str], Callable[[np.ndarray, np.random.Generator 
 }
 
 
+def _ask_and_tell(
+    optimizer: Any, trials: int, reward_of: Callable[[np.ndarray, int], float]
+) -> tuple[list[float], list[list[float]], list[float]]:
+    """``trials`` asks and tells; the rewards, the designs and each ask's think time (s)."""
+    rewards: list[float] = []
+    designs: list[list[float]] = []
+    think: list[float] = []
+    for trial in range(trials):
+        start = time.perf_counter()
+        z = optimizer.ask()
+        think.append(time.perf_counter() - start)
+        reward = reward_of(z, trial)
+        optimizer.tell(z, reward)
+        rewards.append(reward)
+        designs.append([float(v) for v in z])
+    return rewards, designs, think
+
+
+def _record(
+    run: BenchRun, space: Any, rewards: list[float], designs: list[list[float]], think: list[float]
+) -> dict[str, Any]:
+    """The fields every run's record has (the caller adds the best design's noiseless reward)."""
+    best = int(np.argmax(rewards))
+    return {
+        **asdict(run),
+        "rewards": rewards,
+        "best_so_far": np.maximum.accumulate(rewards).tolist(),
+        "best_trial": best + 1,
+        "best_design": space.as_dict(np.array(designs[best])),
+        "think_s": think,
+    }
+
+
 def run_one(run: BenchRun) -> dict[str, Any]:
     """Execute one bench run (in a worker process, or in this one) and return its record."""
     import torch
@@ -111,27 +144,12 @@ def run_one(run: BenchRun) -> dict[str, Any]:
     space = get_space(run.space)
     objective = OBJECTIVES[run.space](run.space)
     opt = make_optimizer(run.optimizer, space, seed=run.seed)
-    rewards: list[float] = []
-    designs: list[list[float]] = []
-    think: list[float] = []
-    for trial in range(run.trials):
-        start = time.perf_counter()
-        z = opt.ask()
-        think.append(time.perf_counter() - start)
-        reward = objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
-        opt.tell(z, reward)
-        rewards.append(reward)
-        designs.append([float(v) for v in z])
-    best = int(np.argmax(rewards))
-    return {
-        **asdict(run),
-        "rewards": rewards,
-        "best_so_far": np.maximum.accumulate(rewards).tolist(),
-        "best_trial": best + 1,
-        "best_design": space.as_dict(np.array(designs[best])),
-        "best_noiseless": objective(np.array(designs[best]), None),
-        "think_s": think,
-    }
+    rewards, designs, think = _ask_and_tell(
+        opt, run.trials, lambda z, trial: objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
+    )
+    record = _record(run, space, rewards, designs, think)
+    record["best_noiseless"] = objective(np.array(designs[record["best_trial"] - 1]), None)
+    return record
 
 
 def _run_function(run: BenchRun) -> dict[str, Any]:
@@ -145,29 +163,13 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
     function = get_function(run.space)
     space = function.space()
     opt = make_optimizer(run.optimizer, space, seed=run.seed)
-    rewards: list[float] = []
-    regrets: list[float] = []
-    designs: list[list[float]] = []
-    think: list[float] = []
-    for _ in range(run.trials):
-        start = time.perf_counter()
-        z = opt.ask()
-        think.append(time.perf_counter() - start)
-        value = function.value(z)
-        opt.tell(z, -value)
-        rewards.append(-value)
-        regrets.append(function.regret_of_value(value))
-        designs.append([float(v) for v in z])
-    best = int(np.argmax(rewards))
+    rewards, designs, think = _ask_and_tell(opt, run.trials, lambda z, _trial: -function.value(z))
+    regrets = [function.regret_of_value(-reward) for reward in rewards]
+    record = _record(run, space, rewards, designs, think)
     return {
-        **asdict(run),
+        **record,
         "suite": "functions",
-        "rewards": rewards,
-        "best_so_far": np.maximum.accumulate(rewards).tolist(),
-        "best_trial": best + 1,
-        "best_design": space.as_dict(np.array(designs[best])),
-        "best_noiseless": rewards[best],
-        "think_s": think,
+        "best_noiseless": rewards[record["best_trial"] - 1],
         "f_star": function.f_star,
         "regrets": regrets,
         "regret_so_far": np.minimum.accumulate(regrets).tolist(),
