@@ -15,7 +15,7 @@ from optimizer import DesignSpace, make_optimizer
 from optimizer.acquisition import log_expected_improvement, log_h, upper_confidence_bound
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble
 from optimizer.store import TrialStore
-from optimizer.strategies.ensemble import EnsembleBO, warp_rewards
+from optimizer.strategies.ensemble import EnsembleBO, _unwarp, warp_rewards
 from optimizer.trust_region import TrustRegion
 
 SMALL = {"fit_steps": 150, "raw_samples": 64, "restarts": 4, "local_starts": 4, "design_steps": 10}
@@ -110,6 +110,9 @@ def test_reward_warping_keeps_the_order_and_compresses_the_bad_tail():
     plain = (rewards - rewards.mean()) / rewards.std()
     assert warped[4] - warped[3] > 10 * (plain[4] - plain[3])
     assert np.all(warp_rewards(np.array([2.0, 2.0, 2.0])) == 0.0)
+    # the predicted reward a run reports is the warp undone
+    for value, reward in zip(warped, rewards, strict=True):
+        assert _unwarp(float(value), rewards) == pytest.approx(reward, rel=1e-9)
 
 
 # -- the strategy -------------------------------------------------------------------------------

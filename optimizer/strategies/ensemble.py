@@ -85,6 +85,14 @@ N_ELITE = 5  # how many of the best observed designs seed the local starts
 CONSTRAINT_PROJECTION_INTERVAL = 10
 
 
+def _log_gap(rewards: np.ndarray) -> tuple[np.ndarray, float]:
+    """``-log1p(gap / median gap)`` of each reward (``-gap`` if the median gap is 0), and that median."""
+    r = np.asarray(rewards, dtype=float)
+    gap = r.max() - r
+    scale = float(np.median(gap))
+    return (-np.log1p(gap / scale) if scale > 0 else -gap), scale
+
+
 def warp_rewards(rewards: np.ndarray) -> np.ndarray:
     """Standardised ``-log1p(gap / median gap)``, ``gap`` = best reward minus each reward.
 
@@ -92,19 +100,14 @@ def warp_rewards(rewards: np.ndarray) -> np.ndarray:
     their differences (``log1p`` is linear near 0) and the bad tail is compressed. Equal rewards
     map to 0.
     """
-    r = np.asarray(rewards, dtype=float)
-    gap = r.max() - r
-    scale = float(np.median(gap))
-    t = -np.log1p(gap / scale) if scale > 0 else -gap
+    t, _ = _log_gap(rewards)
     spread = float(t.std())
     return (t - t.mean()) / spread if spread > 0 else np.zeros_like(t)
 
 
 def _unwarp(value: float, rewards: np.ndarray) -> float:
     """A warped value back in reward units (the inverse of :func:`warp_rewards` on ``rewards``)."""
-    gap = rewards.max() - rewards
-    scale = float(np.median(gap))
-    t = -np.log1p(gap / scale) if scale > 0 else -gap
+    t, scale = _log_gap(rewards)
     if not t.std() > 0:
         return float(rewards.max())
     raw = value * float(t.std()) + float(t.mean())
