@@ -130,6 +130,9 @@ def test_starts_with_a_sobol_design_then_fits():
     assert info["branch"] == "acquisition" and info["think_seconds"] > 0
     assert np.isfinite(info["predicted_reward"]) and info["predicted_spread"] >= 0
     assert opt.space.is_feasible(z) and first[0].shape == (2,)
+    mean, spread = opt.predict(z)
+    assert mean[0] == pytest.approx(info["predicted_mean"], abs=1e-6)
+    assert spread[0] == pytest.approx(info["predicted_spread"], abs=1e-6)
 
 
 @pytest.mark.parametrize("acquisition", ["ucb", "ei"])

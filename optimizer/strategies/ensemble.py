@@ -64,7 +64,6 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
 
 import numpy as np
 import torch
@@ -334,15 +333,6 @@ class EnsembleBO(Optimizer):
         with torch.no_grad():
             members = self.ensemble(self._inputs(u))
         return members.mean(0).numpy().astype(float), members.std(0).numpy().astype(float)
-
-    def describe(self) -> dict[str, Any]:
-        """The settings, for run records."""
-        return {
-            "fit": self.fit_settings.__dict__,
-            "acquisition": self.acquisition,
-            "beta": self.beta,
-            "n_initial": self.n_initial,
-        }
 
 
 __all__ = ["ACQUISITIONS", "EnsembleBO", "warp_rewards"]
