@@ -247,7 +247,7 @@ class EnsembleBO(Optimizer):
         half-length of the best (at least ``2 d + 2``, the nearest ones).
         """
         n = self.n_observations
-        if self.region is None or self.region.length >= 2.0:
+        if self.region is None:
             self._frame = (np.zeros(self.space.dim), np.ones(self.space.dim))
             return np.ones(n, dtype=bool)
         observed = self.space.to_unit(self.designs)
