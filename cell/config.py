@@ -18,15 +18,44 @@ Errors name the file, the field and (where YAML knows it) the line:
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from cell.devices import xarm7_kinematics as kinematics
 from cell.sim.faults import FaultRates
 
 Vec3 = tuple[float, float, float]
+Pose4 = tuple[float, float, float, float]
+
+XARM7_JOINT_LIMITS_DEG = kinematics.JOINT_LIMITS_DEG
+"""The xArm 7's published joint ranges (UFACTORY specifications), J1..J7 in degrees."""
+
+TOOL_TCP_OFFSET_MM = {"gripper": 172.0, "presser": 61.0}
+"""Flange to tool centre point along the flange's z: the xArm Gripper's published 172 mm, and the
+vacuum cup of the presser tool (UFACTORY's vacuum gripper, 61 mm)."""
+
+_TCP_HELP = "flange to tool centre point along z in mm (default: 172 for the gripper, 61 for the presser)"
+
+
+def _check_joint_limits(limits: tuple[tuple[float, float], ...]) -> tuple[tuple[float, float], ...]:
+    """Seven (low, high) ranges, each inside the xArm 7's published range."""
+    if len(limits) != 7:
+        raise ValueError(f"needs 7 (low, high) ranges, one per joint, got {len(limits)}")
+    for k, ((low, high), (min_deg, max_deg)) in enumerate(zip(limits, XARM7_JOINT_LIMITS_DEG, strict=True)):
+        if not low < high:
+            raise ValueError(f"J{k + 1}: low {low:g} must be below high {high:g}")
+        if low < min_deg or high > max_deg:
+            raise ValueError(
+                f"J{k + 1}: [{low:g}, {high:g}] goes beyond the xArm 7's [{min_deg:g}, {max_deg:g}]"
+            )
+    return limits
+
+
+JointLimits = Annotated[tuple[tuple[float, float], ...], AfterValidator(_check_joint_limits)]
 
 
 class CellConfigError(ValueError):
@@ -46,19 +75,87 @@ class WorkspaceConfig(_Strict):
 
 
 class SimArmConfig(_Strict):
-    """A simulated xArm 7."""
+    """A simulated xArm 7 (Cartesian model: the tool goes where it is sent, at ``speed_mm_s``)."""
 
     type: Literal["sim_arm"]
     tool: Literal["gripper", "presser"]
     park: Vec3
     speed_mm_s: float = Field(75.0, gt=0.0, le=1000.0)
     workspace: WorkspaceConfig = WorkspaceConfig()
+    base: Pose4 | None = Field(
+        None,
+        description="where the arm's base stands in the cell (x, y, z mm, yaw deg); when given, the "
+        "safety guard also checks every target against the xArm 7's joint limits",
+    )
+    joint_limits_deg: JointLimits = XARM7_JOINT_LIMITS_DEG
+    tcp_offset_mm: float | None = Field(None, ge=0.0, le=400.0, description=_TCP_HELP)
+
+
+class GripperToolConfig(_Strict):
+    """The xArm Gripper's positions (0 closed .. 850 open) and speed (r/min)."""
+
+    open_position: float = Field(850.0, ge=0.0, le=850.0)
+    closed_position: float = Field(0.0, ge=0.0, le=850.0)
+    speed_rpm: float = Field(3000.0, ge=1000.0, le=5000.0)
+
+
+class SwingConfig(_Strict):
+    """The throwing swing of an xArm: one joint turns from the wound-up throwing pose.
+
+    At the throwing pose the swing stands at ``-windup_deg``; joint ``joint`` then turns by
+    ``direction`` x (``end_deg`` + ``windup_deg``) and the gripper opens as it passes the design's
+    release angle. The guard checks the whole turn against the joint's limits before it starts.
+    """
+
+    joint: int = Field(2, ge=1, le=7)
+    direction: Literal[-1, 1] = 1
+    windup_deg: float = Field(15.0, ge=0.0, le=90.0)
+    end_deg: float = Field(90.0, ge=0.0, le=180.0)
+    speed_deg_s: float = Field(180.0, gt=0.0, le=180.0)
+    acceleration_deg_s2: float = Field(1145.0, gt=0.0, le=1145.0)
+
+
+class XArmConfig(_Strict):
+    """A UFACTORY xArm 7 on its controller, driven through the xArm SDK (``xarm-python-sdk``)."""
+
+    type: Literal["xarm"]
+    host: str = Field(description="the controller's IPv4 address (or localhost)")
+    tool: Literal["gripper", "presser"]
+    park: Vec3
+    base: Pose4 = Field((0.0, 0.0, 0.0, 0.0), description="the arm's base in the cell: x, y, z mm, yaw deg")
+    speed_mm_s: float = Field(75.0, gt=0.0, le=1000.0)
+    acceleration_mm_s2: float = Field(2000.0, gt=0.0, le=50000.0)
+    joint_speed_deg_s: float = Field(60.0, gt=0.0, le=180.0)
+    joint_acceleration_deg_s2: float = Field(500.0, gt=0.0, le=1145.0)
+    workspace: WorkspaceConfig = WorkspaceConfig()
+    joint_limits_deg: JointLimits = XARM7_JOINT_LIMITS_DEG
+    tcp_offset_mm: float | None = Field(None, ge=0.0, le=400.0, description=_TCP_HELP)
+    gripper: GripperToolConfig = GripperToolConfig()
+    swing: SwingConfig = SwingConfig()
+    connect_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
+    motion_timeout_margin_s: float = Field(
+        5.0, gt=0.0, le=600.0, description="a motion not done this long after its planned duration stalled"
+    )
+
+    @field_validator("host")
+    @classmethod
+    def _dotted_ipv4(cls, host: str) -> str:
+        if host == "localhost":
+            return host
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise ValueError(
+                f"{host!r} is not a dotted IPv4 address (the xArm SDK connects by IPv4 or localhost)"
+            ) from None
+        return host
 
 
 class SimFeederConfig(_Strict):
-    """The simulated paper feeder."""
+    """The simulated paper feeder (an inkjet printer printing a blank page)."""
 
     type: Literal["sim_feeder"]
+    feed_s: float = Field(20.0, gt=0.0, le=600.0, description="seconds to feed one sheet")
 
 
 class SimHolderRackConfig(_Strict):
@@ -73,9 +170,11 @@ class SimCamerasConfig(_Strict):
     """The simulated ceiling cameras."""
 
     type: Literal["sim_cameras"]
+    background_s: float = Field(1.5, gt=0.0, le=60.0, description="seconds to take a background")
+    locate_s: float = Field(2.0, gt=0.0, le=60.0, description="seconds to find a plane at rest")
 
 
-ArmConfig = Annotated[SimArmConfig, Field(discriminator="type")]
+ArmConfig = Annotated[SimArmConfig | XArmConfig, Field(discriminator="type")]
 FeederConfig = Annotated[SimFeederConfig, Field(discriminator="type")]
 RackConfig = Annotated[SimHolderRackConfig, Field(discriminator="type")]
 CamerasConfig = Annotated[SimCamerasConfig, Field(discriminator="type")]
@@ -176,6 +275,20 @@ SIM_CELLS: dict[str, dict] = {
 }
 SIM_CELL = SIM_CELLS["airplane"]
 
+_DEVICE_TYPES = frozenset(
+    model.model_fields["type"].annotation.__args__[0]  # type: ignore[union-attr]
+    for model in (
+        SimArmConfig,
+        XArmConfig,
+        SimFeederConfig,
+        SimHolderRackConfig,
+        SimCamerasConfig,
+        SimCutterConfig,
+        SimLoadCellsConfig,
+    )
+)
+"""Every device ``type`` a cell file may name."""
+
 _CELL_CLASSES: dict[str, type[_CellBase]] = {"airplane": CellConfig, "gripper": GripperCellConfig}
 
 
@@ -199,7 +312,7 @@ def _line_of(node: yaml.Node | None, path: tuple) -> int | None:
 def _explain(error: ValidationError, source: str, root: yaml.Node | None) -> CellConfigError:
     lines = []
     for item in error.errors():
-        path = tuple(p for p in item["loc"] if not (isinstance(p, str) and p.startswith("sim_")))
+        path = tuple(p for p in item["loc"] if p not in _DEVICE_TYPES)  # drop the union's tag
         field = ".".join(str(p) for p in path) or "(top level)"
         line = _line_of(root, path)
         where = f"{source}:{line}" if line else source

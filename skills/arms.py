@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from skills.base import DeviceSkill, Step
+from skills.cell_steps import home_all
 
 
 class HomeArms(DeviceSkill):
@@ -14,5 +15,4 @@ class HomeArms(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """One step with both arms homing at once."""
-        arms = self.ctx.cell.arms
-        return [Step("home both arms", lambda: [arm.home() for arm in arms])]
+        return [home_all(self.ctx.cell.arms, "home both arms")]

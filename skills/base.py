@@ -6,6 +6,10 @@ commands and checking their result. ``update()`` only polls the current step's h
 returns RUNNING with a feedback message such as ``"fold left wing: 3/7 close gripper on corner
 (100%)"``; ``terminate(INVALID)`` cancels what is still running, which halts the device.
 
+Before the first step, every arm target of the script is checked against the arms' workspace and
+joint limits; a script that would leave them fails with a ``safety`` fault naming the step and
+the limit, and nothing of it is sent.
+
 A failed command, or a check that finds the wrong result (the gripper closed on nothing), is a
 *fault*: it is recorded with :meth:`SkillContext.record_fault` and the skill returns FAILURE so
 that the tree's Retry and Fallback branches recover. A skill never turns a fault into a reward.
@@ -22,7 +26,8 @@ from py_trees.common import Status
 from py_trees.ports import PortsMixin
 
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
-from cell.devices.interfaces import GripperCell
+from cell.devices.interfaces import Arm, GripperCell
+from cell.devices.safety import Motion, check_motion_script
 from skills.context import SkillContext
 
 
@@ -64,13 +69,17 @@ class Step:
 
     ``start`` issues the step's command(s); ``check`` looks at the results once all are done and
     returns a fault if they are wrong (e.g. the gripper holds nothing); ``after`` may record what
-    the step achieved.
+    the step achieved. ``motions`` declares the arm targets that ``start`` will send, so the
+    whole script is checked against the arms' limits before its first step
+    (:func:`cell.devices.safety.check_motion_script`); build motion steps with
+    :func:`skills.cell_steps.move` and :func:`skills.cell_steps.moves`, which fill it in.
     """
 
     label: str
     start: Callable[[], CommandHandle | Sequence[CommandHandle]]
     check: Callable[[list[Any]], DeviceFault | None] | None = None
     after: Callable[[list[Any]], None] | None = None
+    motions: Sequence[tuple[Arm, Motion]] = ()  #: what the step will make which arm do, for the safety check
 
 
 class DeviceSkill(Skill):
@@ -86,10 +95,12 @@ class DeviceSkill(Skill):
         """Called once every step has succeeded (e.g. to write output ports)."""
 
     def initialise(self) -> None:
-        """Build the script; the first command starts on the first update."""
+        """Build the script and check all its motions; the first command starts on the first update."""
         self._steps = self.plan()
         self._index = 0
         self._handles: list[CommandHandle] = []
+        refusal = check_motion_script([(step.label, step.motions) for step in self._steps])
+        self._refused = DeviceFault("safety", self.name, refusal) if refusal else None
 
     def _start_step(self) -> None:
         started = self._steps[self._index].start()
@@ -97,6 +108,8 @@ class DeviceSkill(Skill):
 
     def update(self) -> Status:
         """Poll the current step; move on when it is done; never waits."""
+        if self._refused is not None:  # the script would take an arm out of bounds: send nothing
+            return self.fail_with(self._refused)
         while self._index < len(self._steps):
             if not self._handles:
                 self._start_step()

@@ -1,8 +1,11 @@
-"""Small step builders shared by the skills: poses on the sheet, moves from above."""
+"""Small step builders shared by the skills: poses on the sheet, moves from above, homing."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from cell.devices.interfaces import AirplaneCell, Arm, Pose
+from cell.devices.safety import Home, MoveTo
 from skills.base import Step
 
 APPROACH_MM = 40.0
@@ -21,4 +24,15 @@ def on_sheet(cell: AirplaneCell, xy: tuple[float, float], height_mm: float = 0.0
 
 def move(arm: Arm, pose: Pose, label: str, speed_mm_s: float | None = None) -> Step:
     """A step moving ``arm`` to ``pose``."""
-    return Step(label, lambda: arm.move_to(pose, speed_mm_s))
+    return moves(label, (arm, pose, speed_mm_s))
+
+
+def moves(label: str, *targets: tuple[Arm, Pose, float | None]) -> Step:
+    """A step moving several arms at once, each ``(arm, pose, speed_mm_s or None)``."""
+    motions = tuple((arm, MoveTo(pose, speed)) for arm, pose, speed in targets)
+    return Step(label, lambda: [arm.move_to(m.pose, m.speed_mm_s) for arm, m in motions], motions=motions)
+
+
+def home_all(arms: Sequence[Arm], label: str) -> Step:
+    """A step homing every arm of ``arms`` together (clears controller errors, then parks)."""
+    return Step(label, lambda: [arm.home() for arm in arms], motions=tuple((arm, Home()) for arm in arms))

@@ -19,6 +19,9 @@ from optimizer.base import Optimizer
 from optimizer.space import DesignSpace
 from optimizer.store import TrialStore
 
+STOP_THE_RUN = frozenset({"emergency_stop"})
+"""Fault kinds after which nothing may move until a person acts: the run pauses, arms untouched."""
+
 
 @dataclass
 class SkillContext:
@@ -41,6 +44,7 @@ class SkillContext:
     artifacts_dir: Path | None = None  # where skills save what a trial made (RUN_DIR/trials)
     last_fault: DeviceFault | None = None
     abort_reason: str | None = None
+    stop_request: str | None = None  # a fault that stops the run now (see record_fault)
     stats: dict[str, Any] = field(default_factory=lambda: {"optimizer_wait_s": 0.0, "faults": {}})
 
     @property
@@ -48,14 +52,25 @@ class SkillContext:
         """The cell's clock (simulated or wall)."""
         return self.cell.clock
 
+    @property
+    def sim_time(self) -> float | None:
+        """Simulated seconds for the records of a simulated cell; None on the wall clock (records carry wall time)."""
+        return self.cell.clock.now() if getattr(self.cell.clock, "simulated", False) else None
+
     def record_fault(self, fault: DeviceFault, node: str) -> None:
-        """Remember a fault for the trial's failure reason, count it, and append it to the store's events."""
+        """Remember a fault for the trial's failure reason, count it, and append it to the store's events.
+
+        A fault that no recovery may touch (:data:`STOP_THE_RUN`: an emergency stop) asks the
+        runner to stop the run at once, the arms left where they are.
+        """
         self.last_fault = fault
+        if fault.kind in STOP_THE_RUN and self.stop_request is None:
+            self.stop_request = f"{fault.kind} on {fault.device} ({node}): {fault.message}"
         faults = self.stats["faults"]
         faults[fault.kind] = faults.get(fault.kind, 0) + 1
         self.store.note(
             self.current_trial,
             "fault",
             {"kind": fault.kind, "device": fault.device, "message": fault.message, "node": node},
-            sim_time=self.clock.now(),
+            sim_time=self.sim_time,
         )

@@ -46,7 +46,7 @@ class MeasureLanding(DeviceSkill):
         landing = self._landing
         measurement = {"x_m": landing.x_m, "y_m": landing.y_m, "confidence": landing.confidence}
         self.ctx.store.mark_measured(
-            self.get_input("trial"), landing.x_m, measurement, sim_time=self.ctx.clock.now()
+            self.get_input("trial"), landing.x_m, measurement, sim_time=self.ctx.sim_time
         )
         self._set_output("distance_m", float(landing.x_m))
         self.feedback_message = f"landed at {landing.x_m:.2f} m (lateral {landing.y_m:+.2f} m)"

@@ -16,8 +16,9 @@ from py_trees.ports import PortInformation
 from cell.devices.force import grip_force
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import GripperCell, Pose
+from cell.devices.safety import MoveTo
 from skills.base import DeviceSkill, Skill, Step, expect_held
-from skills.cell_steps import above
+from skills.cell_steps import above, moves
 
 PULL_PER_ARM_MM = 15.0
 PULL_SPEED_PER_ARM_MM_S = 5.0
@@ -44,8 +45,8 @@ class GraspCorners(DeviceSkill):
         lc, rc = corner_poses(cell)
         return [
             Step("open both grippers", lambda: [left.set_gripper(False), right.set_gripper(False)]),
-            Step("move above the corners", lambda: [left.move_to(above(lc)), right.move_to(above(rc))]),
-            Step("lower onto the corners", lambda: [left.move_to(lc), right.move_to(rc)]),
+            moves("move above the corners", (left, above(lc), None), (right, above(rc), None)),
+            moves("lower onto the corners", (left, lc, None), (right, rc, None)),
             Step(
                 "close on the corners",
                 lambda: [left.set_gripper(True), right.set_gripper(True)],
@@ -86,7 +87,7 @@ class PullTest(DeviceSkill):
             return None
 
         return [
-            Step("return to the corners", lambda: [left.move_to(lc), right.move_to(rc)]),
+            moves("return to the corners", (left, lc, None), (right, rc, None)),
             Step(
                 "pull apart and record",
                 lambda: [
@@ -95,6 +96,10 @@ class PullTest(DeviceSkill):
                     right.move_to(ro, PULL_SPEED_PER_ARM_MM_S),
                 ],
                 recorded,
+                motions=(
+                    (left, MoveTo(lo, PULL_SPEED_PER_ARM_MM_S)),
+                    (right, MoveTo(ro, PULL_SPEED_PER_ARM_MM_S)),
+                ),
             ),
         ]
 
@@ -127,7 +132,7 @@ class MeasureForce(Skill):
             "at_s": force.time_s,
         }
         self.ctx.store.mark_measured(
-            self.get_input("trial"), force.force_n, measurement, sim_time=self.ctx.clock.now()
+            self.get_input("trial"), force.force_n, measurement, sim_time=self.ctx.sim_time
         )
         self._set_output("force_n", float(force.force_n))
         self.feedback_message = (

@@ -5,6 +5,7 @@ from __future__ import annotations
 from py_trees.ports import PortInformation
 
 from cell.devices.handles import DeviceFault
+from cell.devices.safety import Swing
 from optimizer.airplane_geometry import HOLDER_SPOT_MM
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
@@ -44,6 +45,7 @@ class Throw(DeviceSkill):
                 f"swing, release at {self._release:.1f} deg",
                 lambda: folder.swing_and_release(self._release),
                 released,
+                motions=((folder, Swing(self._release)),),
             ),
         ]
 

@@ -65,7 +65,7 @@ class ProposeDesign(Skill):
                 "thought_s": round(thought, 3),
                 "cell_waited_s": round(waited, 3),
             }
-            trial = ctx.store.propose(design, info, sim_time=now)
+            trial = ctx.store.propose(design, info, sim_time=ctx.sim_time)
             self.feedback_message = (
                 f"trial {trial}: thought {thought:.1f} s, cell waited {waited:.1f} s: "
                 + ", ".join(f"{k}={v:.1f}" for k, v in design.items())
@@ -122,7 +122,7 @@ class BeginAttempt(Skill):
     def update(self) -> Status:
         """Commit the attempt; never RUNNING."""
         ctx = self.ctx
-        attempt = ctx.store.begin_attempt(self.get_input("trial"), sim_time=ctx.clock.now())
+        attempt = ctx.store.begin_attempt(self.get_input("trial"), sim_time=ctx.sim_time)
         self.feedback_message = f"attempt {attempt}"
         return Status.SUCCESS
 
@@ -140,7 +140,7 @@ class RecordTrial(Skill):
         if record.state != "measured" or record.reward is None:
             self.feedback_message = f"trial {record.trial} is {record.state}, not measured: nothing to record"
             return Status.FAILURE
-        ctx.store.complete(record.trial, sim_time=ctx.clock.now())
+        ctx.store.complete(record.trial, sim_time=ctx.sim_time)
         ctx.optimizer.tell(np.asarray(ctx.space.from_mapping(record.design)), float(record.reward))
         self._set_output("reward", float(record.reward))
         self.feedback_message = f"trial {record.trial}: reward {record.reward:.3f}"
@@ -167,7 +167,7 @@ class RecordFailedTrial(Skill):
             return Status.SUCCESS
         fault = ctx.last_fault
         reason = f"retries exhausted; last fault {fault.kind}: {fault}" if fault else "retries exhausted"
-        ctx.store.fail(record.trial, reason, sim_time=ctx.clock.now())
+        ctx.store.fail(record.trial, reason, sim_time=ctx.sim_time)
         in_a_row = ctx.store.consecutive_failures()
         if in_a_row >= ctx.max_consecutive_failures:
             ctx.abort_reason = f"{in_a_row} trials failed in a row (last: {reason})"

@@ -7,7 +7,7 @@ import pytest
 from py_trees.common import Status
 
 from cell.config import load_cell_config
-from cell.sim.cell import build_sim_airplane_cell
+from cell.factory import build_airplane_cell
 from cell.sim.faults import FaultRates
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
@@ -30,16 +30,10 @@ def _fresh_blackboard():
     py_trees.blackboard.Blackboard.clear()
 
 
-def make_context(
-    tmp_path, faults: FaultRates | None = None, seed: int = 0, trials: int = 3
-) -> tuple[SkillContext, object]:
-    """A run context over a fresh simulated cell; returns it and the cell's world."""
-    config = load_cell_config("sim")
-    if faults is not None:
-        config = config.model_copy(update={"faults": faults})
-    cell, world = build_sim_airplane_cell(config, seed=seed)
+def context_for(cell, tmp_path, trials: int = 3, seed: int = 0) -> SkillContext:
+    """A run context over ``cell`` with the random strategy on airplane5 and a fresh store."""
     space = get_space("airplane5")
-    ctx = SkillContext(
+    return SkillContext(
         cell=cell,
         optimizer=make_optimizer("random", space, seed=seed),
         space=space,
@@ -47,7 +41,17 @@ def make_context(
         store=TrialStore(tmp_path / "trials.sqlite"),
         trials_planned=trials,
     )
-    return ctx, world
+
+
+def make_context(
+    tmp_path, faults: FaultRates | None = None, seed: int = 0, trials: int = 3
+) -> tuple[SkillContext, object]:
+    """A run context over a fresh simulated cell; returns it and the cell's world."""
+    config = load_cell_config("sim")
+    if faults is not None:
+        config = config.model_copy(update={"faults": faults})
+    cell, world = build_airplane_cell(config, seed=seed)
+    return context_for(cell, tmp_path, trials, seed), world
 
 
 @pytest.fixture

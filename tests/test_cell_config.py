@@ -63,3 +63,75 @@ def test_fault_shorthand():
     assert FaultRates.parse_shorthand("misfeed=0.3, camera_miss=0.05").camera_miss == 0.05
     with pytest.raises(ValueError, match="KIND=RATE"):
         FaultRates.parse_shorthand("jam=0.1")
+
+
+XARM_CELL = """\
+name: lab
+devices:
+  folder:
+    type: xarm
+    host: 127.0.0.21
+    tool: gripper
+    park: [200, 250, 300]
+    base: [150, 100, 0, 0]
+  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
+  feeder:  {type: sim_feeder}
+  holders: {type: sim_holder_rack}
+  cameras: {type: sim_cameras}
+"""
+
+
+def test_an_xarm_entry_with_defaults_mixes_with_simulated_devices(tmp_path):
+    config = load_cell_config(write(tmp_path, XARM_CELL))
+    folder = config.devices.folder
+    assert folder.type == "xarm" and folder.host == "127.0.0.21"
+    assert folder.joint_limits_deg[1] == (-118.0, 120.0) and folder.joint_limits_deg[3] == (-11.0, 225.0)
+    assert folder.speed_mm_s == 75.0 and folder.swing.joint == 2
+    assert not config.simulated  # a real arm puts the cell on the wall clock
+
+
+def test_the_example_real_cell_file_loads():
+    from pathlib import Path
+
+    import cell
+
+    path = Path(cell.__file__).parent / "examples" / "two-xarms.yaml"
+    config = load_cell_config(path)
+    assert {config.devices.folder.host, config.devices.presser.host} == {"127.0.0.21", "127.0.0.22"}
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        (
+            ("host: 127.0.0.21", "host: robot-one"),
+            ":5: devices.folder.host: Value error, 'robot-one' is not a dotted IPv4",
+        ),
+        (
+            ("tool: gripper", "tool: hammer"),
+            ":6: devices.folder.tool: Input should be 'gripper' or 'presser'",
+        ),
+        (
+            ("base: [150, 100, 0, 0]", "base: [150, 100, 0, 0]\n    speed_mm_s: 2000"),
+            ":9: devices.folder.speed_mm_s",
+        ),
+        (
+            (
+                "base: [150, 100, 0, 0]",
+                "base: [150, 100, 0, 0]\n    joint_limits_deg: [[-360, 360], [-130, 120], [-360, 360], [-11, 225], [-360, 360], [-97, 180], [-360, 360]]",
+            ),
+            "J2: [-130, 120] goes beyond the xArm 7's [-118, 120]",
+        ),
+        (
+            ("base: [150, 100, 0, 0]", "base: [150, 100, 0, 0]\n    swing: {joint: 9}"),
+            "devices.folder.swing.joint",
+        ),
+        (("    host: 127.0.0.21\n", ""), ":4: devices.folder.host: Field required"),
+    ],
+)
+def test_bad_xarm_entries_name_the_file_line_and_field(tmp_path, change, expected):
+    path = write(tmp_path, XARM_CELL.replace(*change))
+    with pytest.raises(CellConfigError) as err:
+        load_cell_config(path)
+    assert expected in str(err.value)
+    assert str(path) in str(err.value)

@@ -8,8 +8,8 @@ from py_trees.common import Status
 
 from cell.config import load_cell_config
 from cell.devices.force import grip_force
+from cell.factory import build_gripper_cell
 from cell.runtime.session import PlanError, execute, plan_run
-from cell.sim.cell import build_sim_gripper_cell
 from cell.sim.faults import FaultRates
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
@@ -30,7 +30,7 @@ def gripper_context(tmp_path, faults: FaultRates | None = None, size_cm: float =
     config = load_cell_config("sim", "gripper")
     if faults is not None:
         config = config.model_copy(update={"faults": faults})
-    cell, world = build_sim_gripper_cell(config, seed=1, object_size_cm=size_cm)
+    cell, world = build_gripper_cell(config, seed=1, object_size_cm=size_cm)
     space = get_space("gripper4")
     store = TrialStore(tmp_path / f"trials-{size_cm}.sqlite")
     ctx = SkillContext(

@@ -150,3 +150,15 @@ def test_second_sigint_halts_at_once(tmp_path):
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "paused" and "halted at once" in status["reason"]
     assert status["trials_completed"] < 50
+
+
+def test_sighup_from_a_closed_terminal_stops_like_sigterm(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = start(["run", "airplane", "--trials", "20", "--seed", "3", "--run-dir", str(run_dir)], tmp_path)
+    wait_for_trials(run_dir, 1)
+    proc.send_signal(signal.SIGHUP)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    status = run_status(RunDirectory.open(run_dir))
+    assert status["state"] == "paused"
+    assert "stopped by SIGHUP" in status["reason"] and "arms parked" in status["reason"]

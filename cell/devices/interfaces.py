@@ -17,6 +17,7 @@ from typing import Protocol, runtime_checkable
 
 from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle
+from cell.devices.lifecycle import close_devices, open_devices
 
 
 @dataclass(frozen=True)
@@ -177,12 +178,18 @@ class GripperCell:
         for arm in self.arms:
             arm.halt()
 
-    def close(self) -> None:
-        """Release device connections."""
-        for device in (self.left_arm, self.right_arm, self.cutter, self.load_cells):
-            close = getattr(device, "close", None)
-            if callable(close):
-                close()
+    @property
+    def devices(self) -> tuple[object, ...]:
+        """Every device, in the order they are opened."""
+        return (self.left_arm, self.right_arm, self.cutter, self.load_cells)
+
+    def open(self) -> None:
+        """Open every device that talks to hardware (DeviceOpenError names the first that cannot)."""
+        open_devices(self.devices)
+
+    def close(self) -> list[str]:
+        """Release every device connection; returns the problems met (never raises)."""
+        return close_devices(reversed(self.devices))
 
 
 @dataclass
@@ -212,9 +219,15 @@ class AirplaneCell:
         for arm in self.arms:
             arm.halt()
 
-    def close(self) -> None:
-        """Release device connections (nothing to do for simulated devices)."""
-        for device in (self.folder, self.presser, self.feeder, self.holders, self.cameras):
-            close = getattr(device, "close", None)
-            if callable(close):
-                close()
+    @property
+    def devices(self) -> tuple[object, ...]:
+        """Every device, in the order they are opened."""
+        return (self.folder, self.presser, self.feeder, self.holders, self.cameras)
+
+    def open(self) -> None:
+        """Open every device that talks to hardware (DeviceOpenError names the first that cannot)."""
+        open_devices(self.devices)
+
+    def close(self) -> list[str]:
+        """Release every device connection; returns the problems met (never raises)."""
+        return close_devices(reversed(self.devices))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from optimizer.space import DesignError
 from optimizer.store import StoreError
 from trees.errors import TreeError
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED, EXIT_PAUSED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED, EXIT_CELL, EXIT_PAUSED = 0, 1, 2, 3, 4, 130
 EXIT_BY_STATE = {"completed": EXIT_OK, "paused": EXIT_PAUSED, "aborted": EXIT_ABORTED, "failed": EXIT_FAILED}
 
 
@@ -80,12 +81,15 @@ class _Progress:
 
 
 def _execute(run: RunDirectory, quiet: bool) -> int:
-    from cell.runtime.session import execute
+    from cell.runtime.session import CellOpenError, execute
 
     config = run.read()
     progress = _Progress(int(config["trials_planned"]), quiet)
     try:
         outcome = execute(run, on_tick=progress)
+    except CellOpenError as exc:
+        print(f"paperbot: {exc}; nothing moved: fix it, then 'paperbot resume {run.path}'", file=sys.stderr)
+        return EXIT_CELL
     finally:
         progress.close()
     status = run_status(run)
@@ -154,6 +158,16 @@ def _tick_lines(path: Path) -> list[dict[str, Any]]:
     return lines
 
 
+def _when(line: dict) -> str:
+    """The line's time: simulated seconds on a simulated cell, else the wall clock's time of day."""
+    if line.get("sim_time") is not None:
+        return f"t={line['sim_time']:>9.1f}s"
+    wall = line.get("wall")
+    if wall is None:
+        return " " * 12
+    return time.strftime("%H:%M:%S", time.localtime(wall)) + f".{int(wall * 10) % 10}  "
+
+
 def cmd_log(args: argparse.Namespace) -> int:
     """``paperbot log``."""
     run = RunDirectory.open(args.run_dir)
@@ -172,7 +186,7 @@ def cmd_log(args: argparse.Namespace) -> int:
             print(json.dumps(line))
         elif line.get("event") == "status":
             print(
-                f"tick {line['tick']:>7}  trial {line.get('trial') or '-':>4}  t={line.get('sim_time', 0):>9.1f}s  "
+                f"tick {line['tick']:>7}  trial {line.get('trial') or '-':>4}  {_when(line)}  "
                 f"{str(line['node']).rsplit('.', 1)[-1]}  {line['from']} -> {line['to']}"
                 + (f"  {line['feedback']}" if line.get("feedback") else "")
             )
@@ -246,10 +260,56 @@ def cmd_tree_show(args: argparse.Namespace) -> int:
 
 
 def cmd_cell_check(args: argparse.Namespace) -> int:
-    """``paperbot cell check``."""
+    """``paperbot cell check [--connect]``: validate the file; with --connect, ask each device."""
     config = load_cell_config(args.cell)
     devices = ", ".join(f"{role}={dev.type}" for role, dev in config.devices)
     print(f"{args.cell}: ok ({config.name}: {devices}; tick {config.tick_hz:g} Hz)")
+    if not args.connect:
+        return EXIT_OK
+    from cell.devices.lifecycle import DeviceOpenError
+    from cell.factory import build_cell
+
+    cell = build_cell(config, seed=0)
+    failures = 0
+    for (role, entry), device in zip(config.devices, cell.devices, strict=True):
+        if not callable(getattr(device, "open", None)):
+            print(f"  {role:<10} {entry.type}: simulated, nothing to connect")
+            continue
+        try:
+            device.open()
+        except DeviceOpenError as exc:
+            failures += 1
+            print(f"  {role:<10} {exc.address}: NOT OPENED: {exc.answer}")
+            continue
+        try:
+            info = device.describe()
+        finally:
+            device.close()
+        print(f"  {role:<10} {getattr(device, 'address', entry.type)}: {_describe(info)}")
+    if failures:
+        print(f"paperbot: {args.cell}: {failures} device(s) could not be opened", file=sys.stderr)
+        return EXIT_CELL
+    return EXIT_OK
+
+
+def _describe(info: dict[str, Any]) -> str:
+    """One line of what a device said of itself."""
+    parts = [f"firmware {info['version']}" if info.get("version") else ""]
+    if info.get("serial_number"):
+        parts.append(f"SN {info['serial_number']}")
+    if info.get("state") is not None:
+        parts.append(f"state {info['state']}")
+    parts.append(info["error"] if info.get("error") else "no error")
+    if info.get("warn_code"):
+        parts.append(f"warning {info['warn_code']}")
+    return "connected, " + ", ".join(p for p in parts if p)
+
+
+def cmd_emulate_xarm(args: argparse.Namespace) -> int:
+    """``paperbot emulate xarm``: serve an xArm controller's protocol on loopback until stopped."""
+    from cell.emulators.xarm import serve
+
+    serve(args.host, faults=args.faults, time_scale=args.time_scale)
     return EXIT_OK
 
 
@@ -431,9 +491,33 @@ def build_parser() -> argparse.ArgumentParser:
     show.set_defaults(func=cmd_tree_show)
 
     cell = sub.add_parser("cell", help="check a cell file").add_subparsers(dest="cell_command", required=True)
-    cell_check = cell.add_parser("check", help="validate a cell YAML file")
+    cell_check = cell.add_parser("check", help="validate a cell YAML file (and connect to its devices)")
     cell_check.add_argument("cell")
+    cell_check.add_argument(
+        "--connect",
+        action="store_true",
+        help="also connect to each real device and report what it answers (version, state, errors)",
+    )
     cell_check.set_defaults(func=cmd_cell_check)
+
+    emulate = sub.add_parser(
+        "emulate", help="device emulators for dry runs of a real cell file"
+    ).add_subparsers(dest="emulated", required=True)
+    xarm = emulate.add_parser(
+        "xarm",
+        help="an xArm controller on loopback (ports 502 and 30002) that the xArm SDK drives; runs until Ctrl-C",
+    )
+    xarm.add_argument("--host", required=True, help="the loopback address to serve on, e.g. 127.0.0.21")
+    xarm.add_argument(
+        "--faults",
+        default=None,
+        help="faults to inject: KIND@N (at the N-th motion) or KIND=P (probability per motion), "
+        "comma-separated; kinds collision, stall, drop, estop",
+    )
+    xarm.add_argument(
+        "--time-scale", type=float, default=1.0, help="motions run this many times faster than the real arm"
+    )
+    xarm.set_defaults(func=cmd_emulate_xarm)
     return parser
 
 

@@ -5,9 +5,11 @@ clock is advanced by one period per tick without waiting, except while the optim
 thinking: then the runner waits for it in wall time and advances the simulated clock by the
 wall time that passed, so simulated time stays honest about the cell standing idle.
 
-Signals (after Bluesky's RunEngine): the first SIGINT or SIGTERM lets the running skill finish,
+Signals (after Bluesky's RunEngine): the first SIGINT, SIGTERM or SIGHUP lets the running skill finish,
 halts the tree, parks the arms and marks the run ``paused``; a second one halts the tree and
-the arms at once. Either way ``paperbot resume RUN_DIR`` continues from the trial store.
+the arms at once. Either way ``paperbot resume RUN_DIR`` continues from the trial store. An
+emergency stop reported by an arm pauses the run at once without parking (nothing may move until
+a person releases it).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from skills.base import Skill
 from skills.context import SkillContext
 
 PARK_TIMEOUT_S = 120.0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""A closed terminal or SSH session (SIGHUP) stops a run as SIGTERM does: finish the skill, park, pause."""
 
 
 @dataclass
@@ -130,7 +134,7 @@ class Runner:
     def run(self) -> RunOutcome:
         """Tick until the tree finishes or a stop signal is handled; never raises for a signal."""
         ctx = self.context
-        previous = {s: signal.signal(s, self.stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        previous = {s: signal.signal(s, self.stop) for s in STOP_SIGNALS}
         wall_start, sim_start = time.monotonic(), ctx.clock.now()
         overhead = 0.0
         finishing: set[str] | None = None
@@ -139,7 +143,7 @@ class Runner:
             while True:
                 started = time.monotonic()
                 self.tick += 1
-                self.tick_log.tick(self.tick, self.root, ctx.clock.now())
+                self.tick_log.tick(self.tick, self.root, ctx.sim_time)
                 overhead += time.monotonic() - started
                 if self.on_tick is not None:
                     self.on_tick(self.tick)
@@ -151,6 +155,13 @@ class Runner:
                     reason = ctx.abort_reason or f"tree failed: {self._failure_reason()}"
                     self.tick_log.event("abort", tick=self.tick, reason=reason)
                     self.park_arms()
+                    break
+                if ctx.stop_request is not None:  # an emergency stop: nothing may move, not even to park
+                    self.tick_log.event("stop_request", tick=self.tick, reason=ctx.stop_request)
+                    self.root.stop(Status.INVALID)
+                    ctx.cell.halt()
+                    outcome_state = "paused"
+                    reason = f"{ctx.stop_request}; release it, then paperbot resume"
                     break
                 if self.stop.count >= 2:
                     self.tick_log.event(

@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
+from cell.devices.lifecycle import DeviceOpenError
+from cell.factory import build_cell
 from cell.runtime.rundir import RunDirectory, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
-from cell.sim.cell import build_sim_airplane_cell, build_sim_gripper_cell
 from cell.sim.faults import FaultRates
 from optimizer import make_optimizer
 from optimizer.base import Optimizer
@@ -43,6 +44,10 @@ TASK_OF_SPACE = {"airplane5": "airplane", "airplane3": "airplane", "gripper4": "
 
 class PlanError(ValueError):
     """A run that cannot start; the message says which input is wrong."""
+
+
+class CellOpenError(RuntimeError):
+    """A device of the cell could not be opened: nothing moved; the one-line reason names it."""
 
 
 class TreeCheckError(ValueError):
@@ -106,8 +111,6 @@ def plan_run(
             cell_config = cell_config.model_copy(update={"faults": FaultRates.parse_shorthand(faults)})
         except ValueError as exc:
             raise PlanError(str(exc)) from None
-    if not cell_config.simulated:
-        raise PlanError(f"{cell}: this version drives simulated cells only")
     space_name = space or DEFAULT_SPACE[task_name]
     if TASK_OF_SPACE.get(space_name, task_name) != task_name:
         raise PlanError(f"--space {space_name} is not a space of the {task_name} task")
@@ -205,12 +208,10 @@ def execute(
     store = TrialStore(run.store_file)
     space = get_space(config["space"])
     seed = int(config["seed"])
-    if isinstance(cell_config, GripperCellConfig):
-        cell, _world = build_sim_gripper_cell(cell_config, seed=seed * 1000 + session)
-    else:
-        cell, _world = build_sim_airplane_cell(cell_config, seed=seed * 1000 + session)
-    last_sim = max((e["sim_time"] or 0.0 for e in store.events()), default=0.0)
-    cell.clock.advance(last_sim)  # type: ignore[attr-defined]  # simulated time goes on across sessions
+    cell = build_cell(cell_config, seed=seed * 1000 + session)
+    if cell_config.simulated:
+        last_sim = max((e["sim_time"] or 0.0 for e in store.events()), default=0.0)
+        cell.clock.advance(last_sim)  # type: ignore[attr-defined]  # simulated time goes on across sessions
     context = SkillContext(
         cell=cell,
         optimizer=rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options")),
@@ -224,7 +225,24 @@ def execute(
     root = load_tree(tree_file, skill_nodes(), context=context)
     tick_log = TickLog(run.tick_log_file, session)
     start_tick = _last_tick(run)
-    tick_log.event("run_started", kind=kind, tree_file=str(tree_file), trials_planned=context.trials_planned)
+    tick_log.event(
+        "run_started",
+        kind=kind,
+        tree_file=str(tree_file),
+        trials_planned=context.trials_planned,
+        clock="simulated" if cell_config.simulated else "wall",
+    )
+    try:
+        cell.open()  # connects the real devices; a device that cannot be opened stops the run here
+    except DeviceOpenError as exc:
+        tick_log.event("cell_not_opened", device=exc.device, address=exc.address, answer=exc.answer)
+        tick_log.close()
+        run.end_session(
+            session, state="paused", reason=f"cell not opened: {exc}", ticks=0, last_tick=start_tick
+        )
+        context.thinker.shutdown(wait=False, cancel_futures=True)
+        store.close()
+        raise CellOpenError(str(exc)) from None
     store.set_run_state("running")
     runner = Runner(
         root,
@@ -239,6 +257,9 @@ def execute(
         outcome = runner.run()
     finally:
         context.thinker.shutdown(wait=False, cancel_futures=True)
+        close_problems = cell.close()  # on every way out: completed, paused, aborted, failed, exception
+        if close_problems:
+            tick_log.event("cell_close_problems", problems=close_problems)
     saved = _save_weights(context.optimizer, run.path / WEIGHTS_FILE)
     store.set_run_state(outcome.state, outcome.reason)
     run.end_session(
@@ -257,7 +278,6 @@ def execute(
     )
     tick_log.close()
     store.close()
-    cell.close()
     return outcome
 
 

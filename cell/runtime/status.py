@@ -7,6 +7,9 @@ The JSON form is an interface other tools rely on (DESIGN.md)::
      "trials_planned": int, "trials_completed": int, "trials_failed": int,
      "best": {"trial": int, "reward": float, "design": {name: value}} | null, ...}
 
+``clock`` says whether the cell ran on simulated time or the wall clock; ``started_at`` and
+``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall time its sessions took.
+
 A run whose process died without recording an end (``kill -9``, power loss) still says
 ``running`` in its store; ``stale`` is then true when no tick was logged for a while.
 """
@@ -14,6 +17,7 @@ A run whose process died without recording an end (``kill -9``, power loss) stil
 from __future__ import annotations
 
 import time
+from datetime import datetime
 from typing import Any
 
 from cell.runtime.rundir import RunDirectory
@@ -33,7 +37,9 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         current = store.in_progress()
         sessions = config.get("sessions", [])
         last = sessions[-1] if sessions else {}
-        log_age = time.time() - run.tick_log_file.stat().st_mtime if run.tick_log_file.exists() else None
+        last_tick_wall = run.tick_log_file.stat().st_mtime if run.tick_log_file.exists() else None
+        log_age = time.time() - last_tick_wall if last_tick_wall is not None else None
+        first = sessions[0] if sessions else {}
         status: dict[str, Any] = {
             "task": config["task"],
             "optimizer": config["optimizer"],
@@ -58,6 +64,10 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
             "sessions": len(sessions),
             "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
             "faults": last.get("faults", {}),
+            "clock": "simulated" if _all_simulated(config.get("cell", {})) else "wall",
+            "started_at": _iso(first.get("started")),
+            "last_tick_at": _iso(last_tick_wall),
+            "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
             "stale": bool(
                 state and state[0] == "running" and log_age is not None and log_age > STALE_AFTER_S
             ),
@@ -65,6 +75,19 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
     finally:
         store.close()
     return status
+
+
+def _iso(epoch: float | None) -> str | None:
+    """Local wall time as ISO 8601 with its offset (None stays None)."""
+    if epoch is None:
+        return None
+    return datetime.fromtimestamp(epoch).astimezone().isoformat(timespec="seconds")
+
+
+def _all_simulated(cell: dict[str, Any]) -> bool:
+    """Whether the recorded cell configuration has only simulated devices (so it ran on the simulated clock)."""
+    devices = cell.get("devices", {})
+    return all(str(d.get("type", "")).startswith("sim_") for d in devices.values())
 
 
 def format_status(status: dict[str, Any]) -> str:
@@ -88,4 +111,9 @@ def format_status(status: dict[str, Any]) -> str:
     else:
         lines.append("best       none yet")
     lines.append(f"optimizer  cell waited {status['optimizer_wait_s']:.1f} s for designs")
+    if status.get("started_at"):
+        lines.append(
+            f"time       started {status['started_at']}, last tick {status['last_tick_at'] or '-'}, "
+            f"{status['wall_s']:.0f} s of wall time ({status['clock']} clock)"
+        )
     return "\n".join(lines)

@@ -9,7 +9,8 @@ doing at tick N of trial T, and why did it fail"::
      "feedback": "fold_slip: folder: sheet corner slipped from the gripper mid-fold",
      "wall": 1765612800.123, "sim_time": 1204.3}
 
-Run-level events (``run_started``, ``signal``, ``run_ended``) use the same file. Lines are
+``sim_time`` is null on a cell that runs on the wall clock (real devices). Run-level events
+(``run_started``, ``signal``, ``run_ended``) use the same file. Lines are
 flushed every tick, so a ``kill -9`` loses at most the tick in progress.
 """
 
@@ -46,7 +47,7 @@ class TickLog:
         self._trial: Callable[[], int | None] = lambda: None
         self._tick = 0
         self._wall = 0.0
-        self._sim = 0.0
+        self._sim: float | None = 0.0
         self._written = 0
         self.lines = 0
 
@@ -77,9 +78,14 @@ class TickLog:
 
         node.stop = stop  # type: ignore[method-assign]
 
-    def tick(self, tick: int, root: py_trees.behaviour.Behaviour, sim_time: float) -> int:
-        """Tick ``root`` once, logging every status change; returns how many lines were written."""
-        self._tick, self._wall, self._sim = tick, time.time(), round(sim_time, 3)
+    def tick(self, tick: int, root: py_trees.behaviour.Behaviour, sim_time: float | None) -> int:
+        """Tick ``root`` once, logging every status change; returns how many lines were written.
+
+        ``sim_time`` is the simulated cell's clock, None for a cell on the wall clock (``wall`` is
+        always there).
+        """
+        self._tick, self._wall = tick, time.time()
+        self._sim = round(sim_time, 3) if sim_time is not None else None
         self._written = 0
         for node in root.tick():
             self._written += self._check(node)

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from cell.devices.clock import SimClock
+from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault, failed_handle
 from cell.devices.interfaces import Pose
+from cell.devices.safety import Workspace
 from cell.sim.faults import FaultInjector
-from cell.sim.timing import FailAt, TimedCommand, Workspace
+from cell.sim.timing import FailAt, TimedCommand
 
 SETTLE_S = 0.5
 GRIPPER_S = 0.6
@@ -29,34 +30,47 @@ HOME_EXTRA_S = 1.0
 ARM_ERROR_CODE = 31
 
 
-class ArmWorld(Protocol):
-    """What a simulated arm's actions do to the cell; each hook runs when the action completes."""
+class ArmBody(Protocol):
+    """What a world may read of the arm that acted: a :class:`SimArm`, or a real arm coupled to the world."""
 
-    def gripper_closed(self, arm: SimArm) -> bool:
+    name: str
+    tool: str
+    pose: Pose
+    clock: Clock
+
+
+class ArmWorld(Protocol):
+    """What an arm's actions do to the simulated cell; each hook runs when the action completes.
+
+    A :class:`SimArm` calls them; so does a real arm in a partly simulated cell
+    (:class:`cell.sim.world_coupling.WorldCoupledArm`).
+    """
+
+    def gripper_closed(self, arm: ArmBody) -> bool:
         """The gripper closed at ``arm.pose``: return whether it holds something."""
         ...
 
-    def gripper_opened(self, arm: SimArm) -> None:
+    def gripper_opened(self, arm: ArmBody) -> None:
         """The gripper opened at ``arm.pose``."""
         ...
 
-    def suction_switched(self, arm: SimArm, on: bool) -> bool:
+    def suction_switched(self, arm: ArmBody, on: bool) -> bool:
         """The suction cup switched at ``arm.pose``: return whether it holds something."""
         ...
 
-    def motion_starting(self, arm: SimArm, target: Pose) -> FailAt | None:
+    def motion_starting(self, arm: ArmBody, target: Pose) -> FailAt | None:
         """A move to ``target`` starts: a fault the world causes during it (a corner slipping), or None."""
         ...
 
-    def motion_done(self, arm: SimArm, start: Pose, end: Pose) -> None:
+    def motion_done(self, arm: ArmBody, start: Pose, end: Pose) -> None:
         """The arm moved from ``start`` to ``end``."""
         ...
 
-    def arm_stopped(self, arm: SimArm) -> None:
+    def arm_stopped(self, arm: ArmBody) -> None:
         """The arm stopped abruptly (an error, or homing cancelled what it held)."""
         ...
 
-    def swing_released(self, arm: SimArm, release_deg: float, now: float) -> bool:
+    def swing_released(self, arm: ArmBody, release_deg: float, now: float) -> bool:
         """The throwing swing let go at ``release_deg``: return whether something was released."""
         ...
 
@@ -68,7 +82,7 @@ class SimArm:
         self,
         name: str,
         tool: str,
-        clock: SimClock,
+        clock: Clock,
         world: ArmWorld,
         faults: FaultInjector,
         park: Pose,

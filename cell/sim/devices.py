@@ -10,13 +10,16 @@ paper's 100 s.
 Timing coefficients (simulated seconds):
 - sheet feed 20 s (an inkjet printer printing a blank page);
 - camera background 1.5 s, landing search 2.0 s after the plane is at rest.
+
+A cell file may set other durations (``feed_s``, ``background_s``, ``locate_s``), e.g. for a
+quick dry run of real arms beside simulated peripherals, where the cell runs on the wall clock.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cell.devices.clock import SimClock
+from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
 from cell.devices.interfaces import Landing, Pose
 from cell.sim.faults import FaultInjector
@@ -32,16 +35,19 @@ LANDING_NOISE_M = 0.01
 class SimFeeder:
     """The printer feeding blank sheets."""
 
-    def __init__(self, name: str, clock: SimClock, world: AirplaneWorld, faults: FaultInjector) -> None:
-        """A feeder that puts sheets into ``world``."""
+    def __init__(
+        self, name: str, clock: Clock, world: AirplaneWorld, faults: FaultInjector, feed_s: float = FEED_S
+    ) -> None:
+        """A feeder that puts sheets into ``world``, one every ``feed_s`` seconds."""
         self.name = name
+        self.feed_s = feed_s
         self.clock = clock
         self.world = world
         self.faults = faults
         self.sheets_fed = 0
 
     def feed_sheet(self) -> CommandHandle:
-        """Feed one sheet (``FEED_S``); a misfeed fails at the end of the feed."""
+        """Feed one sheet (``feed_s``); a misfeed fails at the end of the feed."""
         description = f"{self.name} feed sheet"
         fail_at = None
         if self.faults.happens("misfeed"):
@@ -55,7 +61,7 @@ class SimFeeder:
             self.sheets_fed += 1
             return True
 
-        return TimedCommand(self.clock, description, FEED_S, deliver, fail_at).handle
+        return TimedCommand(self.clock, description, self.feed_s, deliver, fail_at).handle
 
 
 class SimHolderRack:
@@ -85,19 +91,30 @@ class SimCameras:
     """The ceiling cameras: background subtraction of the runway, simulated at the result level."""
 
     def __init__(
-        self, name: str, clock: SimClock, world: AirplaneWorld, faults: FaultInjector, seed: int
+        self,
+        name: str,
+        clock: Clock,
+        world: AirplaneWorld,
+        faults: FaultInjector,
+        seed: int,
+        background_s: float = BACKGROUND_S,
+        locate_s: float = LOCATE_S,
     ) -> None:
         """Cameras looking at ``world``'s runway."""
         self.name = name
+        self.background_s = background_s
+        self.locate_s = locate_s
         self.clock = clock
         self.world = world
         self.faults = faults
         self._rng = np.random.default_rng([int(seed), 0xCA3])
 
     def capture_background(self) -> CommandHandle:
-        """New background frame (1.5 s): planes now on the floor stop counting as new."""
+        """New background frame (``background_s``): planes now on the floor stop counting as new."""
         description = f"{self.name} capture background"
-        return TimedCommand(self.clock, description, BACKGROUND_S, self.world.absorb_into_background).handle
+        return TimedCommand(
+            self.clock, description, self.background_s, self.world.absorb_into_background
+        ).handle
 
     def locate_landing(self) -> CommandHandle:
         """Find the newest plane at rest; waits while it is still in the air."""
@@ -112,7 +129,7 @@ class SimCameras:
                 h.set_progress(0.1)
                 return
             if not ready_at:
-                ready_at.append(now + LOCATE_S)
+                ready_at.append(now + self.locate_s)
             if now < ready_at[0]:
                 h.set_progress(0.5)
                 return

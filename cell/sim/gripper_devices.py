@@ -9,7 +9,7 @@ through a recording.
 
 from __future__ import annotations
 
-from cell.devices.clock import SimClock
+from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
 from cell.sim.faults import FaultInjector
 from cell.sim.gripper_world import GripperWorld
@@ -23,7 +23,7 @@ SAMPLE_RATE_HZ = 80.0
 class SimCutter:
     """A cutter that takes a fresh sheet from its stock and cuts the design's pattern."""
 
-    def __init__(self, name: str, clock: SimClock, world: GripperWorld, faults: FaultInjector) -> None:
+    def __init__(self, name: str, clock: Clock, world: GripperWorld, faults: FaultInjector) -> None:
         """A cutter putting its cut sheets on ``world``'s mat."""
         self.name = name
         self.clock = clock
@@ -57,7 +57,7 @@ class SimCutter:
 class SimLoadCells:
     """The two load cells under the fixture's object halves."""
 
-    def __init__(self, name: str, clock: SimClock, world: GripperWorld, faults: FaultInjector) -> None:
+    def __init__(self, name: str, clock: Clock, world: GripperWorld, faults: FaultInjector) -> None:
         """Cells reading ``world``'s pull tests."""
         self.name = name
         self.clock = clock

@@ -28,7 +28,7 @@ from cell.sim.gripper import GripperCellConditions, pull_test
 from cell.sim.timing import FailAt
 
 if TYPE_CHECKING:
-    from cell.sim.arm import SimArm
+    from cell.sim.arm import ArmBody
 
 GRASP_RADIUS_MM = 8.0
 PLACE_RADIUS_MM = 10.0
@@ -114,7 +114,7 @@ class GripperWorld:
 
     # -- the ArmWorld hooks of cell.sim.arm -----------------------------------------------------
 
-    def gripper_closed(self, arm: SimArm) -> bool:
+    def gripper_closed(self, arm: ArmBody) -> bool:
         """Lift the sheet from the mat, or grasp a corner of the sheet on the fixture."""
         sheet = self.sheet
         if sheet is None:
@@ -130,7 +130,7 @@ class GripperWorld:
                 return True
         return False
 
-    def gripper_opened(self, arm: SimArm) -> None:
+    def gripper_opened(self, arm: ArmBody) -> None:
         """Let go of the carried sheet (on the fixture, in the bin, or on the floor), or of a corner."""
         sheet = self._let_go_of_corner(arm)
         if sheet is not None and sheet.location == "carried" and sheet.carried_by == arm.name:
@@ -143,11 +143,11 @@ class GripperWorld:
             else:
                 self._drop()
 
-    def suction_switched(self, arm: SimArm, on: bool) -> bool:
+    def suction_switched(self, arm: ArmBody, on: bool) -> bool:
         """The gripper cell's arms have no suction cups."""
         return False
 
-    def motion_starting(self, arm: SimArm, target: Pose) -> FailAt | None:
+    def motion_starting(self, arm: ArmBody, target: Pose) -> FailAt | None:
         """A carried sheet drawn to drop does so mid-move; both corners pulled outwards start the pull."""
         sheet = self.sheet
         if sheet is None:
@@ -166,22 +166,22 @@ class GripperWorld:
                     self._start_pull(min(self._pulling.values()))
         return None
 
-    def motion_done(self, arm: SimArm, start: Pose, end: Pose) -> None:
+    def motion_done(self, arm: ArmBody, start: Pose, end: Pose) -> None:
         """Nothing: carried sheets follow the gripper implicitly."""
 
-    def arm_stopped(self, arm: SimArm) -> None:
+    def arm_stopped(self, arm: ArmBody) -> None:
         """An arm that stops drops what it carries and lets go of its corner."""
         sheet = self._let_go_of_corner(arm)
         if sheet is not None and sheet.location == "carried" and sheet.carried_by == arm.name:
             self._drop()
 
-    def swing_released(self, arm: SimArm, release_deg: float, now: float) -> bool:
+    def swing_released(self, arm: ArmBody, release_deg: float, now: float) -> bool:
         """No throwing in this cell."""
         return False
 
     # -- the pull -------------------------------------------------------------------------------
 
-    def _let_go_of_corner(self, arm: SimArm) -> CutSheet | None:
+    def _let_go_of_corner(self, arm: ArmBody) -> CutSheet | None:
         """``arm`` no longer holds a corner (nor pulls); returns the sheet, if there is one."""
         if self.sheet is not None:
             self.sheet.corners_held.discard(arm.name)

@@ -1,4 +1,4 @@
-"""Timed commands on the simulated clock, and the workspace box every simulated arm checks.
+"""Timed commands on the cell's clock (simulated or wall), for simulated devices.
 
 A :class:`TimedCommand` completes when a poll finds the simulated clock past its duration and then
 applies its effect (or fails part-way, with a fault and its own effect), so simulated devices
@@ -8,32 +8,12 @@ need no threads.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
-from cell.devices.clock import SimClock
+from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
-from cell.devices.interfaces import Pose
 
 FailAt = tuple[float, DeviceFault, Callable[[], None] | None]
 """A failure part-way through a command: (fraction of its duration, the fault, an effect or None)."""
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """An axis-aligned box (cell frame, mm) that an arm's tool must stay inside."""
-
-    x: tuple[float, float] = (-700.0, 700.0)
-    y: tuple[float, float] = (-700.0, 700.0)
-    z: tuple[float, float] = (-5.0, 900.0)
-
-    def refuses(self, pose: Pose) -> str | None:
-        """None if ``pose`` is inside; else which axis is out and by how much."""
-        for axis in ("x", "y", "z"):
-            low, high = getattr(self, axis)
-            value = getattr(pose, axis)
-            if not low <= value <= high:
-                return f"{axis} = {value:.1f} mm is outside the workspace [{low:g}, {high:g}]"
-        return None
 
 
 class TimedCommand:
@@ -41,7 +21,7 @@ class TimedCommand:
 
     def __init__(
         self,
-        clock: SimClock,
+        clock: Clock,
         description: str,
         duration_s: float,
         on_done: Callable[[], object],

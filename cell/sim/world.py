@@ -38,7 +38,7 @@ from optimizer.airplane_geometry import (
 )
 
 if TYPE_CHECKING:
-    from cell.sim.arm import SimArm
+    from cell.sim.arm import ArmBody
 
 GRASP_RADIUS_MM = 8.0
 PRESS_TOLERANCE_MM = 4.0
@@ -270,18 +270,18 @@ class AirplaneWorld:
 
     # -- what the arms' actions do (the ArmWorld hooks of cell.sim.arm) ---------------------------
 
-    def gripper_closed(self, arm: SimArm) -> bool:
+    def gripper_closed(self, arm: ArmBody) -> bool:
         """Close on a free corner (drawing once whether it will slip mid-fold), or on the holder."""
         corner = self.grasp_corner(arm.pose)
         if corner and self.sheet is not None:
             self.sheet.will_slip = self.faults.happens("fold_slip")
         return bool(corner) or self.grasp_holder(arm.pose)
 
-    def gripper_opened(self, arm: SimArm) -> None:
+    def gripper_opened(self, arm: ArmBody) -> None:
         """Lay the grasped corner down (creasing the sheet)."""
         self.release_corner(arm.pose)
 
-    def suction_switched(self, arm: SimArm, on: bool) -> bool:
+    def suction_switched(self, arm: ArmBody, on: bool) -> bool:
         """Pick a holder at the rack (it may be lost) or the sheet on the table; release over the plane or bin."""
         if on:
             if arm.pose.distance_to(self.rack_pose) < 5.0:
@@ -297,7 +297,7 @@ class AirplaneWorld:
             self.drop_from_cup(over_bin=arm.pose.distance_to(self.bin_pose) < 30.0)
         return False
 
-    def motion_starting(self, arm: SimArm, target: Pose) -> FailAt | None:
+    def motion_starting(self, arm: ArmBody, target: Pose) -> FailAt | None:
         """A corner drawn to slip does so half-way through the carry."""
         sheet = self.sheet
         if arm.tool == "gripper" and sheet is not None and sheet.grasped_corner and sheet.will_slip:
@@ -305,17 +305,17 @@ class AirplaneWorld:
             return 0.5, fault, self.slip_corner
         return None
 
-    def motion_done(self, arm: SimArm, start: Pose, end: Pose) -> None:
+    def motion_done(self, arm: ArmBody, start: Pose, end: Pose) -> None:
         """A presser stroke along the table presses the crease it followed."""
         if arm.tool == "presser":
             self.press_stroke(start, end)
 
-    def arm_stopped(self, arm: SimArm) -> None:
+    def arm_stopped(self, arm: ArmBody) -> None:
         """An arm that stops while holding a corner loses it."""
         if arm.tool == "gripper" and self.sheet is not None and self.sheet.grasped_corner:
             self.slip_corner()
 
-    def swing_released(self, arm: SimArm, release_deg: float, now: float) -> bool:
+    def swing_released(self, arm: ArmBody, release_deg: float, now: float) -> bool:
         """The plane flies if the gripper held it."""
         return self.release_plane(release_deg, now) is not None
 

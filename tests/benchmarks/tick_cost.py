@@ -6,7 +6,14 @@ the tick log writing ticks.jsonl (as every run does) and once with logging repla
 devices (commands and polls of the simulated devices, and their physics) is measured by a
 timing proxy around each device and subtracted, so the figures are the runner's own.
 
-    python tests/benchmarks/tick_cost.py [--trials 5] [--seed 0]
+    python tests/benchmarks/tick_cost.py [--trials 5] [--seed 0] [--xarm-trials 1]
+
+It also measures what driving real arms costs the tick thread: the same tree on the example
+real cell file (``cell/examples/two-xarms.yaml``: two xArms through the xArm SDK, here on two
+controller emulators on loopback, with quick arms and peripherals) against the simulated cell,
+both in this process. The device time per tick there is the xArm driver's: submitting a command
+to the arm's worker thread and polling its handle (the SDK's network calls run in the worker,
+off the tick). Needs root (the emulator binds port 502); ``--xarm-trials 0`` skips it.
 """
 
 from __future__ import annotations
@@ -18,9 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from cell.config import load_cell_config
+from cell.factory import build_airplane_cell
 from cell.runtime.runner import Runner
 from cell.runtime.ticklog import TickLog
-from cell.sim.cell import build_sim_airplane_cell
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
@@ -34,9 +41,11 @@ class DeviceTimer:
 
     def __init__(self) -> None:
         self.seconds = 0.0
+        self.calls = 0
 
     def timed(self, fn: Any) -> Any:
         def call(*args: Any, **kwargs: Any) -> Any:
+            self.calls += 1
             start = time.perf_counter()
             try:
                 result = fn(*args, **kwargs)
@@ -94,9 +103,12 @@ class NullTickLog(TickLog):
         pass
 
 
-def measure(trials: int, seed: int, with_log: bool, workdir: Path) -> dict[str, float]:
-    config = load_cell_config("sim")
-    cell, _ = build_sim_airplane_cell(config, seed=seed)
+def measure(
+    trials: int, seed: int, with_log: bool, workdir: Path, cell_spec: str = "sim"
+) -> dict[str, float]:
+    config = load_cell_config(cell_spec)
+    cell, _ = build_airplane_cell(config, seed=seed)
+    cell.open()
     timer = DeviceTimer()
     for role in ("folder", "presser", "feeder", "holders", "cameras"):
         setattr(cell, role, TimedDevice(getattr(cell, role), timer))
@@ -106,7 +118,10 @@ def measure(trials: int, seed: int, with_log: bool, workdir: Path) -> dict[str, 
     root = load_tree(TASK_TREES["airplane"], skill_nodes(), context=ctx)
     log = TickLog(workdir / f"ticks-{with_log}.jsonl", 0) if with_log else NullTickLog()
     runner = Runner(root, ctx, log, tick_period_s=1.0 / config.tick_hz)
-    outcome = runner.run()
+    try:
+        outcome = runner.run()
+    finally:
+        cell.close()
     ctx.thinker.shutdown(wait=True)
     store.close()
     log.close()
@@ -117,7 +132,38 @@ def measure(trials: int, seed: int, with_log: bool, workdir: Path) -> dict[str, 
         "per_tick_us": own / outcome.ticks * 1e6,
         "device_us": timer.seconds / outcome.ticks * 1e6,
         "lines": log.lines,
+        "device_calls": timer.calls,
+        "device_us_per_call": timer.seconds / max(timer.calls, 1) * 1e6,
     }
+
+
+def quick_xarm_cell(workdir: Path, hosts: tuple[str, str]) -> Path:
+    """The example real cell file on the emulators' addresses, with quick arms and peripherals."""
+    import yaml
+
+    example = Path(__file__).resolve().parents[2] / "cell" / "examples" / "two-xarms.yaml"
+    data = yaml.safe_load(example.read_text())
+    data["tick_hz"] = 50
+    for role, host in zip(("folder", "presser"), hosts, strict=True):
+        data["devices"][role].update(host=host, speed_mm_s=600, acceleration_mm_s2=20000)
+    data["devices"]["feeder"]["feed_s"] = 0.3
+    data["devices"]["cameras"].update(background_s=0.1, locate_s=0.1)
+    path = workdir / "two-xarms-quick.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def measure_xarm(trials: int, seed: int, workdir: Path) -> dict[str, float]:
+    """The runner and device cost per tick on the example real cell, both arms on emulators."""
+    from cell.emulators.xarm import XArmEmulator
+
+    emulators = [XArmEmulator(host, time_scale=4.0).start() for host in ("127.0.0.201", "127.0.0.202")]
+    try:
+        cell_file = quick_xarm_cell(workdir, (emulators[0].host, emulators[1].host))
+        return measure(trials, seed, True, workdir, str(cell_file))
+    finally:
+        for emulator in emulators:
+            emulator.stop()
 
 
 def main() -> None:
@@ -125,6 +171,9 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--xarm-trials", type=int, default=1, help="trials on the emulated xArm cell (0: skip; needs root)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         results: dict[bool, list[dict[str, float]]] = {True: [], False: []}
@@ -145,6 +194,23 @@ def main() -> None:
     print(f"  devices (excluded above)      : {logged['device_us']:8.1f} us/tick")
     print(
         f"  at the 10 Hz tick period the runner uses {logged['per_tick_us'] / 1e5 * 100:.3f}% of each period"
+    )
+    if args.xarm_trials <= 0:
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        real = measure_xarm(args.xarm_trials, args.seed, Path(tmp))
+    print(
+        f"example real cell (two xArms on emulators), {args.xarm_trials} trial(s), {real['ticks']} ticks at 50 Hz"
+    )
+    print(f"  runner, with tick log         : {real['per_tick_us']:8.1f} us/tick")
+    print(
+        f"  devices (xArm driver polls)   : {real['device_us']:8.1f} us/tick, "
+        f"{real['device_us_per_call']:.1f} us per call ({real['device_calls']} calls)"
+    )
+    print(
+        f"  simulated devices, same tree  : {logged['device_us']:8.1f} us/tick, "
+        f"{logged['device_us_per_call']:.1f} us per call; ratio per call "
+        f"{real['device_us_per_call'] / logged['device_us_per_call']:.2f}"
     )
 
 

@@ -1,0 +1,204 @@
+"""Build a cell from its validated cell file: the one module that knows every device type.
+
+A cell file names each device by role and type (:mod:`cell.config`). This module turns each entry
+into its device: ``sim_*`` types into the simulated devices of :mod:`cell.sim`, ``xarm`` into the
+xArm driver of :mod:`cell.drivers.xarm_arm`; nothing under ``cell/sim`` or ``cell/drivers``
+imports it, so the simulator and the drivers know nothing of cell files.
+
+Every arm, simulated or real, is wrapped in the safety guard
+(:class:`~cell.devices.safety.GuardedArm`): its workspace box always, its joint limits when the
+arm's mount in the cell is known (every ``xarm``; a ``sim_arm`` with a ``base``).
+
+A cell may mix real and simulated devices. The simulated peripherals act on the task's simulated
+world, so a real arm in such a cell is coupled to that world
+(:class:`~cell.sim.world_coupling.WorldCoupledArm`). A cell whose devices are all simulated runs
+on the simulated clock; any real device puts the whole cell on the wall clock.
+
+Nothing is connected here: :meth:`AirplaneCell.open` connects, when the run starts.
+"""
+
+from __future__ import annotations
+
+from cell.config import (
+    TOOL_TCP_OFFSET_MM,
+    AnyCellConfig,
+    CellConfig,
+    GripperCellConfig,
+    SimArmConfig,
+    XArmConfig,
+)
+from cell.devices.clock import Clock, SimClock, WallClock
+from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, Pose
+from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
+from cell.drivers.xarm_arm import XArmArm, XArmSettings
+from cell.sim.airplane import AirplaneCellConditions
+from cell.sim.arm import ArmWorld, SimArm
+from cell.sim.devices import SimCameras, SimFeeder, SimHolderRack
+from cell.sim.faults import FaultInjector
+from cell.sim.gripper_devices import SimCutter, SimLoadCells
+from cell.sim.gripper_world import GripperWorld
+from cell.sim.world import AirplaneWorld
+from cell.sim.world_coupling import WorldCoupledArm
+from optimizer.gripper_space import HALF_DIAGONAL_MM
+
+ArmConfig = SimArmConfig | XArmConfig
+
+
+def _workspace(config: ArmConfig) -> Workspace:
+    ws = config.workspace
+    return Workspace(ws.x, ws.y, ws.z)
+
+
+def _tcp_offset(config: ArmConfig) -> float:
+    return config.tcp_offset_mm if config.tcp_offset_mm is not None else TOOL_TCP_OFFSET_MM[config.tool]
+
+
+def arm_mount(config: ArmConfig) -> ArmMount | None:
+    """The arm's mount in the cell, for the joint-limit check; None for a simulated arm without ``base``."""
+    if config.base is None:
+        return None
+    swing = config.swing if isinstance(config, XArmConfig) else None
+    return ArmMount(
+        base=tuple(config.base),  # type: ignore[arg-type]
+        tcp_offset_mm=_tcp_offset(config),
+        joint_limits_deg=tuple(tuple(r) for r in config.joint_limits_deg),  # type: ignore[misc]
+        swing=SwingGeometry(swing.joint, swing.direction, swing.windup_deg, swing.end_deg)
+        if swing is not None
+        else SwingGeometry(),
+    )
+
+
+def xarm_settings(config: XArmConfig) -> XArmSettings:
+    """The driver's settings from a cell file's ``xarm`` entry."""
+    mount = arm_mount(config)
+    assert mount is not None
+    return XArmSettings(
+        host=config.host,
+        tool=config.tool,
+        park=Pose(*config.park),
+        mount=mount,
+        speed_mm_s=config.speed_mm_s,
+        acceleration_mm_s2=config.acceleration_mm_s2,
+        joint_speed_deg_s=config.joint_speed_deg_s,
+        joint_acceleration_deg_s2=config.joint_acceleration_deg_s2,
+        gripper_open=config.gripper.open_position,
+        gripper_closed=config.gripper.closed_position,
+        gripper_speed_rpm=config.gripper.speed_rpm,
+        swing_speed_deg_s=config.swing.speed_deg_s,
+        swing_acceleration_deg_s2=config.swing.acceleration_deg_s2,
+        connect_timeout_s=config.connect_timeout_s,
+        motion_timeout_margin_s=config.motion_timeout_margin_s,
+    )
+
+
+def build_arm(
+    name: str, config: ArmConfig, clock: Clock, world: ArmWorld | None, faults: FaultInjector
+) -> GuardedArm:
+    """One arm as its cell file describes it, behind the safety guard."""
+    park = Pose(*config.park)
+    mount = arm_mount(config)
+    if isinstance(config, SimArmConfig):
+        assert world is not None, "a simulated arm acts on a simulated world"
+        sim = SimArm(
+            name,
+            config.tool,
+            clock,
+            world,
+            faults,
+            park=park,
+            workspace=_workspace(config),
+            speed_mm_s=config.speed_mm_s,
+        )
+        return GuardedArm(sim, _workspace(config), park, mount)
+    driver = XArmArm(name, xarm_settings(config))
+    device: Arm = WorldCoupledArm(driver, world, clock, config.tool, park) if world is not None else driver
+    return GuardedArm(device, _workspace(config), park, mount, joints=driver.joints_deg)
+
+
+def _clock(config: AnyCellConfig) -> Clock:
+    return SimClock() if config.simulated else WallClock()
+
+
+def _kind(config: AnyCellConfig) -> str:
+    types = [d.type for d in config.devices.__dict__.values()]
+    simulated = sum(t.startswith("sim_") for t in types)
+    return "sim" if simulated == len(types) else "real" if simulated == 0 else "mixed"
+
+
+def build_airplane_cell(
+    config: CellConfig, seed: int, conditions: AirplaneCellConditions | None = None
+) -> tuple[AirplaneCell, AirplaneWorld]:
+    """The airplane cell and the simulated world its simulated devices act on (fault and noise streams from ``seed``)."""
+    clock = _clock(config)
+    faults = FaultInjector(config.faults, seed)
+    devices = config.devices
+    rack = SimHolderRack("holders", Pose(*devices.holders.slot), devices.holders.count)
+    bin_pose = Pose(*config.bin)
+    world = AirplaneWorld(
+        config.sheet_origin_mm,
+        config.table_z_mm,
+        conditions or AirplaneCellConditions(),
+        seed,
+        faults=faults,
+        rack_pose=rack.slot_pose(),
+        bin_pose=bin_pose,
+        on_holder_taken=rack.take_one,
+    )
+    cameras = devices.cameras
+    cell = AirplaneCell(
+        clock=clock,
+        folder=build_arm("folder", devices.folder, clock, world, faults),
+        presser=build_arm("presser", devices.presser, clock, world, faults),
+        feeder=SimFeeder("feeder", clock, world, faults, feed_s=devices.feeder.feed_s),
+        holders=rack,
+        cameras=SimCameras(
+            "cameras",
+            clock,
+            world,
+            faults,
+            seed,
+            background_s=cameras.background_s,
+            locate_s=cameras.locate_s,
+        ),
+        sheet_origin_mm=config.sheet_origin_mm,
+        table_z_mm=config.table_z_mm,
+        bin_pose=bin_pose,
+        throw_pose=Pose(*config.throw_pose),
+        kind=_kind(config),
+        fault_counts=faults.counts,
+    )
+    return cell, world
+
+
+def build_gripper_cell(
+    config: GripperCellConfig, seed: int, object_size_cm: float | None = None
+) -> tuple[GripperCell, GripperWorld]:
+    """The gripper cell (object ``object_size_cm`` on the fixture, else the file's) and its simulated world."""
+    clock = _clock(config)
+    faults = FaultInjector(config.faults, seed)
+    size = float(object_size_cm if object_size_cm is not None else config.object_size_cm)
+    mat, fixture, bin_pose = Pose(*config.mat), Pose(*config.fixture), Pose(*config.bin)
+    world = GripperWorld(mat, fixture, HALF_DIAGONAL_MM, bin_pose, size, faults, seed)
+    devices = config.devices
+    cell = GripperCell(
+        clock=clock,
+        left_arm=build_arm("left_arm", devices.left_arm, clock, world, faults),
+        right_arm=build_arm("right_arm", devices.right_arm, clock, world, faults),
+        cutter=SimCutter("cutter", clock, world, faults),
+        load_cells=SimLoadCells("load_cells", clock, world, faults),
+        mat_pose=mat,
+        fixture_pose=fixture,
+        corner_offset_mm=HALF_DIAGONAL_MM,
+        bin_pose=bin_pose,
+        object_size_cm=size,
+        kind=_kind(config),
+        fault_counts=faults.counts,
+    )
+    return cell, world
+
+
+def build_cell(config: AnyCellConfig, seed: int) -> AirplaneCell | GripperCell:
+    """The cell of a cell file, either task (the simulated world stays inside its devices)."""
+    if isinstance(config, GripperCellConfig):
+        return build_gripper_cell(config, seed)[0]
+    return build_airplane_cell(config, seed)[0]

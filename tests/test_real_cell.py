@@ -1,0 +1,302 @@
+"""A real cell from its cell file: two xArms through the unmodified xArm SDK, each on a controller emulator.
+
+The feeder, holder rack and cameras are simulated; the landing comes from the simulated physics,
+the folds from where the emulated arms laid the corners. Every test binds its own 127.0.0.N.
+The cell file is the example one with quick settings (fast arms, a quick feeder, emulators
+running motions 4x faster than a real arm), so a trial takes seconds of wall time.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from py_trees.common import Status
+
+from cell.config import load_cell_config
+from cell.devices.interfaces import Pose
+from cell.emulators.xarm import FaultPlan, XArmEmulator
+from cell.factory import build_airplane_cell
+from cell.runtime.rundir import RunDirectory
+from cell.runtime.session import CellOpenError, execute, plan_run
+from cell.runtime.status import run_status
+from optimizer.store import TrialStore
+from skills import Fold, LoadPaper
+from skills.design_ports import Side
+from tests.conftest import GOOD_DESIGN, bind, context_for
+
+CLI = [sys.executable, "-m", "cell.runtime.cli"]
+EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "two-xarms.yaml"
+TIME_SCALE = 4.0
+SPEED = 300.0
+_hosts = itertools.count(100)
+
+if os.geteuid() != 0:  # the controller's command port is 502, which needs root
+    pytest.skip(
+        "the xArm emulator binds port 502, which needs root (CI runs as root)", allow_module_level=True
+    )
+
+
+def next_host() -> str:
+    return f"127.0.0.{next(_hosts)}"
+
+
+def quick_cell(tmp_path: Path, folder: str, presser: str, **folder_changes) -> Path:
+    """The example cell file on two emulator addresses, with quick arms and peripherals."""
+    data = yaml.safe_load(EXAMPLE.read_text())
+    data["tick_hz"] = 50
+    for role, host in (("folder", folder), ("presser", presser)):
+        arm = data["devices"][role]
+        arm.update(host=host, speed_mm_s=SPEED, acceleration_mm_s2=20000, motion_timeout_margin_s=1.5)
+    data["devices"]["folder"].update(folder_changes)
+    data["devices"]["feeder"]["feed_s"] = 0.3
+    data["devices"]["cameras"].update(background_s=0.1, locate_s=0.1)
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.fixture
+def emulated(tmp_path):
+    """Start two emulators (faults per arm by keyword) and write the cell file that names them."""
+    started: list[XArmEmulator] = []
+
+    def start(folder_faults: str | None = None, presser_faults: str | None = None, **folder_changes):
+        emulators = []
+        for spec in (folder_faults, presser_faults):
+            emulator = XArmEmulator(
+                next_host(), faults=FaultPlan.parse(spec) if spec else None, time_scale=TIME_SCALE
+            ).start()
+            started.append(emulator)
+            emulators.append(emulator)
+        path = quick_cell(tmp_path, emulators[0].host, emulators[1].host, **folder_changes)
+        return path, emulators[0], emulators[1]
+
+    yield start
+    for emulator in started:
+        emulator.stop()
+
+
+def run_airplane(
+    tmp_path: Path, cell_file: Path, trials: int, seed: int = 1, name: str = "run"
+) -> RunDirectory:
+    run = plan_run(
+        "airplane", cell=str(cell_file), trials=trials, optimizer="random", seed=seed, run_dir=tmp_path / name
+    )
+    return run
+
+
+def ticks(run: RunDirectory) -> list[dict]:
+    return [json.loads(line) for line in run.tick_log_file.read_text().splitlines() if line.strip()]
+
+
+def motions(emulator: XArmEmulator) -> list:
+    return [c for c in emulator.commands if c.name in ("MOVE_LINE", "MOVE_JOINT")]
+
+
+def test_the_airplane_tree_completes_trials_on_two_emulated_xarms(tmp_path, emulated):
+    cell_file, folder, presser = emulated()
+    run = run_airplane(tmp_path, cell_file, trials=2)
+    outcome = execute(run)
+    assert outcome.state == "completed", outcome.reason
+    store = TrialStore(run.store_file)
+    completed = store.trials("completed")
+    assert [t.trial for t in completed] == [1, 2]
+    assert all(t.reward is not None and t.reward > 0.0 for t in completed)  # distances from the physics
+    store.close()
+    # both arms were driven through the SDK: linear moves, the folder's swing, the tools
+    assert len(motions(folder)) > 20 and len(motions(presser)) > 10
+    assert any(c.name == "MOVE_JOINT" for c in folder.commands)  # the throwing swing
+    # the tick log and status carry wall time on a real cell
+    lines = ticks(run)
+    status_lines = [line for line in lines if line["event"] == "status"]
+    assert status_lines and all(line["sim_time"] is None and line["wall"] > 0 for line in status_lines)
+    status = run_status(run)
+    assert status["clock"] == "wall" and status["started_at"] and status["state"] == "completed"
+    # closed on the way out: the emulators have no client left
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and (
+        folder.snapshot().connected_clients or presser.snapshot().connected_clients
+    ):
+        time.sleep(0.05)
+    assert folder.snapshot().connected_clients == 0 and presser.snapshot().connected_clients == 0
+
+
+def test_cell_check_connect_reports_what_each_emulator_answered(tmp_path, emulated):
+    cell_file, folder, presser = emulated()
+    result = subprocess.run(
+        CLI + ["cell", "check", str(cell_file), "--connect"], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert f"folder     xarm at {folder.host}: connected, firmware" in out
+    assert f"presser    xarm at {presser.host}: connected, firmware" in out
+    assert out.count("no error") == 2 and "feeder     sim_feeder: simulated" in out
+
+
+def test_a_device_that_cannot_be_opened_stops_the_run_before_anything_moves(tmp_path, emulated):
+    cell_file, folder, _presser = emulated()
+    data = yaml.safe_load(cell_file.read_text())
+    data["devices"]["presser"]["host"] = next_host()  # nothing listens there
+    cell_file.write_text(yaml.safe_dump(data))
+    run = run_airplane(tmp_path, cell_file, trials=1)
+    with pytest.raises(CellOpenError) as err:
+        execute(run)
+    assert str(err.value) == f"presser (xarm at {data['devices']['presser']['host']}:502): connection refused"
+    assert motions(folder) == []  # the folder connected first, but nothing moved
+    result = subprocess.run(CLI + ["resume", str(run.path)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 4
+    assert "presser (xarm at" in result.stderr and "nothing moved" in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+def test_a_fold_out_of_the_workspace_is_refused_before_any_command_reaches_the_arm(tmp_path, emulated):
+    cell_file, folder, _presser = emulated(workspace={"x": [-250, 650], "y": [-450, 450], "z": [-5, 50]})
+    data = yaml.safe_load(cell_file.read_text())
+    data["devices"]["folder"]["park"] = [200, 250, 40]  # a park pose inside the low box
+    cell_file.write_text(yaml.safe_dump(data))
+    config = load_cell_config(cell_file)
+    cell, _world = build_airplane_cell(config, seed=0)
+    ctx = context_for(cell, tmp_path, trials=1)
+    cell.open()
+    try:
+        assert _tick_wall(bind(LoadPaper("load", ctx))) == Status.SUCCESS
+        sent_before = len(folder.commands)
+        node = bind(Fold("fold_left_wing", ctx), side=Side.LEFT, design=GOOD_DESIGN)
+        assert _tick_wall(node) == Status.FAILURE
+        assert "safety" in node.feedback_message and "'lift the corner over'" in node.feedback_message
+        new = folder.commands[sent_before:]
+        assert [c for c in new if c.name in ("MOVE_LINE", "MOVE_JOINT")] == []
+        assert not any("RS485" in c.name or "GRIPPER" in c.name for c in new)  # not even the gripper opened
+    finally:
+        ctx.thinker.shutdown(wait=True)
+        ctx.store.close()
+        cell.close()
+
+
+def _tick_wall(node, timeout_s: float = 60.0) -> Status:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        node.tick_once()
+        if node.status != Status.RUNNING:
+            return node.status
+        time.sleep(0.01)
+    raise AssertionError(f"{node.name} still RUNNING: {node.feedback_message}")
+
+
+def _recovered(run: RunDirectory, kind: str) -> None:
+    """The fault reached the tree as ``kind``, the recover branch homed the arms, and the trial completed."""
+    store = TrialStore(run.store_file)
+    faults = [e["detail"] for e in store.events() if e["state"] == "fault"]
+    assert any(f["kind"] == kind for f in faults), faults
+    assert [t.trial for t in store.trials("completed")] == [1]
+    store.close()
+    lines = ticks(run)
+    homed = [
+        line
+        for line in lines
+        if line["event"] == "status"
+        and line["node"].endswith(
+            "recover_cell.home_and_discard_retry.home_and_discard.home_arms_timeout.home_arms"
+        )
+        and line["to"] == "SUCCESS"
+    ]
+    assert homed, "the recover branch did not home the arms"
+
+
+@pytest.mark.parametrize(
+    ("spec", "kind"),
+    [("collision@12", "collision"), ("drop@12", "connection_lost"), ("stall@12", "motion_timeout")],
+)
+def test_an_arm_fault_reaches_the_tree_and_its_recovery_branch(tmp_path, emulated, spec, kind):
+    cell_file, folder, _presser = emulated(folder_faults=spec)
+    run = run_airplane(tmp_path, cell_file, trials=1)
+    outcome = execute(run)
+    assert outcome.state == "completed", outcome.reason
+    _recovered(run, kind)
+
+
+def test_an_emergency_stop_pauses_the_run_without_moving_and_resume_continues(tmp_path, emulated):
+    cell_file, folder, _presser = emulated(folder_faults="estop@12")
+    run = run_airplane(tmp_path, cell_file, trials=1)
+    outcome = execute(run)
+    assert outcome.state == "paused"
+    assert (
+        "emergency_stop on folder" in outcome.reason and "release it, then paperbot resume" in outcome.reason
+    )
+    moved = len(motions(folder))
+    time.sleep(0.3)
+    assert len(motions(folder)) == moved  # nothing was sent after the stop, not even parking
+    folder.release_emergency_stop()
+    outcome = execute(run)
+    assert outcome.state == "completed", outcome.reason
+    store = TrialStore(run.store_file)
+    assert [t.trial for t in store.trials("completed")] == [1]
+    store.close()
+
+
+def test_kill_9_and_resume_on_the_real_cell_lose_and_duplicate_no_trial(tmp_path, emulated):
+    cell_file, _folder, _presser = emulated()
+    run_dir = tmp_path / "run"
+    args = [
+        "run",
+        "airplane",
+        "--cell",
+        str(cell_file),
+        "--trials",
+        "3",
+        "--optimizer",
+        "random",
+        "--run-dir",
+        str(run_dir),
+        "--quiet",
+    ]
+    proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if (run_dir / "trials.sqlite").exists():
+            store = TrialStore(run_dir / "trials.sqlite")
+            done, busy = store.counts()["completed"], store.in_progress()
+            store.close()
+            if done >= 1 and busy is not None:
+                break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    resumed = subprocess.run(
+        CLI + ["resume", str(run_dir), "--quiet"], capture_output=True, text=True, timeout=300
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    store = TrialStore(run_dir / "trials.sqlite")
+    completed = store.trials("completed")
+    assert [t.trial for t in completed] == [1, 2, 3]
+    for trial in completed:
+        history = store.events(trial.trial)
+        proposals = [e for e in history if e["state"] == "proposed"]
+        assert len(proposals) == 1 and proposals[0]["detail"]["design"] == trial.design
+    store.close()
+
+
+def test_halt_stops_the_arm_at_once(tmp_path, emulated):
+    cell_file, folder, _presser = emulated()
+    cell, _world = build_airplane_cell(load_cell_config(cell_file), seed=0)
+    cell.open()
+    try:
+        handle = cell.folder.move_to(Pose(450.0, 0.0, 200.0), speed_mm_s=20.0)  # a slow move
+        time.sleep(0.4)
+        assert folder.snapshot().moving
+        handle.cancel()  # what terminate(INVALID) and the second Ctrl-C do
+        time.sleep(0.2)
+        snap = folder.snapshot()
+        assert not snap.moving and snap.state == 4
+        assert any(c.name == "SET_STATE" and tuple(c.params)[:1] == (4,) for c in folder.commands)
+    finally:
+        cell.close()
