@@ -14,6 +14,8 @@ from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from skills.context import SkillContext
 
+pytest_plugins = ["cell.emulators.xarm.pytest_plugin"]  # the xarm_emulator fixture
+
 GOOD_DESIGN = {
     "left_fold_mm": 100.0,
     "left_fold_deg": 45.0,

@@ -1,7 +1,7 @@
 """A real cell from its cell file: two xArms through the unmodified xArm SDK, each on a controller emulator.
 
 The feeder, holder rack and cameras are simulated; the landing comes from the simulated physics,
-the folds from where the emulated arms laid the corners. Every test binds its own 127.0.0.N.
+the folds from where the emulated arms laid the corners. Every emulator binds its own loopback address (the ``xarm_emulator`` fixture).
 The cell file is the example one with quick settings (fast arms, a quick feeder, emulators
 running motions 4x faster than a real arm), so a trial takes seconds of wall time.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
+import re
 import signal
 import subprocess
 import sys
@@ -23,7 +23,7 @@ from py_trees.common import Status
 
 from cell.config import load_cell_config
 from cell.devices.interfaces import Pose
-from cell.emulators.xarm import FaultPlan, XArmEmulator
+from cell.emulators.xarm import XArmEmulator
 from cell.factory import build_airplane_cell
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import CellOpenError, execute, plan_run
@@ -39,13 +39,8 @@ TIME_SCALE = 4.0
 SPEED = 300.0
 _hosts = itertools.count(100)
 
-if os.geteuid() != 0:  # the controller's command port is 502, which needs root
-    pytest.skip(
-        "the xArm emulator binds port 502, which needs root (CI runs as root)", allow_module_level=True
-    )
-
-
 def next_host() -> str:
+    """An address no emulator listens on (for a device that cannot be opened)."""
     return f"127.0.0.{next(_hosts)}"
 
 
@@ -65,24 +60,15 @@ def quick_cell(tmp_path: Path, folder: str, presser: str, **folder_changes) -> P
 
 
 @pytest.fixture
-def emulated(tmp_path):
+def emulated(tmp_path, xarm_emulator):
     """Start two emulators (faults per arm by keyword) and write the cell file that names them."""
-    started: list[XArmEmulator] = []
 
     def start(folder_faults: str | None = None, presser_faults: str | None = None, **folder_changes):
-        emulators = []
-        for spec in (folder_faults, presser_faults):
-            emulator = XArmEmulator(
-                next_host(), faults=FaultPlan.parse(spec) if spec else None, time_scale=TIME_SCALE
-            ).start()
-            started.append(emulator)
-            emulators.append(emulator)
-        path = quick_cell(tmp_path, emulators[0].host, emulators[1].host, **folder_changes)
-        return path, emulators[0], emulators[1]
+        folder = xarm_emulator(faults=folder_faults, time_scale=TIME_SCALE)
+        presser = xarm_emulator(faults=presser_faults, time_scale=TIME_SCALE)
+        return quick_cell(tmp_path, folder.host, presser.host, **folder_changes), folder, presser
 
-    yield start
-    for emulator in started:
-        emulator.stop()
+    return start
 
 
 def run_airplane(
@@ -121,6 +107,8 @@ def test_the_airplane_tree_completes_trials_on_two_emulated_xarms(tmp_path, emul
     assert status_lines and all(line["sim_time"] is None and line["wall"] > 0 for line in status_lines)
     status = run_status(run)
     assert status["clock"] == "wall" and status["started_at"] and status["state"] == "completed"
+    log = subprocess.run(CLI + ["log", str(run.path), "--trial", "1"], capture_output=True, text=True, timeout=60)
+    assert log.returncode == 0 and re.search(r"trial    1  \d\d:\d\d:\d\d\.\d  ", log.stdout), log.stdout[:300]
     # closed on the way out: the emulators have no client left
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline and (

@@ -16,6 +16,9 @@ own title for the code.
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 EMERGENCY_STOP_ERRORS = frozenset({1, 2, 3})
 
 CONTROLLER_FAULT_KINDS: dict[int, str] = {
@@ -62,7 +65,8 @@ SDK_CODE_TEXT: dict[int, str] = {
 def controller_error_text(code: int) -> str:
     """The vendor's title for a controller error code, e.g. 31 -> 'Collision Caused Abnormal Current'."""
     try:
-        from xarm.core.config.x_code import ControllerErrorCodeMap
+        with contextlib.redirect_stdout(io.StringIO()):  # importing the SDK prints its version
+            from xarm.core.config.x_code import ControllerErrorCodeMap
     except ImportError:  # pragma: no cover - the SDK is a dependency
         return f"controller error C{code}"
     entry = ControllerErrorCodeMap.get(code)
