@@ -42,15 +42,20 @@ class DeviceTimer:
     def __init__(self) -> None:
         self.seconds = 0.0
         self.calls = 0
+        self.by_kind: dict[str, list[float]] = {}  # "poll" / "command": [seconds, calls]
 
-    def timed(self, fn: Any) -> Any:
+    def timed(self, fn: Any, kind: str = "command") -> Any:
         def call(*args: Any, **kwargs: Any) -> Any:
             self.calls += 1
             start = time.perf_counter()
             try:
                 result = fn(*args, **kwargs)
             finally:
-                self.seconds += time.perf_counter() - start
+                spent = time.perf_counter() - start
+                self.seconds += spent
+                bucket = self.by_kind.setdefault(kind, [0.0, 0])
+                bucket[0] += spent
+                bucket[1] += 1
             return TimedHandle(result, self) if hasattr(result, "poll") else result
 
         return call
@@ -63,7 +68,7 @@ class TimedHandle:
         self._handle, self._timer = handle, timer
 
     def poll(self) -> Any:
-        return self._timer.timed(self._handle.poll)()
+        return self._timer.timed(self._handle.poll, "poll")()
 
     def cancel(self) -> None:
         self._timer.timed(self._handle.cancel)()
@@ -120,20 +125,26 @@ def measure(
     runner = Runner(root, ctx, log, tick_period_s=1.0 / config.tick_hz)
     try:
         outcome = runner.run()
+        device_s, device_calls = timer.seconds, timer.calls  # before closing: a disconnect is not a tick
+        by_kind = {kind: tuple(v) for kind, v in timer.by_kind.items()}
     finally:
         cell.close()
     ctx.thinker.shutdown(wait=True)
     store.close()
     log.close()
     assert outcome.state == "completed", outcome.reason
-    own = outcome.tick_overhead_s - timer.seconds
+    own = outcome.tick_overhead_s - device_s
     return {
         "ticks": outcome.ticks,
         "per_tick_us": own / outcome.ticks * 1e6,
-        "device_us": timer.seconds / outcome.ticks * 1e6,
+        "device_us": device_s / outcome.ticks * 1e6,
         "lines": log.lines,
-        "device_calls": timer.calls,
-        "device_us_per_call": timer.seconds / max(timer.calls, 1) * 1e6,
+        "device_calls": device_calls,
+        "device_us_per_call": device_s / max(device_calls, 1) * 1e6,
+        "poll_us": by_kind.get("poll", (0.0, 1))[0] / max(by_kind.get("poll", (0.0, 1))[1], 1) * 1e6,
+        "polls": by_kind.get("poll", (0.0, 0))[1],
+        "command_us": by_kind.get("command", (0.0, 1))[0] / max(by_kind.get("command", (0.0, 1))[1], 1) * 1e6,
+        "commands": by_kind.get("command", (0.0, 0))[1],
     }
 
 
@@ -211,6 +222,15 @@ def main() -> None:
         f"  simulated devices, same tree  : {logged['device_us']:8.1f} us/tick, "
         f"{logged['device_us_per_call']:.1f} us per call; ratio per call "
         f"{real['device_us_per_call'] / logged['device_us_per_call']:.2f}"
+    )
+    for label, m in (("xArm cell", real), ("simulated", logged)):
+        print(
+            f"  {label:<10} handle poll {m['poll_us']:7.1f} us ({m['polls']} polls); command incl. safety "
+            f"check {m['command_us']:7.1f} us ({m['commands']} commands)"
+        )
+    print(
+        f"  ratio xArm/simulated: poll {real['poll_us'] / logged['poll_us']:.2f}, "
+        f"command {real['command_us'] / logged['command_us']:.2f}"
     )
 
 
