@@ -81,9 +81,15 @@ class TrialRecord:
 class TrialStore:
     """The SQLite trial store of one run directory."""
 
-    def __init__(self, path: str | Path) -> None:
-        """Open (creating if needed) the store at ``path``."""
+    def __init__(self, path: str | Path, readonly: bool = False) -> None:
+        """Open (creating if needed) the store at ``path``; ``readonly`` opens an existing one without writing."""
         self.path = Path(path)
+        self.readonly = readonly
+        if readonly:
+            self._db = sqlite3.connect(
+                f"file:{self.path}?mode=ro", uri=True, isolation_level=None, check_same_thread=False
+            )
+            return
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
@@ -119,9 +125,13 @@ class TrialStore:
         """Record a new trial with its design before anything is built; returns its number (1-based)."""
         now = time.time()
         with self._transaction() as db:
-            busy = db.execute("SELECT trial FROM trials WHERE state IN ('proposed', 'building', 'measured')").fetchone()
+            busy = db.execute(
+                "SELECT trial FROM trials WHERE state IN ('proposed', 'building', 'measured')"
+            ).fetchone()
             if busy is not None:
-                raise StoreError(f"trial {busy[0]} is still in progress: finish or fail it before proposing another")
+                raise StoreError(
+                    f"trial {busy[0]} is still in progress: finish or fail it before proposing another"
+                )
             (last,) = db.execute("SELECT COALESCE(MAX(trial), 0) FROM trials").fetchone()
             trial = int(last) + 1
             db.execute(

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from cell.runtime.cli import main
+from cell.runtime.rundir import file_sha256
 from cell.runtime.session import TreeCheckError, execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
@@ -52,9 +53,10 @@ def test_run_json_records_configuration_tree_hash_and_version(tmp_path):
     run = plan_run("airplane", trials=1, seed=7, optimizer="random", run_dir=tmp_path / "run", faults="0.05")
     config = run.read()
     assert config["seed"] == 7 and config["trials_planned"] == 1
-    assert len(config["tree_sha256"]) == 64 and config["tree_file"].endswith("airplane.xml")
+    assert len(config["tree_sha256"]) == 64 and config["tree_source"].endswith("airplane.xml")
+    assert config["tree_file"] == "tree.xml" and file_sha256(run.path / "tree.xml") == config["tree_sha256"]
     assert config["cell"]["faults"]["misfeed"] == 0.05
-    assert "paperbot_version" in config
+    assert "paperbot_version" in config and config["schema_version"] == 1
 
 
 def test_every_fault_at_ten_percent_is_retried_or_recovered_and_never_a_reward(tmp_path):

@@ -205,7 +205,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     run = RunDirectory.open(args.run_dir)
     print(format_status(run_status(run)))
     print()
-    store = TrialStore(run.store_file)
+    if not run.store_file.exists():
+        return EXIT_OK
+    store = TrialStore(run.store_file, readonly=True)
     try:
         print(f"{'trial':>5}  {'state':<10} {'tries':>5} {'reward':>8}  design / reason")
         for t in store.trials():

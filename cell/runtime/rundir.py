@@ -7,15 +7,25 @@
                       trials planned, package version; one entry per session (run, resumes)
       trials.sqlite   the trial store (source of truth, see optimizer.store)
       ticks.jsonl     the tick log: one JSON line per behaviour status change
+      tree.xml        the tree the run started with (a resume runs this copy)
+      lock            the session lock: which process holds the run (see RunLock)
 
 run.json is written atomically (temporary file, fsync, rename), so a crash never leaves it torn.
+It records the package version and :data:`RUN_SCHEMA_VERSION`; a run directory written by a
+newer schema is refused. One process at a time drives a run: ``run`` and ``resume`` hold an
+exclusive OS lock on ``lock`` for the whole session (:class:`RunLock`), which the OS releases
+when the process dies, so ``kill -9`` never leaves a run stuck; read-only commands (``status``,
+``log``, ``report``) never take it.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
+import shutil
+import socket
 import tempfile
 import time
 from dataclasses import dataclass
@@ -26,10 +36,99 @@ from typing import Any
 RUN_FILE = "run.json"
 STORE_FILE = "trials.sqlite"
 TICK_LOG_FILE = "ticks.jsonl"
+TREE_FILE = "tree.xml"
+LOCK_FILE = "lock"
+RUN_SCHEMA_VERSION = 1
+"""The layout of run.json this version writes and reads; a newer one is refused."""
 
 
 class RunDirError(ValueError):
     """A run directory that cannot be created or resumed; the message says why."""
+
+
+class RunLockedError(RunDirError):
+    """The run is held by another process; the message names it."""
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, someone else's
+    return True
+
+
+class RunLock:
+    """The exclusive lock one process holds on a run directory for a whole session.
+
+    ``flock`` on ``RUN_DIR/lock``: the OS releases it when the process exits or dies, so a killed
+    run never stays locked. The holder writes who it is (pid, host, command, since) into the file
+    so that a second ``run`` or ``resume`` can say which process holds the run.
+    """
+
+    def __init__(self, run_dir: Path) -> None:
+        """A lock on ``run_dir`` (not taken yet)."""
+        self.path = run_dir / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self, command: str) -> None:
+        """Take the lock now or raise :class:`RunLockedError` naming the holder; never waits."""
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            holder = read_lock_holder(self.path.parent)
+            who = (
+                f"process {holder['pid']} ({holder.get('command', '?')}, since "
+                f"{time.strftime('%H:%M:%S', time.localtime(holder.get('since', 0)))} on {holder.get('host', '?')})"
+                if holder
+                else "another process"
+            )
+            raise RunLockedError(
+                f"{self.path.parent}: in use by {who}; wait for it to end or stop it first"
+            ) from None
+        holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command, "since": time.time()}
+        os.ftruncate(fd, 0)
+        os.write(fd, (json.dumps(holder) + "\n").encode())
+        os.fsync(fd)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Let go of the lock (the file stays: deleting it would race with the next holder)."""
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        """Nothing: take the lock with :meth:`acquire` first."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Release on the way out."""
+        self.release()
+
+
+def read_lock_holder(run_dir: Path) -> dict[str, Any] | None:
+    """Who last held the run's lock (pid, host, command, since), read without taking it; None if nobody did."""
+    try:
+        data = json.loads((run_dir / LOCK_FILE).read_text() or "null")
+    except (OSError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else None
+
+
+def lock_holder_alive(run_dir: Path) -> bool | None:
+    """Whether the last holder of the lock is a live process on this host (None: cannot tell)."""
+    holder = read_lock_holder(run_dir)
+    if holder is None:
+        return None
+    if holder.get("host") != socket.gethostname():
+        return None
+    return _process_alive(int(holder["pid"]))
 
 
 def package_version() -> str:
@@ -38,6 +137,29 @@ def package_version() -> str:
         return metadata.version("paperbot")
     except metadata.PackageNotFoundError:
         return "unknown"
+
+
+def store_problem(path: Path) -> str | None:
+    """What is wrong with a trial store file, read-only (None when it is a store this version reads)."""
+    import sqlite3
+
+    if path.stat().st_size == 0:
+        return "empty (0 bytes)"
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            check = db.execute("PRAGMA quick_check").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        return f"damaged ({exc})"
+    missing = {"trials", "events", "run_states"} - tables
+    if missing:
+        return f"not a trial store (no {', '.join(sorted(missing))} table)"
+    if check != "ok":
+        return f"damaged (integrity check: {check})"
+    return None
 
 
 def file_sha256(path: str | Path) -> str:
@@ -81,28 +203,99 @@ class RunDirectory:
         """ticks.jsonl."""
         return self.path / TICK_LOG_FILE
 
+    @property
+    def tree_copy(self) -> Path:
+        """tree.xml: the tree the run started with."""
+        return self.path / TREE_FILE
+
+    def tree_path(self) -> Path:
+        """The tree this run runs: its copy in the run directory (older runs: the path they named)."""
+        return self.path / self.read()["tree_file"]
+
+    def lock(self, command: str) -> RunLock:
+        """Take the run's session lock (RunLockedError, naming the holder, if another process has it)."""
+        lock = RunLock(self.path)
+        lock.acquire(command)
+        return lock
+
     @classmethod
-    def create(cls, path: str | Path, config: dict[str, Any]) -> RunDirectory:
-        """Make a new run directory holding ``config``; refuses one that already holds a run."""
+    def create(cls, path: str | Path, config: dict[str, Any], tree: Path | None = None) -> RunDirectory:
+        """Make a new run directory holding ``config`` (and a copy of ``tree``); refuses one that holds a run or its remains.
+
+        With ``tree``, the file is copied to ``tree.xml`` before run.json is written, and run.json
+        names the copy (``tree_file``, relative to the run directory) and the original
+        (``tree_source``), so a resume runs the tree the run started with.
+        """
         run_dir = cls(Path(path))
+        if run_dir.path.exists() and not run_dir.path.is_dir():
+            raise RunDirError(f"{run_dir.path}: exists and is not a directory")
         if run_dir.run_file.exists():
             raise RunDirError(f"{run_dir.path}: already holds a run; use 'paperbot resume {run_dir.path}'")
+        remains = [name for name in (STORE_FILE, TICK_LOG_FILE) if (run_dir.path / name).exists()]
+        if remains:
+            raise RunDirError(
+                f"{run_dir.path}: holds {' and '.join(remains)} but no {RUN_FILE}: the remains of a run; "
+                "choose another --run-dir (nothing was changed)"
+            )
         run_dir.path.mkdir(parents=True, exist_ok=True)
-        record = {**config, "created": time.time(), "paperbot_version": package_version(), "sessions": []}
-        write_json_atomic(run_dir.run_file, record)
+        with run_dir.lock("create"):
+            if run_dir.run_file.exists():  # created by a process that got here first
+                raise RunDirError(
+                    f"{run_dir.path}: already holds a run; use 'paperbot resume {run_dir.path}'"
+                )
+            if tree is not None:
+                shutil.copyfile(tree, run_dir.tree_copy)
+                config = {**config, "tree_file": TREE_FILE, "tree_source": str(tree)}
+            record = {
+                **config,
+                "created": time.time(),
+                "paperbot_version": package_version(),
+                "schema_version": RUN_SCHEMA_VERSION,
+                "sessions": [],
+            }
+            write_json_atomic(run_dir.run_file, record)
         return run_dir
 
     @classmethod
     def open(cls, path: str | Path) -> RunDirectory:
-        """An existing run directory; raises RunDirError if it holds no readable run."""
+        """An existing run directory; raises RunDirError (one line) if it holds no usable run."""
         run_dir = cls(Path(path))
         if not run_dir.run_file.is_file():
             raise RunDirError(f"{run_dir.path}: not a run directory (no {RUN_FILE})")
         try:
-            run_dir.read()
+            data = run_dir.read()
         except json.JSONDecodeError as exc:
             raise RunDirError(f"{run_dir.run_file}:{exc.lineno}: unreadable: {exc.msg}") from None
-        return run_dir  # a missing trials.sqlite (killed right after run.json) is created empty on use
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RunDirError(f"{run_dir.run_file}: unreadable: {exc}") from None
+        if not isinstance(data, dict):
+            raise RunDirError(f"{run_dir.run_file}: not a run record (a JSON object)")
+        schema = data.get("schema_version", 1)
+        if not isinstance(schema, int) or schema > RUN_SCHEMA_VERSION:
+            raise RunDirError(
+                f"{run_dir.run_file}: written by paperbot {data.get('paperbot_version', '?')} with run schema "
+                f"{schema}; this paperbot ({package_version()}) reads schema {RUN_SCHEMA_VERSION} and older: "
+                "upgrade paperbot to resume it"
+            )
+        return run_dir
+
+    def check_store(self) -> None:
+        """Refuse (RunDirError, one line) a run whose trial store is missing, empty or damaged.
+
+        A store may be missing only before the first session (a kill right after run.json was
+        written); once a session has run, the store is the run's record and is never recreated.
+        """
+        sessions = self.read().get("sessions", [])
+        if not self.store_file.exists():
+            if sessions:
+                raise RunDirError(
+                    f"{self.store_file}: missing, though {len(sessions)} session(s) ran: the run's record "
+                    "is gone; restore it from a backup (nothing was started)"
+                )
+            return
+        problem = store_problem(self.store_file)
+        if problem:
+            raise RunDirError(f"{self.store_file}: {problem}; restore it from a backup (nothing was started)")
 
     def read(self) -> dict[str, Any]:
         """The run.json contents."""

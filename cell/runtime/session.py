@@ -15,6 +15,7 @@ Example::
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,7 +26,7 @@ import numpy as np
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
 from cell.factory import build_cell
-from cell.runtime.rundir import RunDirectory, file_sha256
+from cell.runtime.rundir import RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
 from cell.sim.faults import FaultRates
@@ -90,8 +91,12 @@ def plan_run(
     """Validate a run's inputs and create its directory; nothing moves yet."""
     if trials < 1:
         raise PlanError(f"--trials must be at least 1, got {trials}")
-    if sim_speed is not None and sim_speed <= 0:
-        raise PlanError(f"--sim-speed must be positive, got {sim_speed}")
+    if sim_speed is not None and not (math.isfinite(sim_speed) and sim_speed > 0):
+        raise PlanError(f"--sim-speed must be a positive number, got {sim_speed}")
+    if seed < 0:
+        raise PlanError(f"--seed must be 0 or more, got {seed}")
+    if max_consecutive_failures < 1:
+        raise PlanError(f"--max-failures must be at least 1, got {max_consecutive_failures}")
     tree_file = resolve_tree_file(task).resolve()
     validate_tree_file(tree_file)
     task_name = (
@@ -145,7 +150,7 @@ def plan_run(
         "optimizer_options": options,
         "adapt_from": str(Path(adapt_from).resolve()) if adapt_from is not None else None,
     }
-    run = RunDirectory.create(path, config)
+    run = RunDirectory.create(path, config, tree=tree_file)
     store = TrialStore(run.store_file)
     store.close()
     return run
@@ -174,7 +179,7 @@ def _best_design(run_dir: str | Path, space_name: str) -> dict[str, float]:
     source = RunDirectory.open(run_dir)
     if source.read()["space"] != space_name:
         raise PlanError(f"{source.path}: its designs are {source.read()['space']}, not {space_name}")
-    store = TrialStore(source.store_file)
+    store = TrialStore(source.store_file, readonly=True)
     try:
         best = store.best()
     finally:
@@ -197,12 +202,36 @@ def rebuild_optimizer(
 def execute(
     run: RunDirectory | str | Path, on_tick: Callable[[SkillContext, int], None] | None = None
 ) -> RunOutcome:
-    """Run (or resume) the run in ``run`` until it completes, is stopped, or aborts."""
+    """Run (or resume) the run in ``run`` until it completes, is stopped, or aborts.
+
+    The session holds the run's lock throughout (RunLockedError, naming the holder, if another
+    process drives it), and refuses a run whose store is missing or damaged, or whose tree copy
+    was changed, before anything is built.
+    """
     run = run if isinstance(run, RunDirectory) else RunDirectory.open(run)
+    kind = "run" if not run.read().get("sessions") else "resume"
+    lock = run.lock(kind)
+    try:
+        return _execute_session(run, kind, on_tick)
+    finally:
+        lock.release()
+
+
+def _execute_session(
+    run: RunDirectory, kind: str, on_tick: Callable[[SkillContext, int], None] | None
+) -> RunOutcome:
+    """One session of a run, under its lock."""
+    run.check_store()
     config = run.read()
-    tree_file = Path(config["tree_file"])
+    tree_file = run.tree_path()
+    if not tree_file.is_file():
+        raise RunDirError(f"{tree_file}: the run's tree is missing; it cannot be resumed with another")
+    if config.get("tree_sha256") and file_sha256(tree_file) != config["tree_sha256"]:
+        raise RunDirError(
+            f"{tree_file}: changed since the run started (sha256 differs): a run keeps its tree; "
+            "start a new run for the edited tree"
+        )
     validate_tree_file(tree_file)
-    kind = "run" if not config.get("sessions") else "resume"
     session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
     cell_config = cell_config_from_record(config["cell"])
     store = TrialStore(run.store_file)

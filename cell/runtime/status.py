@@ -9,9 +9,11 @@ The JSON form is an interface other tools rely on (DESIGN.md)::
 
 ``clock`` says whether the cell ran on simulated time or the wall clock; ``started_at`` and
 ``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall time its sessions took.
+Status only reads: it opens the store read-only and never takes the run's lock.
 
 A run whose process died without recording an end (``kill -9``, power loss) still says
-``running`` in its store; ``stale`` is then true when no tick was logged for a while.
+``running`` in its store; ``stale`` is then true: the process that held its lock is gone (or,
+where that cannot be told, nothing has ticked for a minute).
 """
 
 from __future__ import annotations
@@ -20,61 +22,75 @@ import time
 from datetime import datetime
 from typing import Any
 
-from cell.runtime.rundir import RunDirectory
+from cell.runtime.rundir import RunDirectory, lock_holder_alive
 from optimizer.store import TrialStore
 
 STALE_AFTER_S = 60.0
 
 
+def _store_readings(run: RunDirectory) -> tuple[dict[str, int], Any, Any, Any]:
+    """(counts, best, run state, trial in progress) from the store, read-only; nothing if it was never created."""
+    if not run.store_file.exists():  # killed between run.json and the store: nothing recorded yet
+        return {"completed": 0, "failed": 0}, None, None, None
+    store = TrialStore(run.store_file, readonly=True)
+    try:
+        return store.counts(), store.best(), store.run_state(), store.in_progress()
+    finally:
+        store.close()
+
+
 def run_status(run: RunDirectory) -> dict[str, Any]:
     """The status object of ``run``."""
     config = run.read()
-    store = TrialStore(run.store_file)
-    try:
-        counts = store.counts()
-        best = store.best()
-        state = store.run_state()
-        current = store.in_progress()
-        sessions = config.get("sessions", [])
-        last = sessions[-1] if sessions else {}
-        last_tick_wall = run.tick_log_file.stat().st_mtime if run.tick_log_file.exists() else None
-        log_age = time.time() - last_tick_wall if last_tick_wall is not None else None
-        first = sessions[0] if sessions else {}
-        status: dict[str, Any] = {
-            "task": config["task"],
-            "optimizer": config["optimizer"],
-            "seed": int(config["seed"]),
-            "state": state[0] if state else "paused",
-            "reason": state[1] if state else "not started",
-            "trials_planned": int(config["trials_planned"]),
-            "trials_completed": counts["completed"],
-            "trials_failed": counts["failed"],
-            "trial_in_progress": (
-                {"trial": current.trial, "state": current.state, "attempts": current.attempts}
-                if current
-                else None
-            ),
-            "best": (
-                {"trial": best.trial, "reward": float(best.reward), "design": best.design}
-                if best is not None and best.reward is not None
-                else None
-            ),
-            "space": config["space"],
-            "run_dir": str(run.path),
-            "sessions": len(sessions),
-            "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
-            "faults": last.get("faults", {}),
-            "clock": "simulated" if _all_simulated(config.get("cell", {})) else "wall",
-            "started_at": _iso(first.get("started")),
-            "last_tick_at": _iso(last_tick_wall),
-            "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
-            "stale": bool(
-                state and state[0] == "running" and log_age is not None and log_age > STALE_AFTER_S
-            ),
-        }
-    finally:
-        store.close()
-    return status
+    run.check_store()
+    counts, best, state, current = _store_readings(run)
+    sessions = config.get("sessions", [])
+    last = sessions[-1] if sessions else {}
+    first = sessions[0] if sessions else {}
+    last_tick_wall = run.tick_log_file.stat().st_mtime if run.tick_log_file.exists() else None
+    log_age = time.time() - last_tick_wall if last_tick_wall is not None else None
+    return {
+        "task": config["task"],
+        "optimizer": config["optimizer"],
+        "seed": int(config["seed"]),
+        "state": state[0] if state else "paused",
+        "reason": state[1] if state else "not started",
+        "trials_planned": int(config["trials_planned"]),
+        "trials_completed": counts["completed"],
+        "trials_failed": counts["failed"],
+        "trial_in_progress": (
+            {"trial": current.trial, "state": current.state, "attempts": current.attempts}
+            if current
+            else None
+        ),
+        "best": (
+            {"trial": best.trial, "reward": float(best.reward), "design": best.design}
+            if best is not None and best.reward is not None
+            else None
+        ),
+        "space": config["space"],
+        "run_dir": str(run.path),
+        "sessions": len(sessions),
+        "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
+        "faults": last.get("faults", {}),
+        "clock": "simulated" if _all_simulated(config.get("cell", {})) else "wall",
+        "started_at": _iso(first.get("started")),
+        "last_tick_at": _iso(last_tick_wall),
+        "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
+        "stale": bool(state and state[0] == "running" and _gone(run, log_age)),
+    }
+
+
+def _gone(run: RunDirectory, log_age: float | None) -> bool:
+    """Whether a run that says ``running`` has lost its process.
+
+    Its lock's holder is dead, or, where that cannot be told (another host), nothing has ticked
+    for :data:`STALE_AFTER_S`.
+    """
+    alive = lock_holder_alive(run.path)
+    if alive is not None:
+        return not alive
+    return log_age is not None and log_age > STALE_AFTER_S
 
 
 def _iso(epoch: float | None) -> str | None:

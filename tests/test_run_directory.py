@@ -1,0 +1,188 @@
+"""A run directory nothing can corrupt: one process per run, no silent loss, the tree the run started with."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cell.runtime.rundir import RunDirectory, RunDirError
+from cell.runtime.session import execute, plan_run
+from cell.runtime.status import run_status
+from optimizer.store import TrialStore
+from trees.registry import TASK_TREES
+
+CLI = [sys.executable, "-m", "cell.runtime.cli"]
+
+
+def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(CLI + list(args), capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+def one_line_error(result: subprocess.CompletedProcess, exit_code: int = 2) -> str:
+    assert result.returncode == exit_code, (result.returncode, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("paperbot: "), result.stderr
+    return lines[0]
+
+
+def completed_run(tmp_path: Path, trials: int = 2) -> RunDirectory:
+    run = plan_run("airplane", trials=trials, seed=4, optimizer="random", run_dir=tmp_path / "run")
+    assert execute(run).state == "completed"
+    return run
+
+
+def wait_for(predicate, timeout: float = 90.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError("condition not met in time")
+
+
+def completed_count(run_dir: Path) -> int:
+    if not (run_dir / "trials.sqlite").exists():
+        return 0
+    store = TrialStore(run_dir / "trials.sqlite", readonly=True)
+    try:
+        return store.counts()["completed"]
+    finally:
+        store.close()
+
+
+def test_a_second_controller_is_refused_naming_the_process_that_holds_the_run(tmp_path):
+    run_dir = tmp_path / "run"
+    args = [
+        "run",
+        "airplane",
+        "--trials",
+        "30",
+        "--optimizer",
+        "random",
+        "--sim-speed",
+        "200",
+        "--run-dir",
+        str(run_dir),
+        "--quiet",
+    ]
+    first = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: completed_count(run_dir) >= 1)
+        second = cli("resume", str(run_dir))
+        line = one_line_error(second)
+        assert f"in use by process {first.pid} (run, since " in line
+        # status, log and report only read: they work beside the running process and change nothing
+        before = (run_dir / "trials.sqlite").stat().st_mtime_ns
+        status = cli("status", str(run_dir), "--json")
+        assert status.returncode == 0 and json.loads(status.stdout)["state"] == "running"
+        assert json.loads(status.stdout)["stale"] is False
+        assert cli("report", str(run_dir)).returncode == 0
+        assert (run_dir / "trials.sqlite").stat().st_mtime_ns >= before
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=30)
+        # the OS released the lock with the process: status sees it at once, resume goes on
+        assert json.loads(cli("status", str(run_dir), "--json").stdout)["stale"] is True
+        resumed = subprocess.run(
+            CLI + ["resume", str(run_dir), "--quiet"], capture_output=True, text=True, timeout=300
+        )
+        assert resumed.returncode == 0, resumed.stderr
+        assert completed_count(run_dir) == 30
+    finally:
+        if first.poll() is None:
+            first.kill()
+
+
+def test_a_missing_store_is_refused_and_never_restarted(tmp_path):
+    run = completed_run(tmp_path)
+    (run.path / "trials.sqlite").unlink()
+    for command in (("resume", str(run.path)), ("status", str(run.path))):
+        line = one_line_error(cli(*command))
+        assert "trials.sqlite: missing, though 1 session(s) ran" in line
+    assert not (run.path / "trials.sqlite").exists()  # nothing was created in its place
+
+
+def test_a_damaged_or_empty_store_is_refused_with_one_line(tmp_path):
+    run = completed_run(tmp_path)
+    store_file = run.path / "trials.sqlite"
+    store_file.write_bytes(b"this is not a database, just garbage " * 200)
+    line = one_line_error(cli("resume", str(run.path)))
+    assert "trials.sqlite: damaged" in line and "restore it from a backup" in line
+    store_file.write_bytes(b"")
+    assert "trials.sqlite: empty (0 bytes)" in one_line_error(cli("status", str(run.path)))
+    assert store_file.stat().st_size == 0  # left as it was for the operator to look at
+
+
+def test_the_remains_of_a_run_without_run_json_are_not_adopted(tmp_path):
+    run = completed_run(tmp_path)
+    (run.path / "run.json").unlink()
+    before = (run.path / "trials.sqlite").read_bytes()
+    line = one_line_error(cli("run", "airplane", "--run-dir", str(run.path), "--trials", "3"))
+    assert "holds trials.sqlite and ticks.jsonl but no run.json" in line
+    assert not (run.path / "run.json").exists() and (run.path / "trials.sqlite").read_bytes() == before
+    assert "not a run directory" in one_line_error(cli("resume", str(run.path)))
+
+
+def test_a_run_from_a_newer_schema_is_refused_with_the_reason(tmp_path):
+    run = completed_run(tmp_path)
+    data = json.loads(run.run_file.read_text())
+    data.update(schema_version=99, paperbot_version="9.0.0")
+    run.run_file.write_text(json.dumps(data))
+    line = one_line_error(cli("resume", str(run.path)))
+    assert "written by paperbot 9.0.0 with run schema 99" in line and "upgrade paperbot" in line
+
+
+def test_a_resume_runs_the_tree_the_run_started_with(tmp_path):
+    tree = tmp_path / "my_airplane.xml"
+    shutil.copyfile(TASK_TREES["airplane"], tree)
+    run = plan_run(str(tree), trials=2, seed=4, optimizer="random", run_dir=tmp_path / "run")
+    tree.write_text("<root>edited after the run started</root>")  # the source may change or vanish
+    assert execute(run).state == "completed"
+    tree.unlink()
+    status = run_status(run)
+    assert status["trials_completed"] == 2
+    data = run.read()
+    data["trials_planned"] = 3
+    run.run_file.write_text(json.dumps(data))
+    assert execute(run).state == "completed"  # resumed with its own copy, the source being gone
+    data = run.read()
+    data["trials_planned"] = 4
+    run.run_file.write_text(json.dumps(data))
+    (run.path / "tree.xml").write_text(
+        (run.path / "tree.xml").read_text().replace('num_attempts="3"', 'num_attempts="9"')
+    )
+    with pytest.raises(RunDirError, match=r"tree.xml: changed since the run started"):
+        execute(run)
+    assert completed_count(run.path) == 3
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--seed", "-1"], "--seed must be 0 or more, got -1"),
+        (["--max-failures", "0"], "--max-failures must be at least 1, got 0"),
+        (["--max-failures", "-1"], "--max-failures must be at least 1, got -1"),
+        (["--sim-speed", "nan"], "--sim-speed must be a positive number, got nan"),
+        (["--faults", "2.0"], "--faults: rate 2.0 for every fault must be in [0, 1]"),
+        (["--faults", ""], "--faults: empty"),
+        (["--faults", "misfeed=nan"], "--faults: rate nan for misfeed must be in [0, 1]"),
+    ],
+)
+def test_bad_run_options_give_one_line_and_create_nothing(tmp_path, options, message):
+    run_dir = tmp_path / "run"
+    line = one_line_error(cli("run", "airplane", "--trials", "1", "--run-dir", str(run_dir), *options))
+    assert message in line
+    assert not run_dir.exists()
+
+
+def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path):
+    target = tmp_path / "notes.txt"
+    target.write_text("my notes")
+    line = one_line_error(cli("run", "airplane", "--trials", "1", "--run-dir", str(target)))
+    assert "exists and is not a directory" in line and target.read_text() == "my notes"
