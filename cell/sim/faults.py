@@ -47,12 +47,27 @@ class FaultRates(BaseModel):
 
     @classmethod
     def parse_shorthand(cls, text: str) -> FaultRates:
-        """Parse ``--faults``: ``0.1`` for all, or ``misfeed=0.1,camera_miss=0.05``."""
+        """Parse ``--faults``: ``0.1`` for all, or ``misfeed=0.1,camera_miss=0.05``; each rate in [0, 1]."""
         text = text.strip()
-        try:
-            return cls.uniform(float(text))
-        except ValueError:
-            pass
+        if not text:
+            raise ValueError("--faults: empty; give a RATE for all, or KIND=RATE,... (0 turns faults off)")
+
+        def rate(value: str, what: str) -> float:
+            try:
+                number = float(value)
+            except ValueError:
+                raise ValueError(f"--faults: rate '{value}' for {what} is not a number") from None
+            if not 0.0 <= number <= 1.0:  # also refuses nan
+                raise ValueError(f"--faults: rate {value} for {what} must be in [0, 1]")
+            return number
+
+        if "=" not in text and "," not in text:
+            try:
+                float(text)
+            except ValueError:
+                pass
+            else:
+                return cls.uniform(rate(text, "every fault"))
         values: dict[str, float] = {}
         for part in filter(None, (p.strip() for p in text.split(","))):
             name, sep, value = part.partition("=")
@@ -60,10 +75,7 @@ class FaultRates(BaseModel):
                 raise ValueError(
                     f"--faults: '{part}' is not RATE or KIND=RATE with KIND one of {', '.join(FAULT_KINDS)}"
                 )
-            try:
-                values[name.strip()] = float(value)
-            except ValueError as exc:
-                raise ValueError(f"--faults: rate '{value}' for {name.strip()} is not a number") from exc
+            values[name.strip()] = rate(value.strip(), name.strip())
         return cls(**values)
 
 
