@@ -292,6 +292,28 @@ _DEVICE_TYPES = frozenset(
 _CELL_CLASSES: dict[str, type[_CellBase]] = {"airplane": CellConfig, "gripper": GripperCellConfig}
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (plain YAML keeps the last, silently)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        """Build the mapping; a repeated key is an error at its line."""
+        seen: dict[object, int] = {}
+        for key_node, _value in node.value:
+            key = self.construct_object(key_node, deep=deep)  # type: ignore[no-untyped-call]
+            try:
+                repeated = key in seen
+            except TypeError:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"a key must be a plain value, not {type(key).__name__}", key_node.start_mark
+                ) from None
+            if repeated:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} given twice (first on line {seen[key]})", key_node.start_mark
+                )
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
 def _line_of(node: yaml.Node | None, path: tuple) -> int | None:
     """Line (1-based) of the YAML node at ``path``, or of its deepest existing parent."""
     line = node.start_mark.line + 1 if node is not None else None
@@ -330,7 +352,7 @@ def parse_cell(data: object, source: str = "<cell>", root: yaml.Node | None = No
     if not isinstance(data, dict):
         raise CellConfigError(f"{source}: a cell file must be a mapping with a 'devices' section")
     task = data.get("task", "airplane")
-    if task not in _CELL_CLASSES:
+    if not isinstance(task, str) or task not in _CELL_CLASSES:
         line = _line_of(root, ("task",))
         where = f"{source}:{line}" if line else source
         raise CellConfigError(
@@ -356,10 +378,15 @@ def load_cell_config(spec: str | Path, task: str = "airplane") -> AnyCellConfig:
     path = Path(spec)
     if not path.is_file():
         raise CellConfigError(f"{path}: no such cell file (use --cell sim for the simulated cell)")
-    text = path.read_text()
     try:
-        root = yaml.compose(text)
-        data = yaml.safe_load(text)
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CellConfigError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise CellConfigError(f"{path}: cannot be read: {exc.strerror}") from None
+    try:
+        root = yaml.compose(text, Loader=_UniqueKeyLoader)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark else str(path)

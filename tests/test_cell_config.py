@@ -135,3 +135,26 @@ def test_bad_xarm_entries_name_the_file_line_and_field(tmp_path, change, expecte
         load_cell_config(path)
     assert expected in str(err.value)
     assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        ("task: [gripper]\ndevices: {}\n", ":1: task: unknown task ['gripper']"),
+        (
+            "name: a\nname: b\n" + GOOD.split("\n", 1)[1],
+            ":2: not valid YAML: key 'name' given twice (first on line 1)",
+        ),
+        (
+            "devices: {feeder: {type: sim_feeder, type: sim_feeder}}\n",
+            ":1: not valid YAML: key 'type' given twice",
+        ),
+        (b"\x89PNG\r\n\x1a\n\x00\xd6\xff", ": not a text file (byte 0 is not UTF-8)"),
+    ],
+)
+def test_malformed_cell_files_get_one_line_naming_the_file(tmp_path, content, expected):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(CellConfigError) as err:
+        load_cell_config(path)
+    assert f"{path}{expected}" in str(err.value) and "\n" not in str(err.value)

@@ -186,3 +186,18 @@ def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path):
     target.write_text("my notes")
     line = one_line_error(cli("run", "airplane", "--trials", "1", "--run-dir", str(target)))
     assert "exists and is not a directory" in line and target.read_text() == "my notes"
+
+
+def test_the_tick_log_starts_a_fresh_line_after_a_torn_one(tmp_path):
+    run = completed_run(tmp_path, trials=1)
+    with run.tick_log_file.open("a") as f:
+        f.write('{"event": "status", "tick": 99')  # a kill -9 mid-line
+    data = run.read()
+    data["trials_planned"] = 2
+    run.run_file.write_text(json.dumps(data))
+    assert execute(run).state == "completed"
+    lines = run.tick_log_file.read_text().splitlines()
+    torn = [line for line in lines if line.startswith('{"event": "status", "tick": 99')]
+    assert torn == ['{"event": "status", "tick": 99']  # left as it was, alone on its line
+    parsed = [json.loads(line) for line in lines if line != torn[0]]
+    assert any(line["event"] == "run_started" and line["kind"] == "resume" for line in parsed)

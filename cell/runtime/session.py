@@ -285,7 +285,8 @@ def _execute_session(
     try:
         outcome = runner.run()
     finally:
-        context.thinker.shutdown(wait=False, cancel_futures=True)
+        # a fit still running is waited for, so the weights saved below are those of one finished fit
+        context.thinker.shutdown(wait=True, cancel_futures=True)
         close_problems = cell.close()  # on every way out: completed, paused, aborted, failed, exception
         if close_problems:
             tick_log.event("cell_close_problems", problems=close_problems)

@@ -26,6 +26,16 @@ import structlog
 from py_trees.common import Status
 
 
+def _ends_torn(path: Path) -> bool:
+    """Whether the file's last line lacks its newline (a process killed while writing it)."""
+    with path.open("rb") as f:
+        f.seek(0, 2)
+        if f.tell() == 0:
+            return False
+        f.seek(-1, 2)
+        return f.read(1) != b"\n"
+
+
 def _open_logger(stream: IO[str]) -> Any:
     return structlog.wrap_logger(
         structlog.WriteLogger(stream),
@@ -42,6 +52,9 @@ class TickLog:
         """Append to ``path`` (created if needed) for session number ``session``."""
         self.path = Path(path)
         self._file = self.path.open("a", encoding="utf-8")
+        if _ends_torn(self.path):  # a kill mid-line: the next session starts on a fresh line
+            self._file.write("\n")
+            self._file.flush()
         self._log = _open_logger(self._file).bind(session=session)
         self._last: dict[Any, Status] = {}
         self._trial: Callable[[], int | None] = lambda: None
