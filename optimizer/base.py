@@ -64,6 +64,17 @@ class Optimizer(ABC):
             self._rewards.pop()
             raise
 
+    def skip_asks(self, count: int) -> None:
+        """Account for ``count`` asks made since the last tell whose designs were never told.
+
+        A trial that failed was asked for but never told; a run rebuilt from its store calls this
+        with the number of failed trials after the last completed one, so its next ask draws from
+        the stream an uninterrupted run would have used (and does not repeat a failed design).
+        """
+        if count < 0:
+            raise ValueError(f"count must be 0 or more, got {count}")
+        self._asks_since_tell += int(count)
+
     @property
     def designs(self) -> np.ndarray:
         """Told designs, shape ``(n, d)``."""

@@ -201,3 +201,32 @@ def test_the_tick_log_starts_a_fresh_line_after_a_torn_one(tmp_path):
     assert torn == ['{"event": "status", "tick": 99']  # left as it was, alone on its line
     parsed = [json.loads(line) for line in lines if line != torn[0]]
     assert any(line["event"] == "run_started" and line["kind"] == "resume" for line in parsed)
+
+
+def test_a_rebuilt_optimizer_asks_what_the_uninterrupted_one_would_after_failed_trials(tmp_path):
+    from cell.runtime.session import rebuild_optimizer
+    from optimizer import make_optimizer
+    from optimizer.spaces import get_space
+
+    space = get_space("airplane5")
+    live = make_optimizer("random", space, seed=3)
+    store = TrialStore(tmp_path / "trials.sqlite")
+    outcomes = ["completed", "failed", "completed", "failed", "failed"]
+    for outcome in outcomes:
+        design = live.ask()
+        trial = store.propose(space.as_dict(design))
+        store.begin_attempt(trial)
+        if outcome == "completed":
+            store.mark_measured(trial, 1.0 + trial, {})
+            store.complete(trial)
+            live.tell(design, 1.0 + trial)
+        else:
+            store.fail(trial, "retries exhausted")
+        # after every trial a rebuilt optimizer asks exactly what the live one asks next
+        rebuilt = rebuild_optimizer("random", space, 3, store)
+        expected = make_optimizer("random", space, seed=3)
+        expected.__dict__.update(
+            {k: (v.copy() if isinstance(v, list) else v) for k, v in live.__dict__.items()}
+        )
+        assert list(rebuilt.ask()) == list(expected.ask())
+    store.close()

@@ -192,10 +192,17 @@ def _best_design(run_dir: str | Path, space_name: str) -> dict[str, float]:
 def rebuild_optimizer(
     name: str, space: DesignSpace, seed: int, store: TrialStore, options: dict[str, Any] | None = None
 ) -> Optimizer:
-    """A fresh strategy told every completed trial, in trial order (its state after those trials)."""
+    """A fresh strategy told every completed trial, in trial order (its state after those trials).
+
+    The trials that failed after the last completed one were asked for too: the rebuilt strategy
+    skips those asks, so its next design is the one an uninterrupted run would have asked for.
+    """
     opt = make_optimizer(name, space, seed=seed, **(options or {}))
-    for record in store.trials("completed"):
+    completed = store.trials("completed")
+    for record in completed:
         opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
+    last = completed[-1].trial if completed else 0
+    opt.skip_asks(sum(1 for record in store.trials("failed") if record.trial > last))
     return opt
 
 
