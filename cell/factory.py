@@ -126,9 +126,16 @@ def _kind(config: AnyCellConfig) -> str:
 
 
 def build_airplane_cell(
-    config: CellConfig, seed: int, conditions: AirplaneCellConditions | None = None
+    config: CellConfig,
+    seed: int,
+    conditions: AirplaneCellConditions | None = None,
+    run_seed: int | None = None,
 ) -> tuple[AirplaneCell, AirplaneWorld]:
-    """The airplane cell and the simulated world its simulated devices act on (fault and noise streams from ``seed``)."""
+    """The airplane cell and the simulated world its simulated devices act on.
+
+    Fault and noise streams start from ``seed``; each build attempt re-keys them on
+    ``(run_seed, trial, attempt)`` (``run_seed`` defaults to ``seed``).
+    """
     clock = _clock(config)
     faults = FaultInjector(config.faults, seed)
     devices = config.devices
@@ -144,36 +151,41 @@ def build_airplane_cell(
         bin_pose=bin_pose,
         on_holder_taken=rack.take_one,
     )
-    cameras = devices.cameras
+    cameras = SimCameras(
+        "cameras",
+        clock,
+        world,
+        faults,
+        seed,
+        background_s=devices.cameras.background_s,
+        locate_s=devices.cameras.locate_s,
+    )
     cell = AirplaneCell(
         clock=clock,
         folder=build_arm("folder", devices.folder, clock, world, faults),
         presser=build_arm("presser", devices.presser, clock, world, faults),
         feeder=SimFeeder("feeder", clock, world, faults, feed_s=devices.feeder.feed_s),
         holders=rack,
-        cameras=SimCameras(
-            "cameras",
-            clock,
-            world,
-            faults,
-            seed,
-            background_s=cameras.background_s,
-            locate_s=cameras.locate_s,
-        ),
+        cameras=cameras,
         sheet_origin_mm=config.sheet_origin_mm,
         table_z_mm=config.table_z_mm,
         bin_pose=bin_pose,
         throw_pose=Pose(*config.throw_pose),
         kind=_kind(config),
         fault_counts=faults.counts,
+        random_streams=(faults.stream, world.stream, cameras.stream),
+        run_seed=seed if run_seed is None else run_seed,
     )
     return cell, world
 
 
 def build_gripper_cell(
-    config: GripperCellConfig, seed: int, object_size_cm: float | None = None
+    config: GripperCellConfig, seed: int, object_size_cm: float | None = None, run_seed: int | None = None
 ) -> tuple[GripperCell, GripperWorld]:
-    """The gripper cell (object ``object_size_cm`` on the fixture, else the file's) and its simulated world."""
+    """The gripper cell (object ``object_size_cm`` on the fixture, else the file's) and its simulated world.
+
+    Streams as in :func:`build_airplane_cell`.
+    """
     clock = _clock(config)
     faults = FaultInjector(config.faults, seed)
     size = float(object_size_cm if object_size_cm is not None else config.object_size_cm)
@@ -193,12 +205,14 @@ def build_gripper_cell(
         object_size_cm=size,
         kind=_kind(config),
         fault_counts=faults.counts,
+        random_streams=(faults.stream, world.stream),
+        run_seed=seed if run_seed is None else run_seed,
     )
     return cell, world
 
 
-def build_cell(config: AnyCellConfig, seed: int) -> AirplaneCell | GripperCell:
+def build_cell(config: AnyCellConfig, seed: int, run_seed: int | None = None) -> AirplaneCell | GripperCell:
     """The cell of a cell file, either task (the simulated world stays inside its devices)."""
     if isinstance(config, GripperCellConfig):
-        return build_gripper_cell(config, seed)[0]
-    return build_airplane_cell(config, seed)[0]
+        return build_gripper_cell(config, seed, run_seed=run_seed)[0]
+    return build_airplane_cell(config, seed, run_seed=run_seed)[0]

@@ -162,10 +162,16 @@ class TrialStore:
             db.execute(sql, (new_state, time.time(), sim_time, *columns.values(), trial))
             self._event(db, trial, new_state, sim_time, detail)
 
-    def begin_attempt(self, trial: int, sim_time: float | None = None) -> int:
-        """A build attempt starts: the trial is ``building`` and its attempt count goes up; returns it."""
-        attempts = self.get(trial).attempts + 1
-        self._transition(trial, "building", IN_PROGRESS, sim_time, {"attempt": attempts}, attempts=attempts)
+    def begin_attempt(self, trial: int, sim_time: float | None = None, redo: bool = False) -> int:
+        """A build attempt starts: the trial is ``building`` and its attempt count goes up; returns it.
+
+        ``redo``: the attempt a stop interrupted starts over under its own number (the count
+        stays), so an interrupted and resumed trial counts its attempts as a run that never stopped.
+        """
+        done = self.get(trial).attempts
+        attempts = done if redo and done > 0 else done + 1
+        detail = {"attempt": attempts, **({"redo": True} if attempts == done else {})}
+        self._transition(trial, "building", IN_PROGRESS, sim_time, detail, attempts=attempts)
         return attempts
 
     def mark_measured(

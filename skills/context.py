@@ -45,6 +45,8 @@ class SkillContext:
     last_fault: DeviceFault | None = None
     abort_reason: str | None = None
     stop_request: str | None = None  # a fault that stops the run now (see record_fault)
+    redo_attempt: bool = False  # a trial resumed after a stop: its next attempt redoes the interrupted one
+    trials_recorded: int = 0  # trials completed or failed in this session (progress displays poll this)
     stats: dict[str, Any] = field(default_factory=lambda: {"optimizer_wait_s": 0.0, "faults": {}})
 
     @property

@@ -48,6 +48,7 @@ class ProposeDesign(Skill):
         ctx = self.ctx
         if self._resumed is not None:
             trial, design = self._resumed.trial, self._resumed.design
+            ctx.redo_attempt = True  # the attempt the stop interrupted starts over under its own number
             self.feedback_message = f"trial {trial}: re-running its recorded design after a stop"
         else:
             future = ctx.pending_ask
@@ -122,7 +123,12 @@ class BeginAttempt(Skill):
     def update(self) -> Status:
         """Commit the attempt; never RUNNING."""
         ctx = self.ctx
-        attempt = ctx.store.begin_attempt(self.get_input("trial"), sim_time=ctx.sim_time)
+        trial = self.get_input("trial")
+        attempt = ctx.store.begin_attempt(trial, sim_time=ctx.sim_time, redo=ctx.redo_attempt)
+        ctx.redo_attempt = False
+        begin = getattr(ctx.cell, "begin_attempt", None)
+        if callable(begin):  # simulated devices key this attempt's randomness on (seed, trial, attempt)
+            begin(trial, attempt)
         self.feedback_message = f"attempt {attempt}"
         return Status.SUCCESS
 
@@ -142,6 +148,7 @@ class RecordTrial(Skill):
             return Status.FAILURE
         ctx.store.complete(record.trial, sim_time=ctx.sim_time)
         ctx.optimizer.tell(np.asarray(ctx.space.from_mapping(record.design)), float(record.reward))
+        ctx.trials_recorded += 1
         self._set_output("reward", float(record.reward))
         self.feedback_message = f"trial {record.trial}: reward {record.reward:.3f}"
         return Status.SUCCESS
@@ -168,6 +175,7 @@ class RecordFailedTrial(Skill):
         fault = ctx.last_fault
         reason = f"retries exhausted; last fault {fault.kind}: {fault}" if fault else "retries exhausted"
         ctx.store.fail(record.trial, reason, sim_time=ctx.sim_time)
+        ctx.trials_recorded += 1
         in_a_row = ctx.store.consecutive_failures()
         if in_a_row >= ctx.max_consecutive_failures:
             ctx.abort_reason = f"{in_a_row} trials failed in a row (last: {reason})"

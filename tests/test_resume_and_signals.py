@@ -162,3 +162,41 @@ def test_sighup_from_a_closed_terminal_stops_like_sigterm(tmp_path):
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "paused"
     assert "stopped by SIGHUP" in status["reason"] and "arms parked" in status["reason"]
+
+
+def test_a_run_killed_at_random_moments_ends_as_the_uninterrupted_run_of_its_seed(tmp_path):
+    """Designs, rewards and outcomes equal: the optimizer's and the simulated cell's randomness
+    are functions of the seed, the trial and the attempt, not of the sessions."""
+    faults = "misfeed=0.1,holder_miss=0.1,camera_miss=0.1"
+    run_dir = tmp_path / "run"
+    rng = random.Random(7)
+    run_cmd = ["run", "airplane", "--trials", "12", "--seed", "9", "--faults", faults]
+    run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
+    proc = start(run_cmd, tmp_path)
+    kills = 0
+    for _ in range(30):
+        try:
+            proc.wait(timeout=rng.uniform(0.3, 0.9))
+            break
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            kills += 1
+            proc = start(["resume", str(run_dir)] if (run_dir / "run.json").exists() else run_cmd, tmp_path)
+    else:
+        proc.wait(timeout=120)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert kills >= 3, "the run finished before it could be killed a few times"
+
+    calm = plan_run("airplane", trials=12, seed=9, optimizer="random", faults=faults, run_dir=tmp_path / "calm")
+    assert execute(calm).state == "completed"
+
+    def outcomes(store_file: Path) -> list[tuple]:
+        store = TrialStore(store_file, readonly=True)
+        try:
+            return [(t.trial, t.state, t.design, t.reward) for t in store.trials()]
+        finally:
+            store.close()
+
+    assert outcomes(run_dir / "trials.sqlite") == outcomes(calm.store_file)

@@ -230,3 +230,23 @@ def test_a_rebuilt_optimizer_asks_what_the_uninterrupted_one_would_after_failed_
         )
         assert list(rebuilt.ask()) == list(expected.ask())
     store.close()
+
+
+def test_a_trial_caught_measured_keeps_its_measurement_on_resume(tmp_path):
+    run = completed_run(tmp_path, trials=1)
+    store = TrialStore(run.store_file)
+    design = store.trials("completed")[0].design
+    trial = store.propose(design)
+    store.begin_attempt(trial)
+    store.mark_measured(trial, 4.25, {"distance_m": 4.25})  # then the process died
+    store.close()
+    data = run.read()
+    data["trials_planned"] = 2
+    run.run_file.write_text(json.dumps(data))
+    assert execute(run).state == "completed"
+    store = TrialStore(run.store_file, readonly=True)
+    record = store.get(trial)
+    assert record.state == "completed" and record.reward == 4.25 and record.attempts == 1
+    assert [e["state"] for e in store.events(trial)] == ["proposed", "building", "measured", "completed"]
+    assert store.counts()["completed"] == 2
+    store.close()

@@ -13,7 +13,7 @@ and runs along its +x axis; landing positions are in metres on the runway floor.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle
@@ -167,6 +167,13 @@ class GripperCell:
     object_size_cm: float = 5.0
     kind: str = "sim"
     fault_counts: dict[str, int] | None = None
+    random_streams: tuple[Any, ...] = ()  # simulated devices' streams, re-keyed per build attempt
+    run_seed: int = 0
+
+    def begin_attempt(self, trial: int, attempt: int) -> None:
+        """A build attempt starts: simulated devices draw its randomness from (run seed, trial, attempt)."""
+        for stream in self.random_streams:
+            stream.begin_attempt(self.run_seed, trial, attempt)
 
     @property
     def arms(self) -> tuple[Arm, ...]:
@@ -208,6 +215,13 @@ class AirplaneCell:
     throw_pose: Pose = Pose(0.0, 0.0, 450.0)
     kind: str = "sim"
     fault_counts: dict[str, int] | None = None  # simulated cells: faults injected so far, by kind
+    random_streams: tuple[Any, ...] = ()  # simulated devices' streams, re-keyed per build attempt
+    run_seed: int = 0
+
+    def begin_attempt(self, trial: int, attempt: int) -> None:
+        """A build attempt starts: simulated devices draw its randomness from (run seed, trial, attempt)."""
+        for stream in self.random_streams:
+            stream.begin_attempt(self.run_seed, trial, attempt)
 
     @property
     def arms(self) -> tuple[Arm, ...]:

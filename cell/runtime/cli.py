@@ -39,6 +39,7 @@ class _Progress:
         self.planned = planned
         self.quiet = quiet
         self.seen = (0, 0)
+        self._recorded = -1
         self._bar: Any = None
         if not quiet and sys.stderr.isatty():
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -55,8 +56,9 @@ class _Progress:
             self._bar.start()
 
     def __call__(self, ctx: Any, tick: int) -> None:
-        if self.quiet or tick % 10:
-            return
+        if self.quiet or tick % 10 or ctx.trials_recorded == self._recorded:
+            return  # the store is asked only when a trial was recorded: a long run stays cheap
+        self._recorded = ctx.trials_recorded
         counts = ctx.store.counts()
         now = (counts["completed"], counts["failed"])
         if now == self.seen and self._bar is None:

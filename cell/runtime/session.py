@@ -206,6 +206,19 @@ def rebuild_optimizer(
     return opt
 
 
+def complete_measured_trial(store: TrialStore, optimizer: Optimizer, space: DesignSpace) -> int | None:
+    """A trial a stop caught ``measured`` keeps its measurement: complete it and tell it (what RecordTrial does).
+
+    Returns its number, or None when no trial was caught measured.
+    """
+    caught = store.in_progress()
+    if caught is None or caught.state != "measured" or caught.reward is None:
+        return None
+    store.complete(caught.trial)
+    optimizer.tell(np.asarray(space.from_mapping(caught.design)), float(caught.reward))
+    return caught.trial
+
+
 def execute(
     run: RunDirectory | str | Path, on_tick: Callable[[SkillContext, int], None] | None = None
 ) -> RunOutcome:
@@ -244,13 +257,15 @@ def _execute_session(
     store = TrialStore(run.store_file)
     space = get_space(config["space"])
     seed = int(config["seed"])
-    cell = build_cell(cell_config, seed=seed * 1000 + session)
+    cell = build_cell(cell_config, seed=seed * 1000 + session, run_seed=seed)
     if cell_config.simulated:
         last_sim = max((e["sim_time"] or 0.0 for e in store.events()), default=0.0)
         cell.clock.advance(last_sim)  # type: ignore[attr-defined]  # simulated time goes on across sessions
+    optimizer = rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options"))
+    kept = complete_measured_trial(store, optimizer, space)
     context = SkillContext(
         cell=cell,
-        optimizer=rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options")),
+        optimizer=optimizer,
         space=space,
         space_name=config["space"],
         store=store,
@@ -267,6 +282,7 @@ def _execute_session(
         tree_file=str(tree_file),
         trials_planned=context.trials_planned,
         clock="simulated" if cell_config.simulated else "wall",
+        kept_measured_trial=kept,
     )
     try:
         cell.open()  # connects the real devices; a device that cannot be opened stops the run here

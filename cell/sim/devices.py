@@ -17,12 +17,11 @@ quick dry run of real arms beside simulated peripherals, where the cell runs on 
 
 from __future__ import annotations
 
-import numpy as np
-
 from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
 from cell.devices.interfaces import Landing, Pose
 from cell.sim.faults import FaultInjector
+from cell.sim.random_streams import KeyedStream
 from cell.sim.timing import TimedCommand
 from cell.sim.world import AirplaneWorld
 
@@ -107,7 +106,7 @@ class SimCameras:
         self.clock = clock
         self.world = world
         self.faults = faults
-        self._rng = np.random.default_rng([int(seed), 0xCA3])
+        self.stream = KeyedStream(seed, 0xCA3)
 
     def capture_background(self) -> CommandHandle:
         """New background frame (``background_s``): planes now on the floor stop counting as new."""
@@ -143,7 +142,7 @@ class SimCameras:
                 )
             else:
                 assert isinstance(seen, Landing)
-                x = max(seen.x_m + self._rng.normal(0.0, LANDING_NOISE_M), 0.0)
-                h.succeed(Landing(x, seen.y_m + self._rng.normal(0.0, LANDING_NOISE_M), 0.97))
+                x = max(seen.x_m + self.stream.rng.normal(0.0, LANDING_NOISE_M), 0.0)
+                h.succeed(Landing(x, seen.y_m + self.stream.rng.normal(0.0, LANDING_NOISE_M), 0.97))
 
         return CommandHandle(description, poll_hook=poll)

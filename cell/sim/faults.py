@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cell.sim.random_streams import KeyedStream
+
 AIRPLANE_FAULTS = ("misfeed", "fold_slip", "holder_miss", "camera_miss")
 GRIPPER_FAULTS = ("cut_fail", "sheet_drop", "loadcell_timeout")
 FAULT_KINDS = (*AIRPLANE_FAULTS, "arm_error", *GRIPPER_FAULTS)
@@ -85,12 +87,12 @@ class FaultInjector:
     def __init__(self, rates: FaultRates, seed: int) -> None:
         """Use ``rates`` and a random stream derived from ``seed``."""
         self.rates = rates
-        self._rng = np.random.default_rng([int(seed), 0xFA17])
+        self.stream = KeyedStream(seed, 0xFA17)
         self.counts: dict[str, int] = dict.fromkeys(FAULT_KINDS, 0)
 
     def happens(self, kind: str) -> bool:
         """Draw whether one operation of ``kind`` faults."""
-        fault = bool(self._rng.random() < getattr(self.rates, kind))
+        fault = bool(self.stream.rng.random() < getattr(self.rates, kind))
         self.counts[kind] += fault
         return fault
 
@@ -102,7 +104,7 @@ class FaultInjector:
             self.counts["arm_error"] += 1
             return 0.5
         rate_per_s = -np.log1p(-self.rates.arm_error) / 60.0
-        when = self._rng.exponential(1.0 / rate_per_s)
+        when = self.stream.rng.exponential(1.0 / rate_per_s)
         if when >= motion_seconds:
             return None
         self.counts["arm_error"] += 1

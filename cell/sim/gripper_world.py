@@ -25,6 +25,7 @@ from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import Pose
 from cell.sim.faults import FaultInjector
 from cell.sim.gripper import GripperCellConditions, pull_test
+from cell.sim.random_streams import KeyedStream
 from cell.sim.timing import FailAt
 
 if TYPE_CHECKING:
@@ -86,7 +87,7 @@ class GripperWorld:
         self.discarded = 0
         self.dropped = 0
         self._pulling: dict[str, float] = {}
-        self._rng = np.random.default_rng([int(seed), 0x6219])
+        self.stream = KeyedStream(seed, 0x6219)
 
     # -- cutter ---------------------------------------------------------------------------------
 
@@ -201,7 +202,7 @@ class GripperWorld:
         if sheet.spoiled:  # a torn sheet grips nothing: the cells see their noise only
             self.pull = None
             return
-        result = pull_test(sheet.design, self.object_size_cm, self._rng, self.conditions)
+        result = pull_test(sheet.design, self.object_size_cm, self.stream.rng, self.conditions)
         traces = result.traces
         self.pull = Pull(started_at, traces.time_s, traces.left_n, traces.right_n, result.true_grip_force_n)
 
@@ -212,5 +213,5 @@ class GripperWorld:
         pull = self.pull
         if pull is not None and abs(pull.started_at - started_at) <= 0.5 and pull.left_n.size >= n_samples:
             return t, pull.left_n[:n_samples].copy(), pull.right_n[:n_samples].copy()
-        noise = c.noise_sd_n * self._rng.standard_normal((2, n_samples))
+        noise = c.noise_sd_n * self.stream.rng.standard_normal((2, n_samples))
         return t, noise[0], noise[1]

@@ -22,12 +22,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import Landing, Pose
 from cell.sim.airplane import AirplaneCellConditions, Flight, built_folds, fold_plane, throw_plane
 from cell.sim.faults import FaultInjector
+from cell.sim.random_streams import KeyedStream
 from cell.sim.timing import FailAt
 from optimizer.airplane_geometry import (
     HOLDER_SPOT_MM,
@@ -112,7 +111,7 @@ class AirplaneWorld:
         self.planes: list[PlaneOnRunway] = []
         self.flights: list[Flight] = []
         self.discarded_sheets = 0
-        self._rng = np.random.default_rng([int(seed), 0xF11E])
+        self.stream = KeyedStream(seed, 0xF11E)
 
     # -- frames ---------------------------------------------------------------------------------
 
@@ -241,8 +240,8 @@ class AirplaneWorld:
             made[f"{side}_fold_mm"], made[f"{side}_fold_deg"] = fold_from_crease(
                 crease.corner_xy, crease.laid_xy, side
             )
-        plane = fold_plane(*built_folds(made, self._rng, self.conditions))
-        flight = throw_plane(plane, release_deg, self._rng, self.conditions)
+        plane = fold_plane(*built_folds(made, self.stream.rng, self.conditions))
+        flight = throw_plane(plane, release_deg, self.stream.rng, self.conditions)
         self.sheet = None
         self.planes.append(PlaneOnRunway(flight, now + flight.flight_time_s))
         self.flights.append(flight)
