@@ -39,6 +39,30 @@ def wait_for_trials(run_dir: Path, n: int, timeout: float = 90.0) -> None:
     raise AssertionError(f"{n} trials not completed within {timeout} s")
 
 
+def kill_at_random_moments(
+    run_cmd: list[str], run_dir: Path, cwd: Path, rng: random.Random, gap_s: tuple[float, float], tries: int
+) -> int:
+    """Start the run, SIGKILL it after random gaps and resume it each time, until it ends; returns the kills."""
+    proc = start(run_cmd, cwd)
+    kills = 0
+    for _ in range(tries):
+        try:
+            proc.wait(timeout=rng.uniform(*gap_s))
+            break  # finished on its own
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            kills += 1
+            # killed before the run directory existed: start again, as a user would
+            proc = start(["resume", str(run_dir)] if (run_dir / "run.json").exists() else run_cmd, cwd)
+    else:
+        proc.wait(timeout=120)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert kills >= 3, "the run finished before it could be killed a few times"
+    return kills
+
+
 def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once(tmp_path):
     run_dir = tmp_path / "run"
     rng = random.Random(20)
@@ -55,23 +79,7 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
         "--sim-speed",
         "1000",
     ]
-    proc = start(run_cmd, tmp_path)
-    kills = 0
-    for _ in range(40):
-        try:
-            proc.wait(timeout=rng.uniform(0.4, 1.0))
-            break  # finished on its own
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            kills += 1
-            # killed before the run directory existed: start again, as a user would
-            proc = start(["resume", str(run_dir)] if (run_dir / "run.json").exists() else run_cmd, tmp_path)
-    else:
-        proc.wait(timeout=120)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert kills >= 3, "the run finished before it could be killed a few times"
+    kills = kill_at_random_moments(run_cmd, run_dir, tmp_path, rng, (0.4, 1.0), tries=40)
 
     store = TrialStore(run_dir / "trials.sqlite")
     completed = store.trials("completed")
@@ -172,22 +180,7 @@ def test_a_run_killed_at_random_moments_ends_as_the_uninterrupted_run_of_its_see
     rng = random.Random(7)
     run_cmd = ["run", "airplane", "--trials", "12", "--seed", "9", "--faults", faults]
     run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
-    proc = start(run_cmd, tmp_path)
-    kills = 0
-    for _ in range(30):
-        try:
-            proc.wait(timeout=rng.uniform(0.3, 0.9))
-            break
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            kills += 1
-            proc = start(["resume", str(run_dir)] if (run_dir / "run.json").exists() else run_cmd, tmp_path)
-    else:
-        proc.wait(timeout=120)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert kills >= 3, "the run finished before it could be killed a few times"
+    kill_at_random_moments(run_cmd, run_dir, tmp_path, rng, (0.3, 0.9), tries=30)
 
     calm = plan_run("airplane", trials=12, seed=9, optimizer="random", faults=faults, run_dir=tmp_path / "calm")
     assert execute(calm).state == "completed"

@@ -1,5 +1,6 @@
 """Tests of the validating tree loader: every error kind at its exact FILE:LINE, and valid trees build."""
 
+import re
 import xml.etree.ElementTree as ET
 from enum import StrEnum
 from pathlib import Path
@@ -478,3 +479,35 @@ def test_errors_raised_while_building_are_wrapped_with_file_and_line() -> None:
 def test_a_registry_entry_must_be_a_ports_behaviour() -> None:
     with pytest.raises(TypeError, match="registry entry 'Thing' must be a PortsMixin behaviour class"):
         check_tree(TREES / "valid.xml", {**REGISTRY, "Thing": py_trees.behaviours.Success})
+
+
+DEEP_TREE = (
+    '<?xml version="1.0"?>\n<root BTCPP_format="4" main_tree_to_execute="T"><BehaviorTree ID="T">'
+    + '<Sequence name="s">' * 10000
+    + '<AlwaysSuccess name="a"/>'
+    + "</Sequence>" * 10000
+    + "</BehaviorTree></root>\n"
+)
+DOCTYPE_TREE = (
+    '<?xml version="1.0"?>\n<!DOCTYPE root [<!ENTITY x SYSTEM "file:///etc/hostname">]>\n'
+    '<root BTCPP_format="4"><BehaviorTree ID="T"><AlwaysSuccess name="a&x;"/></BehaviorTree></root>\n'
+)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (DEEP_TREE, "elements nested deeper than 200 levels"),
+        (DOCTYPE_TREE, "a DOCTYPE (and its entities) is not allowed in a tree file"),
+    ],
+)
+def test_a_tree_nested_too_deep_or_with_a_doctype_is_refused_by_check_and_run_alike(tmp_path, text, message):
+    from cell.runtime.session import TreeCheckError, plan_run
+    from trees.registry import skill_nodes
+
+    path = tmp_path / "tree.xml"
+    path.write_text(text)
+    assert [str(p) for p in check_tree(path, skill_nodes())] == [f"{path}:2: {message}"]
+    with pytest.raises(TreeCheckError, match=re.escape(message)):
+        plan_run(str(path), trials=1, run_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()

@@ -191,6 +191,10 @@ class _Document:
         return TreeError(self.path, 1 if element is None else self.line(element), message)
 
 
+MAX_TREE_DEPTH = 200
+"""Deeper nesting is refused when the file is read (py_trees builds and ticks trees recursively)."""
+
+
 def _read_document(path: str) -> _Document:
     """Parse *path* with expat, recording each element's line (ElementTree does not keep them)."""
     try:
@@ -202,13 +206,29 @@ def _read_document(path: str) -> _Document:
     lines: dict[ET.Element, int] = {}
     parser = expat.ParserCreate()
     parser.buffer_text = True
+    depth = [0]
 
     def start(tag: str, attributes: dict[str, str]) -> None:
+        depth[0] += 1
+        if depth[0] > MAX_TREE_DEPTH:
+            raise TreeError(
+                path, parser.CurrentLineNumber, f"elements nested deeper than {MAX_TREE_DEPTH} levels"
+            )
         lines[builder.start(tag, attributes)] = parser.CurrentLineNumber
 
+    def end(tag: str) -> None:
+        depth[0] -= 1
+        builder.end(tag)
+
+    def doctype(name: str, *_args: object) -> None:
+        raise TreeError(
+            path, parser.CurrentLineNumber, "a DOCTYPE (and its entities) is not allowed in a tree file"
+        )
+
     parser.StartElementHandler = start
-    parser.EndElementHandler = builder.end
+    parser.EndElementHandler = end
     parser.CharacterDataHandler = builder.data
+    parser.StartDoctypeDeclHandler = doctype
     try:
         parser.Parse(data, True)
     except expat.ExpatError as exc:
