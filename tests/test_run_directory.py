@@ -250,3 +250,43 @@ def test_a_trial_caught_measured_keeps_its_measurement_on_resume(tmp_path):
     assert [e["state"] for e in store.events(trial)] == ["proposed", "building", "measured", "completed"]
     assert store.counts()["completed"] == 2
     store.close()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 3 MB tmpfs, to fill up (mounting needs root: skipped with the reason elsewhere, failed under CI)."""
+    import os
+
+    mount_point = tmp_path / "small"
+    mount_point.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount_point)], capture_output=True, text=True
+    )
+    if mounted.returncode != 0:
+        reason = f"cannot mount a small tmpfs to fill up: {mounted.stderr.strip()}"
+        if os.environ.get("CI"):
+            pytest.fail(reason)
+        pytest.skip(reason)
+    yield mount_point
+    subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
+
+
+def test_a_full_disk_fails_the_run_cleanly_and_resume_completes_once_space_is_freed(small_disk):
+    run = plan_run("airplane", trials=5, seed=2, optimizer="random", run_dir=small_disk / "run")
+    filler = small_disk / "filler"
+    filler.write_bytes(b"\0" * (shutil.disk_usage(small_disk).free - 60_000))
+    result = cli("resume", str(run.path), "--quiet")
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    reason = result.stderr.strip().splitlines()[-1]
+    assert reason.startswith("failed: ") and ("No space left on device" in reason or "disk is full" in reason)
+    assert "arms parked" in reason
+    filler.unlink()  # space is freed: the run goes on from its store
+    resumed = cli("resume", str(run.path), "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    store = TrialStore(run.store_file, readonly=True)
+    completed = store.trials("completed")
+    assert [t.trial for t in completed] == [1, 2, 3, 4, 5]
+    for trial in completed:
+        assert [e["state"] for e in store.events(trial.trial)].count("proposed") == 1
+    store.close()

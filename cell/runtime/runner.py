@@ -15,6 +15,7 @@ a person releases it).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import signal
 import time
 import traceback
@@ -188,18 +189,24 @@ class Runner:
                         break
                 self._wait_for_next_tick(started)
         except Exception as exc:
-            self.root.stop(Status.INVALID)
-            ctx.cell.halt()
+            # the way out must not fail in turn: a full disk that broke a write breaks the next ones too
             outcome_state, reason = "failed", f"{type(exc).__name__}: {exc}"
-            self.tick_log.event("error", tick=self.tick, error=reason, traceback=traceback.format_exc())
             try:
-                self.park_arms()
+                self.root.stop(Status.INVALID)
+            except Exception as stop_exc:  # noqa: BLE001 - the arms are halted below whatever happens
+                reason += f"; halting the tree failed too: {type(stop_exc).__name__}: {stop_exc}"
+            ctx.cell.halt()
+            with contextlib.suppress(OSError):
+                self.tick_log.event("error", tick=self.tick, error=reason, traceback=traceback.format_exc())
+            try:
+                reason += f"; {self.park_arms()}"
             except Exception as park_exc:  # noqa: BLE001 - report, the run is failing anyway
                 reason += f"; parking failed too: {park_exc}"
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
-        self.tick_log.event("run_ended", tick=self.tick, state=outcome_state, reason=reason)
+        with contextlib.suppress(OSError):
+            self.tick_log.event("run_ended", tick=self.tick, state=outcome_state, reason=reason)
         outcome = RunOutcome(
             state=outcome_state,
             reason=reason,

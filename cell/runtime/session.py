@@ -16,6 +16,7 @@ Example::
 from __future__ import annotations
 
 import math
+import sqlite3
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -313,24 +314,43 @@ def _execute_session(
         close_problems = cell.close()  # on every way out: completed, paused, aborted, failed, exception
         if close_problems:
             tick_log.event("cell_close_problems", problems=close_problems)
-    saved = _save_weights(context.optimizer, run.path / WEIGHTS_FILE)
-    store.set_run_state(outcome.state, outcome.reason)
-    run.end_session(
-        session,
-        state=outcome.state,
-        reason=outcome.reason,
-        ticks=outcome.ticks - start_tick,
-        last_tick=outcome.ticks,
-        wall_s=round(outcome.wall_s, 3),
-        sim_s=round(outcome.sim_s, 3),
-        tick_overhead_s=round(outcome.tick_overhead_s, 4),
-        optimizer_wait_s=round(context.stats["optimizer_wait_s"], 3),
-        faults=outcome.faults,
-        faults_injected=dict(cell.fault_counts or {}),
-        surrogate_weights=saved,
+    # The end of the session is recorded step by step, each on its own: a full disk that stopped
+    # the run may refuse these writes too, and the run's record must not be left half-written
+    # because one of them failed. The store, written last before closing, says how it ended.
+    problems: list[str] = []
+
+    def record(what: str, step: Callable[[], Any]) -> Any:
+        try:
+            return step()
+        except (OSError, sqlite3.Error) as exc:
+            problems.append(f"{what}: {exc}")
+            return None
+
+    saved = record("saving the surrogate", lambda: _save_weights(context.optimizer, run.path / WEIGHTS_FILE))
+    if tick_log.write_error is not None and outcome.state != "failed":
+        outcome.state, outcome.reason = "failed", f"tick log: {tick_log.write_error}"
+    record(
+        "recording the session",
+        lambda: run.end_session(
+            session,
+            state=outcome.state,
+            reason=outcome.reason,
+            ticks=outcome.ticks - start_tick,
+            last_tick=outcome.ticks,
+            wall_s=round(outcome.wall_s, 3),
+            sim_s=round(outcome.sim_s, 3),
+            tick_overhead_s=round(outcome.tick_overhead_s, 4),
+            optimizer_wait_s=round(context.stats["optimizer_wait_s"], 3),
+            faults=outcome.faults,
+            faults_injected=dict(cell.fault_counts or {}),
+            surrogate_weights=saved,
+        ),
     )
+    record("recording the run state", lambda: store.set_run_state(outcome.state, outcome.reason))
     tick_log.close()
     store.close()
+    if problems:
+        outcome.reason += "; not recorded: " + "; ".join(problems) + " (free space, then paperbot resume)"
     return outcome
 
 

@@ -63,12 +63,31 @@ class TickLog:
         self._sim: float | None = 0.0
         self._written = 0
         self.lines = 0
+        self.write_error: OSError | None = None  #: the first failed write (a full disk); logging stops there
+
+    def _guarded(self, write: Callable[[], None]) -> bool:
+        """Run ``write``; the first OSError (ENOSPC...) is raised, so the run ends, and later writes are skipped.
+
+        After a failed write the file may hold a torn line: the next session starts a fresh one.
+        """
+        if self.write_error is not None:
+            return False
+        try:
+            write()
+        except OSError as exc:
+            self.write_error = exc
+            raise
+        return True
 
     def event(self, event: str, **fields: Any) -> None:
-        """A run-level event line."""
-        self._log.info(event, wall=time.time(), **fields)
-        self.lines += 1
-        self._file.flush()
+        """A run-level event line (skipped once a write has failed)."""
+
+        def write() -> None:
+            self._log.info(event, wall=time.time(), **fields)
+            self._file.flush()
+
+        if self._guarded(write):
+            self.lines += 1
 
     def attach(self, root: py_trees.behaviour.Behaviour, trial: Callable[[], int | None]) -> None:
         """Watch every behaviour of ``root``; ``trial`` gives the trial number to stamp on each line.
@@ -87,7 +106,10 @@ class TickLog:
 
         def stop(new_status: Status = Status.INVALID) -> None:
             original(new_status)
-            self._written += self._check(node)
+            try:
+                self._written += self._check(node)
+            except OSError:
+                pass  # a halt must complete; the failed write is kept in write_error and ends the run
 
         node.stop = stop  # type: ignore[method-assign]
 
@@ -103,7 +125,7 @@ class TickLog:
         for node in root.tick():
             self._written += self._check(node)
         if self._written:
-            self._file.flush()
+            self._guarded(self._file.flush)
         self.lines += self._written
         return self._written
 
@@ -113,20 +135,29 @@ class TickLog:
         if status is before:
             return 0
         self._last[node.id] = status
-        self._log.info(
-            "status",
-            tick=self._tick,
-            trial=self._trial(),
-            node=node.name,
-            behaviour=type(node).__name__,
-            **{"from": before.name, "to": status.name},
-            feedback=node.feedback_message,
-            wall=self._wall,
-            sim_time=self._sim,
+        return int(
+            self._guarded(
+                lambda: self._log.info(
+                    "status",
+                    tick=self._tick,
+                    trial=self._trial(),
+                    node=node.name,
+                    behaviour=type(node).__name__,
+                    **{"from": before.name, "to": status.name},
+                    feedback=node.feedback_message,
+                    wall=self._wall,
+                    sim_time=self._sim,
+                )
+            )
         )
-        return 1
 
     def close(self) -> None:
-        """Flush and close the file."""
-        self._file.flush()
-        self._file.close()
+        """Flush and close the file (a failed flush is kept in :attr:`write_error`, not raised)."""
+        try:
+            self._file.flush()
+        except OSError as exc:
+            self.write_error = self.write_error or exc
+        try:
+            self._file.close()
+        except OSError:
+            pass  # the buffered bytes are lost; the store, not the log, is the run's record
