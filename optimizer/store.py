@@ -14,6 +14,7 @@ design recorded for it.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from collections.abc import Iterator
@@ -57,6 +58,23 @@ CREATE TABLE IF NOT EXISTS run_states (
 """
 
 
+def connect_readonly(path: Path) -> sqlite3.Connection:
+    """Open an existing store without writing to it (no schema, no journal change, no lock taken for long).
+
+    A WAL database needs its shared-memory file; on a read-only file system that file cannot be
+    made, and nobody can be writing the store either, so it is then opened as immutable.
+    """
+    options = {"isolation_level": None, "check_same_thread": False, "uri": True}
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", **options)  # type: ignore[arg-type]
+        db.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+        return db
+    except sqlite3.OperationalError as exc:
+        if "unable to open" not in str(exc) or os.access(path.parent, os.W_OK):
+            raise
+    return sqlite3.connect(f"file:{path}?mode=ro&immutable=1", **options)  # type: ignore[arg-type]
+
+
 class StoreError(RuntimeError):
     """A state change that the store refuses (unknown trial, illegal transition)."""
 
@@ -86,9 +104,7 @@ class TrialStore:
         self.path = Path(path)
         self.readonly = readonly
         if readonly:
-            self._db = sqlite3.connect(
-                f"file:{self.path}?mode=ro", uri=True, isolation_level=None, check_same_thread=False
-            )
+            self._db = connect_readonly(self.path)
             return
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
         self._db.execute("PRAGMA journal_mode=WAL")

@@ -290,3 +290,33 @@ def test_a_full_disk_fails_the_run_cleanly_and_resume_completes_once_space_is_fr
     for trial in completed:
         assert [e["state"] for e in store.events(trial.trial)].count("proposed") == 1
     store.close()
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d.pop("space"), "field 'space' is missing"),
+        (lambda d: d.update(seed="seven"), "field 'seed' must be an integer, got 'seven'"),
+        (lambda d: d.update(trials_planned=True), "field 'trials_planned' must be an integer, got True"),
+        (lambda d: d.update(cell=[]), "field 'cell' must be an object, got []"),
+    ],
+)
+def test_a_run_json_missing_a_field_or_of_the_wrong_type_names_the_field(tmp_path, change, message):
+    run = completed_run(tmp_path, trials=1)
+    data = json.loads(run.run_file.read_text())
+    change(data)
+    run.run_file.write_text(json.dumps(data))
+    for command in ("resume", "status", "report"):
+        line = one_line_error(cli(command, str(run.path)))
+        assert f"run.json: {message}" in line
+
+
+def test_a_read_only_run_directory_is_refused_by_resume_and_still_read_by_status(small_disk):
+    run = plan_run("airplane", trials=2, seed=4, optimizer="random", run_dir=small_disk / "run")
+    remounted = subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], capture_output=True, text=True)
+    assert remounted.returncode == 0, remounted.stderr
+    line = one_line_error(cli("resume", str(run.path)))
+    assert "cannot take the run's lock (Read-only file system)" in line
+    status = cli("status", str(run.path), "--json")
+    assert status.returncode == 0 and json.loads(status.stdout)["reason"] == "not started"
+    assert cli("report", str(run.path)).returncode == 0

@@ -42,6 +42,20 @@ RUN_SCHEMA_VERSION = 1
 """The layout of run.json this version writes and reads; a newer one is refused."""
 
 
+_RUN_FIELDS: dict[str, type] = {
+    "task": str,
+    "optimizer": str,
+    "seed": int,
+    "space": str,
+    "trials_planned": int,
+    "tree_file": str,
+    "cell": dict,
+    "sessions": list,
+}
+"""The run.json fields every command reads, and their JSON types."""
+_KIND_NAMES = {str: "a string", int: "an integer", dict: "an object", list: "a list"}
+
+
 class RunDirError(ValueError):
     """A run directory that cannot be created or resumed; the message says why."""
 
@@ -75,7 +89,13 @@ class RunLock:
 
     def acquire(self, command: str) -> None:
         """Take the lock now or raise :class:`RunLockedError` naming the holder; never waits."""
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise RunDirError(
+                f"{self.path.parent}: cannot take the run's lock ({exc.strerror}): a run directory that "
+                "cannot be written cannot be run or resumed (status, log and report only read it)"
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -143,10 +163,12 @@ def store_problem(path: Path) -> str | None:
     """What is wrong with a trial store file, read-only (None when it is a store this version reads)."""
     import sqlite3
 
+    from optimizer.store import connect_readonly
+
     if path.stat().st_size == 0:
         return "empty (0 bytes)"
     try:
-        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        db = connect_readonly(path)
         try:
             tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
             check = db.execute("PRAGMA quick_check").fetchone()[0]
@@ -270,6 +292,13 @@ class RunDirectory:
             raise RunDirError(f"{run_dir.run_file}: unreadable: {exc}") from None
         if not isinstance(data, dict):
             raise RunDirError(f"{run_dir.run_file}: not a run record (a JSON object)")
+        for field, kind in _RUN_FIELDS.items():
+            if field not in data:
+                raise RunDirError(f"{run_dir.run_file}: field '{field}' is missing")
+            if not isinstance(data[field], kind) or (kind is int and isinstance(data[field], bool)):
+                raise RunDirError(
+                    f"{run_dir.run_file}: field '{field}' must be {_KIND_NAMES[kind]}, got {data[field]!r}"
+                )
         schema = data.get("schema_version", 1)
         if not isinstance(schema, int) or schema > RUN_SCHEMA_VERSION:
             raise RunDirError(
