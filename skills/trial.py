@@ -126,9 +126,9 @@ class BeginAttempt(Skill):
         trial = self.get_input("trial")
         attempt = ctx.store.begin_attempt(trial, sim_time=ctx.sim_time, redo=ctx.redo_attempt)
         ctx.redo_attempt = False
-        begin = getattr(ctx.cell, "begin_attempt", None)
-        if callable(begin):  # simulated devices key this attempt's randomness on (seed, trial, attempt)
-            begin(trial, attempt)
+        ctx.cell.begin_attempt(
+            trial, attempt
+        )  # simulated devices key its randomness on (seed, trial, attempt)
         self.feedback_message = f"attempt {attempt}"
         return Status.SUCCESS
 

@@ -244,7 +244,7 @@ class XArmArm:
 
         def job(handle: CommandHandle, cancel: threading.Event) -> None:
             if self._api is None or not self._api.connected:
-                self.close_connection_only()
+                self._drop_connection()
                 try:
                     self._connect()
                 except DeviceOpenError as exc:
@@ -306,7 +306,7 @@ class XArmArm:
             with contextlib.suppress(Exception):
                 self._api.set_state(STOPPED)
 
-    def close_connection_only(self) -> None:
+    def _drop_connection(self) -> None:
         """Drop a dead connection (before reconnecting); the worker keeps running."""
         if self._api is not None:
             with contextlib.suppress(Exception):
@@ -510,7 +510,6 @@ class XArmArm:
         target = start.copy()
         target[index] += swing.joint_travel_deg(swing.end_deg)
         release_at = start[index] + swing.joint_travel_deg(release_deg)
-        sign = 1.0 if swing.direction > 0 else -1.0
         s = self.settings
         planned = self._send_joint_move(start, target, s.swing_speed_deg_s, s.swing_acceleration_deg_s2)
         released: list[float] = []
@@ -519,7 +518,7 @@ class XArmArm:
             if released:
                 return
             code, now_angles = api.get_servo_angle()
-            if code == 0 and sign * (float(now_angles[index]) - release_at) >= 0.0:
+            if code == 0 and swing.direction * (float(now_angles[index]) - release_at) >= 0.0:
                 released.append(float(now_angles[index]))
                 api.set_gripper_position(self.settings.gripper_open, wait=False, wait_motion=False)
 

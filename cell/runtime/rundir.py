@@ -26,12 +26,15 @@ import json
 import os
 import shutil
 import socket
+import sqlite3
 import tempfile
 import time
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from optimizer.store import connect_readonly
 
 RUN_FILE = "run.json"
 STORE_FILE = "trials.sqlite"
@@ -161,10 +164,6 @@ def package_version() -> str:
 
 def store_problem(path: Path) -> str | None:
     """What is wrong with a trial store file, read-only (None when it is a store this version reads)."""
-    import sqlite3
-
-    from optimizer.store import connect_readonly
-
     if path.stat().st_size == 0:
         return "empty (0 bytes)"
     try:
@@ -229,10 +228,6 @@ class RunDirectory:
     def tree_copy(self) -> Path:
         """tree.xml: the tree the run started with."""
         return self.path / TREE_FILE
-
-    def tree_path(self) -> Path:
-        """The tree this run runs: its copy in the run directory (older runs: the path they named)."""
-        return self.path / self.read()["tree_file"]
 
     def lock(self, command: str) -> RunLock:
         """Take the run's session lock (RunLockedError, naming the holder, if another process has it)."""

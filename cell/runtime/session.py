@@ -244,7 +244,9 @@ def _execute_session(
     """One session of a run, under its lock."""
     run.check_store()
     config = run.read()
-    tree_file = run.tree_path()
+    tree_file = (
+        run.path / config["tree_file"]
+    )  # its copy in the run directory (older runs: the path they named)
     if not tree_file.is_file():
         raise RunDirError(f"{tree_file}: the run's tree is missing; it cannot be resumed with another")
     if config.get("tree_sha256") and file_sha256(tree_file) != config["tree_sha256"]:

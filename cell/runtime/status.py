@@ -22,6 +22,7 @@ import time
 from datetime import datetime
 from typing import Any
 
+from cell.config import cell_config_from_record
 from cell.runtime.rundir import RunDirectory, lock_holder_alive
 from optimizer.store import TrialStore
 
@@ -73,7 +74,7 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         "sessions": len(sessions),
         "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
         "faults": last.get("faults", {}),
-        "clock": "simulated" if _all_simulated(config.get("cell", {})) else "wall",
+        "clock": "simulated" if cell_config_from_record(config["cell"]).simulated else "wall",
         "started_at": _iso(first.get("started")),
         "last_tick_at": _iso(last_tick_wall),
         "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
@@ -98,12 +99,6 @@ def _iso(epoch: float | None) -> str | None:
     if epoch is None:
         return None
     return datetime.fromtimestamp(epoch).astimezone().isoformat(timespec="seconds")
-
-
-def _all_simulated(cell: dict[str, Any]) -> bool:
-    """Whether the recorded cell configuration has only simulated devices (so it ran on the simulated clock)."""
-    devices = cell.get("devices", {})
-    return all(str(d.get("type", "")).startswith("sim_") for d in devices.values())
 
 
 def format_status(status: dict[str, Any]) -> str:
