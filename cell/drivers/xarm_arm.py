@@ -92,7 +92,9 @@ def load_sdk() -> Any:
         raise DeviceOpenError(
             "xarm", "-", f"the xArm SDK is not installed ({exc}): pip install xarm-python-sdk"
         ) from None
-    Logger.stream_handler.setStream(sys.stderr)  # the SDK logs to stdout; keep stdout for our output
+    # the SDK logs to stdout; keep stdout for our output. The process's own stderr, not whatever
+    # sys.stderr is now (a test runner's capture file, closed before the SDK's threads end)
+    Logger.stream_handler.setStream(sys.__stderr__)
     return XArmAPI
 
 
