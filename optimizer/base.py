@@ -68,7 +68,8 @@ class Optimizer(ABC):
         """Account for ``count`` asks made since the last tell whose designs were never told.
 
         A trial that failed was asked for but never told; a run rebuilt from its store calls this
-        with the number of failed trials after the last completed one, so its next ask draws from
+        with the number of failed trials after the last completed one (and one more for a trial
+        a stop caught in progress, whose design it re-runs), so its next ask draws from
         the stream an uninterrupted run would have used (and does not repeat a failed design).
         """
         if count < 0:

@@ -47,6 +47,8 @@ class SkillContext:
     stop_request: str | None = None  # a fault that stops the run now (see record_fault)
     redo_attempt: bool = False  # a trial resumed after a stop: its next attempt redoes the interrupted one
     trials_recorded: int = 0  # trials completed or failed in this session (progress displays poll this)
+    session_ending: bool = False  # the runner is halting the tree to end the session (retry counts are kept)
+    carried_failures: dict[str, int] = field(default_factory=dict)  # retry counts of the resumed trial
     stats: dict[str, Any] = field(default_factory=lambda: {"optimizer_wait_s": 0.0, "faults": {}})
 
     @property
@@ -58,6 +60,34 @@ class SkillContext:
     def sim_time(self) -> float | None:
         """Simulated seconds for the records of a simulated cell; None on the wall clock (records carry wall time)."""
         return self.cell.clock.now() if getattr(self.cell.clock, "simulated", False) else None
+
+    # -- retry counts that outlive the process (trees.builtins.RetryMemory) ----------------------
+
+    def resume_trial(self, trial: int) -> None:
+        """Pick up a trial a stop interrupted: load the retry counts its last session left.
+
+        Each retry node still counting when the session ended starts its first run in this session
+        from that count, so a trial never gets more attempts than its tree allows however often
+        the run was interrupted.
+        """
+        kept: dict[str, int] = {}
+        for event in self.store.events(trial):
+            if event["state"] == "retry_count":
+                kept[event["detail"]["node"]] = int(event["detail"]["failures"])
+        self.carried_failures = {node: n for node, n in kept.items() if n > 0}
+
+    def recall_failures(self, node: str) -> int:
+        """The count ``node`` starts from: the one carried over from a stopped session, once; else 0."""
+        return self.carried_failures.pop(node, 0)
+
+    def remember_failures(self, node: str, failures: int) -> None:
+        """Keep ``node``'s failure count with the current trial's events (outside a trial: nothing)."""
+        if self.current_trial is None:
+            return
+        self.carried_failures.pop(node, None)
+        self.store.note(
+            self.current_trial, "retry_count", {"node": node, "failures": failures}, sim_time=self.sim_time
+        )
 
     def record_fault(self, fault: DeviceFault, node: str) -> None:
         """Remember a fault for the trial's failure reason, count it, and append it to the store's events.

@@ -49,6 +49,7 @@ class ProposeDesign(Skill):
         if self._resumed is not None:
             trial, design = self._resumed.trial, self._resumed.design
             ctx.redo_attempt = True  # the attempt the stop interrupted starts over under its own number
+            ctx.resume_trial(trial)  # and its retry nodes go on counting from where they were
             self.feedback_message = f"trial {trial}: re-running its recorded design after a stop"
         else:
             future = ctx.pending_ask

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import random
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -13,7 +14,7 @@ from pathlib import Path
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import TrialStore
+from optimizer.store import StoreError, TrialRecord, TrialStore
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -103,6 +104,61 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
     assert [t.design for t in completed] == calm_designs
 
 
+def in_progress(run_dir: Path) -> TrialRecord | None:
+    """The trial a running run is on, read as ``status`` reads it (None before its store exists)."""
+    try:
+        store = TrialStore(run_dir / "trials.sqlite", readonly=True)
+    except (StoreError, sqlite3.Error):
+        return None
+    try:
+        return store.in_progress()
+    except sqlite3.Error:  # created, tables not yet there
+        return None
+    finally:
+        store.close()
+
+
+def test_a_trial_killed_in_a_later_build_attempt_keeps_its_attempt_count(tmp_path):
+    """kill -9 while a trial is in its second and then its third build attempt, resume each time:
+    the trial is not built more often than the tree's num_attempts="3" (its retry goes on counting
+    from the store, not from zero), and the run ends as the uninterrupted one."""
+    faults = "fold_slip=0.3"  # most builds slip: some trials fail all their attempts
+    common = dict(trials=6, seed=4, optimizer="random", faults=faults, max_consecutive_failures=50)
+    calm = plan_run("airplane", run_dir=tmp_path / "calm", **common)
+    assert execute(calm).state == "completed"
+    uninterrupted = TrialStore(calm.store_file, readonly=True).trials()
+    target = next(t.trial for t in uninterrupted if t.state == "failed")  # three builds, all failed
+
+    run_dir = tmp_path / "run"
+    run_cmd = ["run", "airplane", "--trials", "6", "--seed", "4", "--faults", faults, "--max-failures", "50"]
+    run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
+    proc, killed_in = start(run_cmd, tmp_path), []
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        building = in_progress(run_dir)
+        if (
+            building is not None
+            and building.trial == target
+            and building.state == "building"
+            and building.attempts >= 2
+            and building.attempts not in killed_in
+        ):
+            proc.kill()
+            proc.wait()
+            killed_in.append(building.attempts)
+            proc = start(["resume", str(run_dir)], tmp_path)
+        time.sleep(0.005)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert killed_in == [2, 3], f"kills landed in attempts {killed_in} of trial {target}"
+
+    interrupted = TrialStore(run_dir / "trials.sqlite", readonly=True).trials()
+    assert interrupted[target - 1].attempts == 3 and interrupted[target - 1].state == "failed"
+    assert [(t.state, t.attempts, t.reward) for t in interrupted] == [
+        (t.state, t.attempts, t.reward) for t in uninterrupted
+    ]
+
+
 def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(tmp_path):
     run_dir = tmp_path / "run"
     proc = start(["run", "airplane", "--trials", "6", "--seed", "2", "--run-dir", str(run_dir)], tmp_path)
@@ -173,23 +229,30 @@ def test_sighup_from_a_closed_terminal_stops_like_sigterm(tmp_path):
 
 
 def test_a_run_killed_at_random_moments_ends_as_the_uninterrupted_run_of_its_seed(tmp_path):
-    """Designs, rewards and outcomes equal: the optimizer's and the simulated cell's randomness
-    are functions of the seed, the trial and the attempt, not of the sessions."""
-    faults = "misfeed=0.1,holder_miss=0.1,camera_miss=0.1"
+    """Designs, rewards, outcomes and attempt counts equal: the optimizer's and the simulated
+    cell's randomness are functions of the seed, the trial and the attempt, not of the sessions,
+    and a retry cut off by a kill goes on counting from where it was (no trial gets more build
+    attempts than the tree's num_attempts="3", however often it was interrupted)."""
+    faults = "misfeed=0.1,fold_slip=0.12,holder_miss=0.1,camera_miss=0.1"
     run_dir = tmp_path / "run"
     rng = random.Random(7)
     run_cmd = ["run", "airplane", "--trials", "12", "--seed", "9", "--faults", faults]
     run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
     kill_at_random_moments(run_cmd, run_dir, tmp_path, rng, (0.3, 0.9), tries=30)
 
-    calm = plan_run("airplane", trials=12, seed=9, optimizer="random", faults=faults, run_dir=tmp_path / "calm")
+    calm = plan_run(
+        "airplane", trials=12, seed=9, optimizer="random", faults=faults, run_dir=tmp_path / "calm"
+    )
     assert execute(calm).state == "completed"
 
     def outcomes(store_file: Path) -> list[tuple]:
         store = TrialStore(store_file, readonly=True)
         try:
-            return [(t.trial, t.state, t.design, t.reward) for t in store.trials()]
+            return [(t.trial, t.state, t.design, t.reward, t.attempts) for t in store.trials()]
         finally:
             store.close()
 
-    assert outcomes(run_dir / "trials.sqlite") == outcomes(calm.store_file)
+    interrupted = outcomes(run_dir / "trials.sqlite")
+    assert interrupted == outcomes(calm.store_file)
+    attempts = [t[-1] for t in interrupted]
+    assert max(attempts) <= 3 and max(attempts) >= 2, f"attempts {attempts}: retries not exercised"

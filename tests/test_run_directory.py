@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -117,6 +118,27 @@ def test_a_damaged_or_empty_store_is_refused_with_one_line(tmp_path):
     store_file.write_bytes(b"")
     assert "trials.sqlite: empty (0 bytes)" in one_line_error(cli("status", str(run.path)))
     assert store_file.stat().st_size == 0  # left as it was for the operator to look at
+
+
+def test_a_run_killed_while_its_store_was_being_made_is_resumed_from_nothing(tmp_path):
+    """kill -9 between run.json and the store's tables leaves a 0-byte or half-made store and no
+    session: status reads it as not started, and resume makes the store and runs the run."""
+    run = plan_run("airplane", trials=2, seed=4, optimizer="random", run_dir=tmp_path / "run")
+    for remains in (b"", None):
+        if remains is None:  # the file with only some of its tables
+            run.store_file.unlink()
+            db = sqlite3.connect(run.store_file)
+            db.execute("CREATE TABLE trials (trial INTEGER PRIMARY KEY)")
+            db.commit()
+            db.close()
+        else:
+            run.store_file.write_bytes(remains)
+        status = json.loads(cli("status", str(run.path), "--json").stdout)
+        assert (status["reason"], status["trials_completed"]) == ("not started", 0)
+        assert run.store_file.exists(), "status is read-only: it leaves the file as it found it"
+    resumed = cli("resume", str(run.path), "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    assert completed_count(run.path) == 2
 
 
 def test_the_remains_of_a_run_without_run_json_are_not_adopted(tmp_path):

@@ -163,6 +163,51 @@ def test_retry_until_successful_minus_one_retries_forever() -> None:
         RetryUntilSuccessful("retry", Scripted("fold", [F]), num_attempts=0)
 
 
+class KeptCounts(Context):
+    """A :class:`builtins.RetryMemory` that keeps counts in a dict, as the run's context keeps them in its store."""
+
+    def __init__(self, kept: dict[str, int] | None = None) -> None:
+        super().__init__()
+        self.kept = dict(kept or {})
+        self.session_ending = False
+
+    def recall_failures(self, node: str) -> int:
+        return self.kept.pop(node, 0)
+
+    def remember_failures(self, node: str, failures: int) -> None:
+        self.kept[node] = failures
+
+
+def test_retry_until_successful_keeps_its_count_across_a_session_end() -> None:
+    memory = KeptCounts()
+    assert isinstance(memory, builtins.RetryMemory)
+    child = Scripted("build", [F, R])
+    retry = RetryUntilSuccessful("build_attempts", child, num_attempts=3, context=memory)
+    assert run(retry, 2) == [R, R] and memory.kept == {"build_attempts": 1}
+    memory.session_ending = True  # Ctrl-C: the runner halts the tree; the count is kept for resume
+    retry.stop(INVALID)
+    assert memory.kept == {"build_attempts": 1}
+
+    # the next session (a new tree, the same store) goes on from 1 failure: two more attempts, not three
+    resumed = KeptCounts(memory.kept)
+    again = RetryUntilSuccessful("build_attempts", Scripted("build", [F]), num_attempts=3, context=resumed)
+    assert run_to_end(again) == (F, 2)
+    assert again.feedback_message == "all 3 attempts failed"
+
+
+def test_retry_until_successful_clears_its_count_when_done_or_halted_within_the_run() -> None:
+    memory = KeptCounts()
+    retry = RetryUntilSuccessful("load", Scripted("feed", [F, S]), num_attempts=3, context=memory)
+    assert run_to_end(retry) == (S, 2)
+    assert memory.kept == {"load": 0}, "a finished retry leaves nothing to carry over"
+    halted = RetryUntilSuccessful("load", Scripted("feed", [F, R]), num_attempts=3, context=memory)
+    run(halted, 2)
+    assert memory.kept == {"load": 1}
+    halted.stop(INVALID)  # its parent gave up on it: the next start counts afresh
+    assert memory.kept == {"load": 0}
+    assert run(halted, 1) == [R] and halted.failures == 0
+
+
 # -- Timeout ---------------------------------------------------------------------------------------
 
 

@@ -28,9 +28,12 @@ decorator reports RUNNING in between). Counts and final statuses are the same; t
 ticks a retry takes is not.
 
 Every class takes the keyword ``context`` because the loader binds each registry entry with
-``functools.partial(cls, context=ctx)``. Only :class:`Timeout` uses it: it reads the time from
-``context.clock.now()`` (seconds), so that a simulated cell on a simulated clock times out in
-simulated time; with ``context=None`` it uses :func:`time.monotonic`.
+``functools.partial(cls, context=ctx)``. Two classes use it. :class:`Timeout` reads the time
+from ``context.clock.now()`` (seconds), so that a simulated cell on a simulated clock times out
+in simulated time; with ``context=None`` it uses :func:`time.monotonic`.
+:class:`RetryUntilSuccessful` keeps its count of failed attempts in the context when the context
+is a :class:`RetryMemory` (the run's, which writes it to the trial store), so that a run killed
+mid-trial and resumed does not grant a trial more attempts than the tree allows.
 
 The parameters are constructor arguments, not ports: their values are fixed when the tree is
 loaded (a ``{key}`` blackboard reference is not accepted for them). The loader type-checks them
@@ -41,7 +44,7 @@ annotations``: py_trees converts XML text by the annotation objects it finds.
 
 import time
 from collections.abc import Iterator, Mapping
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import py_trees
 from py_trees.common import Status
@@ -60,6 +63,7 @@ __all__ = [
     "ReactiveFallback",
     "ReactiveSequence",
     "Repeat",
+    "RetryMemory",
     "RetryUntilSuccessful",
     "Sequence",
     "Timeout",
@@ -96,6 +100,29 @@ def clock_from_context(context: object | None) -> Clock:
     if clock is None or not callable(getattr(clock, "now", None)):
         raise TypeError(f"the tree context {context!r} has no 'clock' with a now() method")
     return clock  # type: ignore[no-any-return]
+
+
+@runtime_checkable
+class RetryMemory(Protocol):
+    """Where a :class:`RetryUntilSuccessful` keeps its failure count so that it outlives the process.
+
+    Nodes are named by their full dotted name (unique in a loaded tree). ``recall_failures`` is
+    asked when the node starts; it returns the count to start from (0 for a fresh start).
+    ``remember_failures`` is told each change of the count, and 0 when the node has finished.
+    """
+
+    def recall_failures(self, node: str) -> int:
+        """The failures to start from when ``node`` starts (non-zero only when it was cut off mid-way)."""
+        ...
+
+    def remember_failures(self, node: str, failures: int) -> None:
+        """Keep ``failures`` as ``node``'s count (0: finished, nothing to carry over)."""
+        ...
+
+    @property
+    def session_ending(self) -> bool:
+        """Whether the tree is being halted because the session ends (a count must then be kept)."""
+        ...
 
 
 _CLOCK_TOLERANCE_S = 1e-9
@@ -219,6 +246,11 @@ class RetryUntilSuccessful(_Builtin, py_trees.decorators.Retry, register=False):
     ``num_attempts`` attempts have failed, then FAILURE. ``num_attempts=-1`` retries forever.
     py_trees' ``Retry(num_failures=N)`` already fails on the N-th failure, i.e. after exactly N
     attempts, so ``num_attempts`` maps onto ``num_failures`` one to one; only -1 needs handling.
+
+    With a :class:`RetryMemory` context the count survives the process: each failure is kept,
+    a node cut off by a crash or a stop starts its next session from the kept count, and a node
+    that finished (or was halted by its parent within the run) clears it. Without one (``tree
+    check``, plain py_trees use) it counts in memory only, as py_trees' ``Retry`` does.
     """
 
     def __init__(
@@ -236,6 +268,19 @@ class RetryUntilSuccessful(_Builtin, py_trees.decorators.Retry, register=False):
             name=name, child=child, num_failures=num_attempts, behaviour_class_name=behaviour_class_name
         )
         self.num_attempts = num_attempts
+        self._memory = context if isinstance(context, RetryMemory) else None
+
+    def initialise(self) -> None:
+        """Start counting from zero, or from the count a stopped session left for this node."""
+        super().initialise()
+        if self._memory is not None:
+            self.failures = self._memory.recall_failures(self.name)
+
+    def terminate(self, new_status: Status) -> None:
+        """Clear the kept count once the node is done; keep it when the session's end halts it."""
+        if self._memory is not None and self.failures > 0:
+            if not (new_status == Status.INVALID and self._memory.session_ending):
+                self._memory.remember_failures(self.name, 0)
 
     @classmethod
     def validate_parameters(cls, values: Mapping[str, Any]) -> list[str]:
@@ -254,7 +299,10 @@ class RetryUntilSuccessful(_Builtin, py_trees.decorators.Retry, register=False):
             self.feedback_message = f"attempt {attempt} of {limit} running"
             return Status.RUNNING
         self.failures += 1
-        if self.num_attempts == -1 or self.failures < self.num_attempts:
+        retrying = self.num_attempts == -1 or self.failures < self.num_attempts
+        if self._memory is not None and retrying:
+            self._memory.remember_failures(self.name, self.failures)  # the last failure ends the node
+        if retrying:
             self.feedback_message = f"attempt {self.failures} of {limit} failed, retrying"
             return Status.RUNNING
         self.feedback_message = f"all {self.num_attempts} attempts failed"

@@ -147,19 +147,6 @@ def cmd_status(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _tick_lines(path: Path) -> list[dict[str, Any]]:
-    lines = []
-    if not path.exists():
-        return lines
-    with path.open(encoding="utf-8", errors="replace") as f:
-        for raw in f:
-            try:
-                lines.append(json.loads(raw))
-            except json.JSONDecodeError:
-                continue  # a line torn by a kill
-    return lines
-
-
 def _when(line: dict) -> str:
     """The line's time: simulated seconds on a simulated cell, else the wall clock's time of day."""
     if line.get("sim_time") is not None:
@@ -172,14 +159,12 @@ def _when(line: dict) -> str:
 
 def cmd_log(args: argparse.Namespace) -> int:
     """``paperbot log``."""
+    from cell.runtime.ticklog_reader import read_tick_log
+
     run = RunDirectory.open(args.run_dir)
     shown = 0
-    for line in _tick_lines(run.tick_log_file):
-        if args.trial is not None and line.get("trial") != args.trial:
-            continue
+    for line in read_tick_log(run.tick_log_file, trial=args.trial, tick=args.tick):
         if args.node is not None and args.node not in str(line.get("node", "")):
-            continue
-        if args.tick is not None and line.get("tick") != args.tick:
             continue
         if args.only_failures and line.get("to") != "FAILURE":
             continue

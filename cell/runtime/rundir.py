@@ -303,20 +303,37 @@ class RunDirectory:
             )
         return run_dir
 
-    def check_store(self) -> None:
+    def store_unborn(self) -> bool:
+        """Whether the store holds nothing yet: no session ran, and it is missing, empty or half made.
+
+        That is what a kill while ``run`` was creating the directory leaves; the first session
+        makes the store afresh. Once a session has run, the store is the run's record.
+        """
+        if self.read().get("sessions"):
+            return False
+        if not self.store_file.exists():
+            return True
+        problem = store_problem(self.store_file)
+        return problem is not None and problem.startswith(("empty", "not a trial store"))
+
+    def check_store(self, clear_unborn: bool = False) -> None:
         """Refuse (RunDirError, one line) a run whose trial store is missing, empty or damaged.
 
-        A store may be missing only before the first session (a kill right after run.json was
-        written); once a session has run, the store is the run's record and is never recreated.
+        A store that is not yet born (:meth:`store_unborn`) is accepted; with ``clear_unborn``
+        (a session about to start, under the run's lock) its half-made file is removed so that the
+        session creates it. Read-only callers (``status``) leave it as it is.
         """
+        if self.store_unborn():
+            if clear_unborn:
+                for suffix in ("", "-journal", "-wal"):
+                    (self.path / (STORE_FILE + suffix)).unlink(missing_ok=True)
+            return
         sessions = self.read().get("sessions", [])
         if not self.store_file.exists():
-            if sessions:
-                raise RunDirError(
-                    f"{self.store_file}: missing, though {len(sessions)} session(s) ran: the run's record "
-                    "is gone; restore it from a backup (nothing was started)"
-                )
-            return
+            raise RunDirError(
+                f"{self.store_file}: missing, though {len(sessions)} session(s) ran: the run's record "
+                "is gone; restore it from a backup (nothing was started)"
+            )
         problem = store_problem(self.store_file)
         if problem:
             raise RunDirError(f"{self.store_file}: {problem}; restore it from a backup (nothing was started)")

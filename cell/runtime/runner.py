@@ -159,7 +159,7 @@ class Runner:
                     break
                 if ctx.stop_request is not None:  # an emergency stop: nothing may move, not even to park
                     self.tick_log.event("stop_request", tick=self.tick, reason=ctx.stop_request)
-                    self.root.stop(Status.INVALID)
+                    self._halt_tree()
                     ctx.cell.halt()
                     outcome_state = "paused"
                     reason = f"{ctx.stop_request}; release it, then paperbot resume"
@@ -168,7 +168,7 @@ class Runner:
                     self.tick_log.event(
                         "signal", tick=self.tick, signal=self.stop.signal_name, action="halt now"
                     )
-                    self.root.stop(Status.INVALID)
+                    self._halt_tree()
                     ctx.cell.halt()
                     outcome_state, reason = "paused", f"halted at once by a second {self.stop.signal_name}"
                     break
@@ -183,7 +183,7 @@ class Runner:
                             running=sorted(finishing),
                         )
                     if not (finishing & _running_skills(self.root)):
-                        self.root.stop(Status.INVALID)
+                        self._halt_tree()
                         parked = self.park_arms()
                         outcome_state, reason = "paused", f"stopped by {self.stop.signal_name}; {parked}"
                         break
@@ -192,7 +192,7 @@ class Runner:
             # the way out must not fail in turn: a full disk that broke a write breaks the next ones too
             outcome_state, reason = "failed", f"{type(exc).__name__}: {exc}"
             try:
-                self.root.stop(Status.INVALID)
+                self._halt_tree()
             except Exception as stop_exc:  # noqa: BLE001 - the arms are halted below whatever happens
                 reason += f"; halting the tree failed too: {type(stop_exc).__name__}: {stop_exc}"
             ctx.cell.halt()
@@ -217,6 +217,11 @@ class Runner:
             faults=dict(ctx.stats["faults"]),
         )
         return outcome
+
+    def _halt_tree(self) -> None:
+        """Halt every running node because the session ends (retry nodes keep their counts for resume)."""
+        self.context.session_ending = True
+        self.root.stop(Status.INVALID)
 
     def _failure_reason(self) -> str:
         failed = [n for n in self.root.iterate() if n.status == Status.FAILURE and not n.children]

@@ -195,15 +195,19 @@ def rebuild_optimizer(
 ) -> Optimizer:
     """A fresh strategy told every completed trial, in trial order (its state after those trials).
 
-    The trials that failed after the last completed one were asked for too: the rebuilt strategy
-    skips those asks, so its next design is the one an uninterrupted run would have asked for.
+    The trials that failed after the last completed one, and the trial a stop caught in progress,
+    were asked for too: the rebuilt strategy skips those asks, so its next design (after the
+    caught trial, which re-runs its recorded design) is the one an uninterrupted run would have
+    asked for.
     """
     opt = make_optimizer(name, space, seed=seed, **(options or {}))
     completed = store.trials("completed")
     for record in completed:
         opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
     last = completed[-1].trial if completed else 0
-    opt.skip_asks(sum(1 for record in store.trials("failed") if record.trial > last))
+    caught = store.in_progress()
+    asked_since = sum(1 for record in store.trials("failed") if record.trial > last)
+    opt.skip_asks(asked_since + (1 if caught is not None and caught.trial > last else 0))
     return opt
 
 
@@ -242,7 +246,7 @@ def _execute_session(
     run: RunDirectory, kind: str, on_tick: Callable[[SkillContext, int], None] | None
 ) -> RunOutcome:
     """One session of a run, under its lock."""
-    run.check_store()
+    run.check_store(clear_unborn=True)
     config = run.read()
     tree_file = (
         run.path / config["tree_file"]

@@ -31,7 +31,7 @@ STALE_AFTER_S = 60.0
 
 def _store_readings(run: RunDirectory) -> tuple[dict[str, int], Any, Any, Any]:
     """(counts, best, run state, trial in progress) from the store, read-only; nothing if it was never created."""
-    if not run.store_file.exists():  # killed between run.json and the store: nothing recorded yet
+    if run.store_unborn():  # killed between run.json and the store's tables: nothing recorded yet
         return {"completed": 0, "failed": 0}, None, None, None
     store = TrialStore(run.store_file, readonly=True)
     try:

@@ -10,8 +10,10 @@ doing at tick N of trial T, and why did it fail"::
      "wall": 1765612800.123, "sim_time": 1204.3}
 
 ``sim_time`` is null on a cell that runs on the wall clock (real devices). Run-level events
-(``run_started``, ``signal``, ``run_ended``) use the same file. Lines are
-flushed every tick, so a ``kill -9`` loses at most the tick in progress.
+(``run_started``, ``signal``, ``run_ended``) use the same file. Each line is flushed as it is
+written, so a ``kill -9`` loses at most the line in progress. Beside the log the writer keeps
+its index (``ticks.index.jsonl``, :mod:`cell.runtime.ticklog_index`), which lets a reader seek
+to one trial or one tick of a log of any length.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import py_trees
 import structlog
 from py_trees.common import Status
 
+from cell.runtime.ticklog_index import IndexWriter, index_path
+
 
 def _ends_torn(path: Path) -> bool:
     """Whether the file's last line lacks its newline (a process killed while writing it)."""
@@ -36,7 +40,26 @@ def _ends_torn(path: Path) -> bool:
         return f.read(1) != b"\n"
 
 
-def _open_logger(stream: IO[str]) -> Any:
+class _CountingFile:
+    """A binary file written as text, counting the bytes written so each line's offset is known."""
+
+    def __init__(self, path: Path) -> None:
+        self._file: IO[bytes] = path.open("ab")
+        self.offset = self._file.tell()
+
+    def write(self, text: str) -> None:
+        data = text.encode("utf-8")
+        self._file.write(data)
+        self.offset += len(data)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _open_logger(stream: Any) -> Any:
     return structlog.wrap_logger(
         structlog.WriteLogger(stream),
         processors=[structlog.processors.JSONRenderer(sort_keys=False)],
@@ -51,10 +74,11 @@ class TickLog:
     def __init__(self, path: str | Path, session: int) -> None:
         """Append to ``path`` (created if needed) for session number ``session``."""
         self.path = Path(path)
-        self._file = self.path.open("a", encoding="utf-8")
+        self._file = _CountingFile(self.path)
         if _ends_torn(self.path):  # a kill mid-line: the next session starts on a fresh line
             self._file.write("\n")
             self._file.flush()
+        self._index = IndexWriter(index_path(self.path), session)
         self._log = _open_logger(self._file).bind(session=session)
         self._last: dict[Any, Status] = {}
         self._trial: Callable[[], int | None] = lambda: None
@@ -83,8 +107,23 @@ class TickLog:
         """A run-level event line (skipped once a write has failed)."""
 
         def write() -> None:
+            self._index.before_line(self._file.offset, fields.get("tick"), None)
             self._log.info(event, wall=time.time(), **fields)
-            self._file.flush()
+
+        if self._guarded(write):
+            self.lines += 1
+
+    def replay(self, record: dict[str, Any]) -> None:
+        """Append a record as given, indexed as the runner's lines are (for tools that convert or replay logs).
+
+        ``record`` is a line of a tick log (``event``, ``tick``, ``trial``...); its ``session`` is
+        replaced by this log's.
+        """
+        fields = {k: v for k, v in record.items() if k not in ("event", "session")}
+
+        def write() -> None:
+            self._index.before_line(self._file.offset, fields.get("tick"), fields.get("trial"))
+            self._log.info(record.get("event", "status"), **fields)
 
         if self._guarded(write):
             self.lines += 1
@@ -135,29 +174,32 @@ class TickLog:
         if status is before:
             return 0
         self._last[node.id] = status
-        return int(
-            self._guarded(
-                lambda: self._log.info(
-                    "status",
-                    tick=self._tick,
-                    trial=self._trial(),
-                    node=node.name,
-                    behaviour=type(node).__name__,
-                    **{"from": before.name, "to": status.name},
-                    feedback=node.feedback_message,
-                    wall=self._wall,
-                    sim_time=self._sim,
-                )
+        trial = self._trial()
+
+        def write() -> None:
+            self._index.before_line(self._file.offset, self._tick, trial)
+            self._log.info(
+                "status",
+                tick=self._tick,
+                trial=trial,
+                node=node.name,
+                behaviour=type(node).__name__,
+                **{"from": before.name, "to": status.name},
+                feedback=node.feedback_message,
+                wall=self._wall,
+                sim_time=self._sim,
             )
-        )
+
+        return int(self._guarded(write))
 
     def close(self) -> None:
-        """Flush and close the file (a failed flush is kept in :attr:`write_error`, not raised)."""
-        try:
-            self._file.flush()
-        except OSError as exc:
-            self.write_error = self.write_error or exc
-        try:
-            self._file.close()
-        except OSError:
-            pass  # the buffered bytes are lost; the store, not the log, is the run's record
+        """Flush and close the log and its index (a failed flush is kept in :attr:`write_error`, not raised)."""
+        for file in (self._index, self._file):
+            try:
+                file.flush()
+            except OSError as exc:
+                self.write_error = self.write_error or exc
+            try:
+                file.close()
+            except OSError:
+                pass  # the buffered bytes are lost; the store, not the log, is the run's record
