@@ -1,14 +1,21 @@
-"""The GRBL cutter driver against an emulated GRBL 1.1 on a real pseudo-terminal."""
+"""The GRBL cutter driver against an emulated GRBL 1.1h on a real pseudo-terminal."""
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 
 import pytest
 
 from cell.devices.handles import DeviceFault, HandleState
-from cell.drivers.grbl_cutter import GcodeError, GrblCutter, parse_status_report, prepare_gcode
+from cell.drivers.grbl_cutter import (
+    UNLOCK_MESSAGE,
+    GcodeError,
+    GrblCutter,
+    parse_status_report,
+    prepare_gcode,
+)
 from tests.emulators import wait_for
 from tests.emulators.grbl_firmware import GrblFirmware
 
@@ -33,7 +40,7 @@ PLAIN = ["G21", "G90", "G0 Z5", "G1 Z-0.3 F300", "G1 X20 Y5 F1500", "G1 X20 Y25"
 
 
 @contextlib.contextmanager
-def grbl_and_cutter(reply_timeout_s: float = 1.0, **firmware):
+def grbl_and_cutter(reply_timeout_s: float = 1.0, homing: bool = False, **firmware):
     # a generous reply timeout where the test is not about it: a loaded machine can stall threads
     with GrblFirmware(**firmware) as grbl:
         cutter = GrblCutter(
@@ -42,6 +49,8 @@ def grbl_and_cutter(reply_timeout_s: float = 1.0, **firmware):
             reply_timeout_s=reply_timeout_s,
             status_interval_s=0.03,
             hold_timeout_s=0.5,
+            reset_timeout_s=1.0,
+            homing=homing,
         )
         cutter.open()
         try:
@@ -70,6 +79,8 @@ def test_open_wakes_grbl_and_reads_its_status():
         assert grbl.realtime_received() == ["?"]
         assert cutter.last_status.state == "Idle"
         assert cutter.last_status.mpos == (0.0, 0.0, 0.0)
+        assert cutter.work_offset == (0.0, 0.0, 0.0)  # GRBL's first report after a boot carries WCO
+        assert not cutter.locked and cutter.lock_reason is None
 
 
 def test_a_job_streams_exactly_its_lines_in_order_and_ends_idle():
@@ -125,9 +136,22 @@ def test_a_silent_cutter_times_out():
         assert wait_for(handle) is HandleState.FAILED
         assert handle.fault.kind == "cutter_timeout"
         assert "line 3 'G0 Z5'" in handle.fault.message
-        assert 0.25 < time.monotonic() - started < 2.0
+        # the timeout, then the whole hold_timeout_s for the hold it cannot see, then the banner wait
+        assert 0.25 + 0.5 < time.monotonic() - started < 2.5
         assert grbl.received() == PLAIN[:3]
-        assert eventually(lambda: grbl.realtime_received()[-2:] == ["!", "\x18"])  # halted anyway
+        realtime = grbl.realtime_received()
+        assert "\x18" in realtime and realtime.index("!") < realtime.index("\x18")  # halted anyway
+
+
+def test_a_timeout_halt_lets_a_silent_moving_machine_stop_before_the_reset():
+    # the controller keeps moving but says nothing: a reset before the hold completed would be
+    # ALARM:3 (position lost) and a lock; the hold takes 0.1 s here, the driver waits 0.5 s
+    with grbl_and_cutter(reply_timeout_s=0.3, silent_from_line=4, motion_s=2.0, hold_s=0.1) as (grbl, cutter):
+        handle = cutter.cut(PLAIN)
+        assert wait_for(handle) is HandleState.FAILED and handle.fault.kind == "cutter_timeout"
+        assert eventually(lambda: grbl.resets == 1)
+        assert grbl.alarm_log == []
+        assert grbl.state == "Idle"
 
 
 def test_a_long_move_is_no_timeout_while_grbl_reports_it_is_running():
@@ -157,20 +181,31 @@ def test_cancel_sends_feed_hold_then_soft_reset():
 @pytest.mark.parametrize(
     ("bad", "reason"),
     [
-        ("g1 x10", "lower-case"),
-        ("hello world", "lower-case"),
+        ("g1 x10", "error:22"),  # lower case is fine (GRBL upper-cases), but no feed rate is set
+        ("hello world", "error:2"),
         ("G1 X10 Y\u00e9", "not printable ASCII"),
         ("G1 X" + "1" * 80, "line buffer"),
         ("G1 X10!", "feed hold"),
         ("G1 X10 ?", "status report"),
-        ("G5 X1", "G5 is not a G code"),
-        ("M6", "M6 is not a M code"),
-        ("G1 Q5", "'Q' is not a G-code word"),
+        ("G5 X1", "error:20 (unsupported command): G5 is not a G code"),
+        ("M6", "error:20 (unsupported command): M6 is not an M code"),
+        ("M7", "error:20 (unsupported command): M7 (mist coolant) is compiled out"),
+        ("M56", "error:20"),
+        ("G1 Q5", "error:20 (unsupported command): 'Q' is not a word"),
+        ("G1 X10 F0", "error:22 (undefined feed rate)"),
+        ("G1 X10 F-100", "error:4 (negative value)"),
+        ("G0 G1 X1", "error:24 (axis command conflict)"),
+        ("G17 G18", "error:21 (modal group violation)"),
+        ("G2 X10 Y10 F100", "error:35 (no offsets in plane)"),
+        ("G2 F100", "error:26 (no axis words)"),
+        ("G4", "error:28 (value word missing)"),
+        ("G1 X1 F100 I2", "error:36 (unused words)"),
+        ("M0", "cycle start"),
         ("$H", "system commands"),
         ("G1 X10 (unclosed", "not closed"),
         ("G1 X1\nG1 Y1", "line break"),
-        ("G1 X1.2.3", "not a G-code word"),
-        ("G1 X", "not a G-code word"),
+        ("G1 X1.2.3", "error:1 (expected command letter)"),
+        ("G1 X", "error:2 (bad number format)"),
     ],
 )
 def test_invalid_gcode_is_refused_before_anything_is_sent(bad, reason):
@@ -221,6 +256,159 @@ def test_commands_before_open_fail_at_once():
     assert caught.value.kind == "cutter_disconnected"
 
 
+def test_lower_case_g_code_is_sent_as_it_is_and_grbl_takes_it():
+    job = ["g21", "g90", "g0 z5", "g1 z-0.3 f300", "g1 x10 y5", "m2"]
+    with grbl_and_cutter() as (grbl, cutter):
+        handle = cutter.cut(job)
+        assert wait_for(handle) is HandleState.DONE, handle.fault
+        assert grbl.received() == job
+        assert grbl.position == [10.0, 5.0, -0.3]
+
+
+def test_a_dwell_longer_than_the_reply_timeout_is_progress_not_a_stall():
+    with grbl_and_cutter(reply_timeout_s=0.2) as (grbl, cutter):
+        started = time.monotonic()
+        handle = cutter.cut(["G21", "G1 Z-0.3 F300", "G4 P0.5", "G0 Z5"])  # GRBL reports Idle while it dwells
+        assert wait_for(handle) is HandleState.DONE, handle.fault
+        assert time.monotonic() - started >= 0.5
+        assert grbl.received()[-1] == "G0 Z5"
+
+
+# -- the alarm lock and the recovery ---------------------------------------------------------
+
+
+@contextlib.contextmanager
+def locked_grbl_and_cutter(homing: bool, **firmware):
+    """A controller with homing enabled ($22=1): it boots in alarm lock when the port opens."""
+    with GrblFirmware(homing=True, reboot_on_open=True, **firmware) as grbl:
+        cutter = GrblCutter(
+            grbl.port, wake_delay_s=0.1, reply_timeout_s=1.0, status_interval_s=0.03, hold_timeout_s=0.5,
+            reset_timeout_s=1.0, homing=homing,
+        )  # fmt: skip
+        cutter.open()
+        try:
+            yield grbl, cutter
+        finally:
+            cutter.close()
+
+
+@pytest.mark.parametrize(("homing", "unlock"), [(False, "$X"), (True, "$H")])
+def test_a_controller_that_boots_locked_is_reported_at_open_and_recover_frees_it(caplog, homing, unlock):
+    caplog.set_level(logging.WARNING, logger="cell.drivers.grbl_cutter")
+    with locked_grbl_and_cutter(homing) as (grbl, cutter):
+        assert eventually(lambda: UNLOCK_MESSAGE in cutter.messages)  # the boot text, read after the open
+        assert cutter.locked and "alarm" in cutter.lock_reason.lower()
+        assert cutter.last_status.state == "Alarm"
+        assert any("alarm lock at open" in r.getMessage() for r in caplog.records)
+        refused = cutter.cut(PLAIN)
+        assert refused.state is HandleState.FAILED and refused.fault.kind == "cutter_locked"
+        assert "recover()" in refused.fault.message
+        assert grbl.received() == []  # nothing sent: GRBL would have answered error:9
+        recovery = cutter.recover()
+        assert wait_for(recovery) is HandleState.DONE, recovery.fault
+        assert recovery.result.idle and not cutter.locked
+        assert grbl.received() == [unlock]
+        assert grbl.realtime_received().count("\x18") == 1  # reset, banner, then the unlock
+        handle = cutter.cut(PLAIN)
+        assert wait_for(handle) is HandleState.DONE, handle.fault
+        assert grbl.received() == [unlock, *PLAIN]
+
+
+def test_a_lock_seen_only_in_the_status_report_is_reported_too():
+    with GrblFirmware(start_in_alarm=True) as grbl:
+        assert eventually(lambda: UNLOCK_MESSAGE in grbl.said_so_far())  # said before the port opens:
+        cutter = GrblCutter(grbl.port, wake_delay_s=0.05, reply_timeout_s=1.0, status_interval_s=0.03)
+        cutter.open()  # pyserial flushes it, so only the status report tells
+        try:
+            assert UNLOCK_MESSAGE not in cutter.messages
+            assert cutter.locked and cutter.lock_reason == "GRBL reports state Alarm"
+            recovery = cutter.recover()
+            assert wait_for(recovery) is HandleState.DONE, recovery.fault
+            assert grbl.received() == ["$X"] and grbl.state == "Idle"
+        finally:
+            cutter.close()
+
+
+def test_after_a_soft_limit_grbl_answers_nothing_until_recover_resets_and_unlocks_it():
+    with grbl_and_cutter(alarms={3: 2}) as (grbl, cutter):
+        handle = cutter.cut(PLAIN)
+        assert wait_for(handle) is HandleState.FAILED
+        assert "ALARM:2" in handle.fault.message and "recover()" in handle.fault.message
+        assert cutter.locked and cutter.last_alarm == 2
+        status = cutter.status(timeout_s=0.2)
+        assert wait_for(status) is HandleState.FAILED  # not even '?' is answered
+        assert status.fault.kind == "cutter_timeout" and "recover()" in status.fault.message
+        assert cutter.cut(PLAIN).fault.kind == "cutter_locked"
+        resets_before = grbl.resets
+        recovery = cutter.recover()
+        assert wait_for(recovery) is HandleState.DONE, recovery.fault
+        assert grbl.resets == resets_before + 1 and grbl.received()[-1] == "$X"
+        assert not cutter.locked and grbl.state == "Idle"
+        handle = cutter.cut(PLAIN)
+        assert wait_for(handle) is HandleState.DONE, handle.fault
+
+
+def test_a_real_soft_limit_on_a_homed_machine_is_recovered_by_homing_again():
+    # machine space [-travel, 0] (GRBL's convention); work zero at machine -89,-89,-9
+    firmware = {
+        "soft_limits": True,
+        "max_travel_mm": (100.0, 100.0, 20.0),
+        "work_offset": (-89.0, -89.0, -9.0),
+    }
+    with locked_grbl_and_cutter(homing=True, **firmware) as (grbl, cutter):
+        assert wait_for(cutter.recover()) is HandleState.DONE  # $H: homed to machine -1,-1,-1
+        assert wait_for(cutter.cut(PLAIN)) is HandleState.DONE  # X20 Y25 Z-0.3: inside
+        handle = cutter.cut(["G21", "G90", "G0 X120"])  # machine X +31: beyond travel
+        assert wait_for(handle) is HandleState.FAILED
+        assert "ALARM:2" in handle.fault.message and "soft limit" in handle.fault.message
+        recovery = cutter.recover()
+        assert wait_for(recovery) is HandleState.DONE, recovery.fault
+        assert grbl.received()[-1] == "$H" and recovery.result.mpos == (-1.0, -1.0, -1.0)
+
+
+def test_a_controller_still_in_its_alarm_2_lock_is_reset_at_open():
+    with GrblFirmware(alarms={3: 2}) as grbl:
+        options = {
+            "wake_delay_s": 0.05,
+            "reply_timeout_s": 0.3,
+            "status_interval_s": 0.03,
+            "hold_timeout_s": 0.5,
+        }
+        first = GrblCutter(grbl.port, **options)
+        first.open()
+        assert wait_for(first.cut(PLAIN)) is HandleState.FAILED
+        first.close()  # the cell process ends with GRBL locked and silent
+        second = GrblCutter(grbl.port, **options)
+        second.open()  # no status report: one soft reset, then GRBL answers (in Alarm)
+        try:
+            assert second.locked and grbl.resets == 1
+            assert wait_for(second.recover()) is HandleState.DONE
+            assert wait_for(second.cut(PLAIN)) is HandleState.DONE
+        finally:
+            second.close()
+
+
+def test_recover_cancels_a_running_job_first():
+    with grbl_and_cutter(slow_lines={4: 5.0}, hold_s=0.05) as (grbl, cutter):
+        handle = cutter.cut(PLAIN)
+        wait_until_received(grbl, 4)
+        recovery = cutter.recover()
+        assert wait_for(recovery) is HandleState.DONE, recovery.fault
+        assert handle.state is HandleState.CANCELLED
+        assert grbl.alarm_log == []  # the job's halt waited for the hold: no ALARM:3
+        assert grbl.received() == PLAIN[:4] and grbl.state == "Idle"
+        again = cutter.recover()  # nothing to unlock: reset and check only
+        assert wait_for(again) is HandleState.DONE and grbl.received() == PLAIN[:4]
+
+
+def test_a_failed_homing_leaves_the_recovery_failed_and_the_cutter_locked():
+    with locked_grbl_and_cutter(homing=True, homing_fails=9) as (grbl, cutter):
+        recovery = cutter.recover()
+        assert wait_for(recovery) is HandleState.FAILED
+        assert recovery.fault.kind == "cutter_locked" and "ALARM:9" in recovery.fault.message
+        assert cutter.locked
+
+
 # -- parsing, without a port -----------------------------------------------------------------
 
 
@@ -238,9 +426,12 @@ def test_prepare_gcode_drops_comments_and_keeps_line_numbers():
 def test_status_reports_are_parsed():
     report = parse_status_report("<Hold:0|MPos:1.000,-2.500,0.300|Bf:15,128|FS:0,0|WCO:0.000,0.000,0.000>")
     assert report.state == "Hold:0" and not report.idle
+    assert report.wco == (0.0, 0.0, 0.0) and report.pins == ""
+    alarm = parse_status_report("<Alarm|MPos:0.000,0.000,0.000|FS:0,0|Pn:XZ|WCO:1.000,2.000,-3.500>")
+    assert alarm.pins == "XZ" and alarm.wco == (1.0, 2.0, -3.5)
     assert report.mpos == (1.0, -2.5, 0.3) and report.wpos is None
     assert report.fields["Bf"] == "15,128"
     assert parse_status_report("<Idle|WPos:0.000,0.000,0.000|FS:0,0>").wpos == (0.0, 0.0, 0.0)
-    for bad in ("ok", "<Idle|MPos:1,x,3>", "Idle|MPos:0,0,0"):
+    for bad in ("ok", "<Idle|MPos:1,x,3>", "Idle|MPos:0,0,0", "<Idle|MPos:0,0,0|WCO:1,,2>"):
         with pytest.raises(ValueError):
             parse_status_report(bad)

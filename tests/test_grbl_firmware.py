@@ -1,0 +1,200 @@
+"""The emulated GRBL 1.1h, checked line by line against what the stock firmware answers.
+
+The expected answers are read off grbl 1.1h's source (``protocol.c``, ``system.c``,
+``report.c``, ``limits.c``, ``motion_control.c``): these tests keep the emulator that the driver
+tests run against honest.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+from cell.drivers.grbl_cutter import parse_status_report
+from tests.emulators.grbl_firmware import BANNER, GrblFirmware, GrblTerminal
+
+UNLOCK = "[MSG:'$H'|'$X' to unlock]"
+
+
+@contextlib.contextmanager
+def grbl_terminal(**firmware):
+    grbl = GrblFirmware(**firmware)
+    with GrblTerminal(grbl) as term, grbl:  # the port is open before the firmware boots
+        yield grbl, term
+
+
+def test_it_boots_with_grbls_banner_and_answers_idle():
+    with grbl_terminal() as (_, term):
+        assert term.read_until("Grbl ") == [BANNER]
+        assert term.read_for(0.03) == []
+        assert term.status().startswith("<Idle|MPos:0.000,0.000,0.000|FS:0,0")
+
+
+def test_with_homing_enabled_it_boots_locked_and_only_unlock_or_homing_frees_it():
+    with grbl_terminal(homing=True, homing_s=0.1) as (grbl, term):
+        assert term.read_until(UNLOCK) == [BANNER, UNLOCK]
+        assert term.status().startswith("<Alarm|")
+        assert term.send("G0 X1") == ["error:9"]  # G-code lock
+        assert term.send("") == ["ok"]  # an empty line is still answered
+        assert term.send("$X") == ["[MSG:Caution: Unlocked]", "ok"]
+        assert term.status().startswith("<Idle|")
+        assert term.send("$X") == ["ok"]  # no effect when not locked
+        assert term.send("G0 X1") == ["ok"]
+        term.wait_until_still()
+        started = time.monotonic()
+        term.write(b"$H\n")
+        time.sleep(0.03)
+        term.write(b"?")  # GRBL has no time for status reports while it homes...
+        report, ok = term.read_until(("ok", "error:"))
+        assert report.startswith("<Home|") and ok == "ok"  # ...it sends the one asked for at the end
+        assert time.monotonic() - started >= 0.09
+        assert term.status().startswith("<Idle|MPos:-1.000,-1.000,-1.000")  # homed, pulled off 1 mm
+        assert grbl.state == "Idle"
+
+
+def test_homing_needs_homing_enabled_and_an_idle_or_locked_machine():
+    with grbl_terminal(motion_s=0.3) as (_, term):
+        term.read_until("Grbl ")
+        assert term.send("$H") == ["error:5"]  # setting disabled
+        assert term.send("$Q") == ["error:2"]  # a setting number was expected
+        assert term.send("$XY") == ["error:3"]
+        assert term.send("G0 X5") == ["ok"]
+        assert term.send("$H") == ["error:8"]  # not idle: it is still moving
+        assert term.send("$Q") == ["error:8"]  # the idle check comes first
+
+
+def test_a_failed_homing_cycle_alarms_and_resets():
+    with grbl_terminal(homing=True, homing_fails=9) as (_, term):
+        term.read_until(UNLOCK)
+        assert term.send("$H") == ["ALARM:9", "ok"]
+        assert term.read_until(UNLOCK) == [BANNER, UNLOCK]
+
+
+def test_after_a_soft_limit_it_answers_nothing_until_a_soft_reset():
+    offset = (-100.0, -100.0, -50.0)  # work zero inside the machine space [-travel, 0]
+    with grbl_terminal(
+        homing=True, soft_limits=True, max_travel_mm=(150.0, 150.0, 60.0), work_offset=offset
+    ) as (
+        grbl,
+        term,
+    ):
+        term.read_until(UNLOCK)
+        assert term.send("$X")[-1] == "ok"
+        assert term.send("G0 X10") == ["ok"]  # machine X -90
+        term.wait_until_still()
+        term.write(b"G0 X150\n")  # machine X +50: beyond travel
+        assert term.read_until(("ok", "error:", "[MSG:Reset")) == ["ALARM:2", "[MSG:Reset to continue]"]
+        term.write(b"?")
+        term.write(b"G0 X1\n")
+        assert term.read_for(0.2) == []  # not even a status report
+        assert term.reset() == ["ok", BANNER, UNLOCK]  # the blocked line returns, then the reset
+        report = parse_status_report(term.status())
+        assert report.state == "Alarm" and report.mpos == (-90.0, 0.0, 0.0)  # position retained
+        assert grbl.alarm_log == [2]
+
+
+def test_a_hard_limit_locks_after_the_line_was_planned():
+    with grbl_terminal(alarms={2: 1}) as (_, term):
+        term.read_until("Grbl ")
+        assert term.send("G0 X1") == ["ok"]
+        term.write(b"G0 X2\n")
+        assert term.read_until("[MSG:Reset") == ["ok", "ALARM:1", "[MSG:Reset to continue]"]
+        term.write(b"?")
+        assert term.read_for(0.1) == []
+        assert term.reset() == [BANNER, UNLOCK]
+
+
+def test_a_reset_while_moving_is_alarm_3_and_a_reset_after_a_hold_is_not():
+    with grbl_terminal(motion_s=0.5, hold_s=0.05) as (grbl, term):
+        term.read_until("Grbl ")
+        assert term.send("G0 X10") == ["ok"]
+        assert term.status().startswith("<Run|")
+        assert term.reset() == ["ALARM:3", BANNER, UNLOCK]  # position lost
+        assert term.send("$X")[-1] == "ok"
+        assert term.send("G0 X20") == ["ok"]
+        term.write(b"!")
+        assert term.status().startswith("<Hold:1|")  # decelerating
+        time.sleep(0.08)
+        assert term.status().startswith("<Hold:0|")  # hold complete: position kept
+        assert term.reset() == [BANNER]
+        assert term.status().startswith("<Idle|")
+        assert grbl.alarm_log == [3]
+
+
+def test_a_line_cut_short_by_a_reset_still_gets_its_ok_before_the_banner():
+    with grbl_terminal(slow_lines={1: 5.0}) as (_, term):
+        term.read_until("Grbl ")
+        term.write(b"G0 X10\n")  # a full planner: no ok yet, the machine runs
+        assert term.read_for(0.05) == []
+        assert term.reset() == ["ALARM:3", "ok", BANNER, UNLOCK]
+
+
+def test_m2_answers_only_after_the_motion_ends():
+    with grbl_terminal(motion_s=0.25) as (_, term):
+        term.read_until("Grbl ")
+        assert term.send("G1 X10 F100") == ["ok"]  # in the planner
+        started = time.monotonic()
+        assert term.send("M2") == ["[MSG:Pgm End]", "ok"]
+        assert time.monotonic() - started >= 0.2
+        assert term.status().startswith("<Idle|")
+        assert term.send("$G") == ["[GC:G1 G54 G17 G21 G90 G94 M5 M9 T0 F100 S0]", "ok"]  # M2 resets modes
+
+
+def test_a_dwell_waits_for_the_motion_then_stays_idle():
+    with grbl_terminal(motion_s=0.1) as (_, term):
+        term.read_until("Grbl ")
+        assert term.send("G0 X5") == ["ok"]
+        started = time.monotonic()
+        term.write(b"G4 P0.2\n")
+        time.sleep(0.15)
+        assert term.status().startswith("<Idle|")  # the move is done, the dwell goes on
+        assert term.read_until(("ok", "error:")) == ["ok"]
+        assert time.monotonic() - started >= 0.28
+
+
+def test_lines_wait_while_a_feed_hold_lasts():
+    with grbl_terminal() as (_, term):
+        term.read_until("Grbl ")
+        term.write(b"!")
+        assert term.status().startswith("<Hold:0|")  # a hold on a still machine is complete at once
+        term.write(b"G0 X1\n")
+        assert term.read_for(0.1) == []
+        term.write(b"~")
+        assert term.read_until(("ok", "error:")) == ["ok"]
+
+
+def test_status_reports_carry_wco_every_tenth_time_and_when_it_changes_and_pn_while_a_pin_is_active():
+    with grbl_terminal(work_offset=(1.0, 2.0, 3.0)) as (grbl, term):
+        term.read_until("Grbl ")
+        reports = [term.status() for _ in range(12)]
+        with_wco = [i for i, r in enumerate(reports) if "|WCO:" in r]
+        with_ov = [i for i, r in enumerate(reports) if "|Ov:" in r]
+        assert with_wco == [0, 10] and with_ov == [1, 11]
+        assert reports[0] == "<Idle|MPos:0.000,0.000,0.000|FS:0,0|WCO:1.000,2.000,3.000>"
+        assert reports[1] == "<Idle|MPos:0.000,0.000,0.000|FS:0,0|Ov:100,100,100>"
+        assert term.send("G92 X0") == ["ok"]  # X0 here: the offset now cancels X
+        assert term.status().endswith("|WCO:0.000,2.000,3.000>")
+        assert "|WCO:" not in term.status()
+        grbl.pins = "ZX"
+        assert parse_status_report(term.status()).pins == "XZ"  # in GRBL's order
+        grbl.pins = ""
+        assert "Pn:" not in term.status()
+        assert term.send("M3 S500") == ["ok"]
+        assert term.send("M8") == ["ok"]
+        reports = [term.status() for _ in range(10)]
+        assert any(r.endswith("|Ov:100,100,100|A:SF>") for r in reports)
+        assert all("|FS:0,500" in r for r in reports)  # spindle at 500, nothing moving
+
+
+def test_input_is_read_as_grbl_reads_it():
+    with grbl_terminal() as (grbl, term):
+        term.read_until("Grbl ")
+        assert term.send("g0 x1 (a comment) y2 ; another") == ["ok"]
+        assert parse_status_report(term.status()).mpos == (1.0, 2.0, 0.0)
+        term.write(b"G0 X\xff3\r")  # bytes above 0x7F never reach the line; \r ends it too
+        assert term.read_until(("ok", "error:")) == ["ok"]
+        assert parse_status_report(term.status()).mpos == (3.0, 2.0, 0.0)
+        term.write(b"G0 X4.0011\n")  # positions are whole steps (250 per mm)
+        assert term.read_until("ok") == ["ok"]
+        assert parse_status_report(term.status()).mpos == (4.0, 2.0, 0.0)
+        assert grbl.received()[-1] == "G0 X4.0011"
