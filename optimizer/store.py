@@ -111,6 +111,29 @@ class TrialStore:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
 
+    @classmethod
+    def create(cls, path: str | Path) -> None:
+        """Make a new, empty store at ``path`` all at once.
+
+        Its tables are made in a file beside it, which is then renamed into place, so a reader
+        (or a kill) never meets a half-made store.
+
+        Raises:
+            FileExistsError: ``path`` exists already.
+        """
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path}: a trial store is there already")
+        partial = path.with_name(path.name + ".new")
+        partial.unlink(missing_ok=True)
+        store = cls(partial)
+        store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        store._db.execute("PRAGMA journal_mode=DELETE")  # one self-contained file to rename
+        store.close()
+        with open(partial, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(partial, path)
+
     def close(self) -> None:
         """Close the database."""
         self._db.close()

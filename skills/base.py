@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import py_trees
 from py_trees.common import Status
@@ -36,6 +36,9 @@ class Skill(PortsMixin, py_trees.behaviour.Behaviour):
 
     BT_KIND = "Action"
     DESCRIPTION = ""
+
+    TASKS: ClassVar[frozenset[str]] = frozenset({"airplane", "gripper"})
+    """The tasks whose cell this skill can drive (the bookkeeping skills serve every task)."""
 
     def __init__(self, name: str, context: SkillContext | None = None, **kwargs: Any) -> None:
         """Build the node; nothing here touches hardware, so a tree can be drawn offline."""

@@ -14,6 +14,8 @@ from skills.design_ports import DESIGN_PORT
 class Cut(DeviceSkill):
     """The cutter takes a fresh sheet and cuts the design's four cuts."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS = {"design": DESIGN_PORT}
     OUTPUT_PORTS: dict = {}
     ACTION = "cutting"

@@ -24,6 +24,8 @@ def _fold_values(build: dict[str, float], side: str) -> tuple[float, float]:
 class Fold(DeviceSkill):
     """Fold one wing: grasp its top corner, lay it on the target, release (crease not yet pressed)."""
 
+    TASKS = frozenset({"airplane"})
+
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
     OUTPUT_PORTS: dict = {}
     ACTION = "folding"
@@ -58,6 +60,8 @@ class Fold(DeviceSkill):
 
 class PressCrease(DeviceSkill):
     """Press one wing's crease flat with the soft presser tool, end to end."""
+
+    TASKS = frozenset({"airplane"})
 
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
     OUTPUT_PORTS: dict = {}

@@ -14,6 +14,8 @@ class AttachHolder(DeviceSkill):
     the skill takes the next holder from the rack.
     """
 
+    TASKS = frozenset({"airplane"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "attaching holder"

@@ -10,6 +10,8 @@ from skills.cell_steps import above, move, on_sheet
 class LoadPaper(DeviceSkill):
     """Feed one blank sheet onto the folding table (fails on a misfeed; retry to load another)."""
 
+    TASKS = frozenset({"airplane"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "loading paper"
@@ -28,6 +30,8 @@ class DiscardSheet(DeviceSkill):
     Succeeds without carrying anything when the cup finds no sheet, so it is safe as a first
     recovery step and at the start of a run.
     """
+
+    TASKS = frozenset({"airplane"})
 
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}

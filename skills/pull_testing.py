@@ -34,6 +34,8 @@ def corner_poses(cell: GripperCell) -> tuple[Pose, Pose]:
 class GraspCorners(DeviceSkill):
     """Both arms grasp the sheet's opposite corners on the pulling diagonal."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "grasping the corners"
@@ -58,6 +60,8 @@ class GraspCorners(DeviceSkill):
 class Tare(DeviceSkill):
     """Zero the load cells before a pull (a load-cell timeout re-tares and repeats)."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "taring the load cells"
@@ -69,6 +73,8 @@ class Tare(DeviceSkill):
 
 class PullTest(DeviceSkill):
     """Pull the corners apart at 10 mm/s for 30 mm while both load cells record 240 samples."""
+
+    TASKS = frozenset({"gripper"})
 
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS = {"traces": PortInformation(dict, required=False, description="{t_s, left_n, right_n}")}
@@ -115,6 +121,8 @@ class PullTest(DeviceSkill):
 class MeasureForce(Skill):
     """The paper's force from the recorded traces; committed to the trial store as the measurement."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS = {
         "traces": PortInformation(dict, required=True, description="the pull test's traces"),
         "trial": PortInformation(int, required=True, description="trial number"),
@@ -143,6 +151,8 @@ class MeasureForce(Skill):
 
 class ReleaseCorners(DeviceSkill):
     """Both grippers let go of the sheet's corners."""
+
+    TASKS = frozenset({"gripper"})
 
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}

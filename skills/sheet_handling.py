@@ -10,6 +10,8 @@ from skills.cell_steps import above, move
 class PickSheet(DeviceSkill):
     """The left arm takes the cut sheet off the cutter's mat."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "picking the cut sheet"
@@ -34,6 +36,8 @@ class PickSheet(DeviceSkill):
 class PlaceOnFixture(DeviceSkill):
     """The left arm carries the sheet over the fixture and lays it centred on the object."""
 
+    TASKS = frozenset({"gripper"})
+
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}
     ACTION = "placing the sheet on the fixture"
@@ -56,6 +60,8 @@ class DiscardCutSheet(DeviceSkill):
     Both grippers open first (letting go of any corner); the left arm then tries the fixture,
     then the mat; a grasp that closes on nothing moves on. Safe as a first recovery step.
     """
+
+    TASKS = frozenset({"gripper"})
 
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}

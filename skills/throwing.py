@@ -15,6 +15,8 @@ from skills.design_ports import DESIGN_PORT, build_parameters
 class Throw(DeviceSkill):
     """Take the plane by its holder, move to the throwing pose, swing and release."""
 
+    TASKS = frozenset({"airplane"})
+
     INPUT_PORTS = {"design": DESIGN_PORT}
     OUTPUT_PORTS = {"release_deg": PortInformation(float, required=False, description="release angle used")}
     ACTION = "throwing"

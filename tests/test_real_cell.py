@@ -39,6 +39,7 @@ TIME_SCALE = 4.0
 SPEED = 300.0
 _hosts = itertools.count(100)
 
+
 def next_host() -> str:
     """An address no emulator listens on (for a device that cannot be opened)."""
     return f"127.0.0.{next(_hosts)}"
@@ -107,8 +108,12 @@ def test_the_airplane_tree_completes_trials_on_two_emulated_xarms(tmp_path, emul
     assert status_lines and all(line["sim_time"] is None and line["wall"] > 0 for line in status_lines)
     status = run_status(run)
     assert status["clock"] == "wall" and status["started_at"] and status["state"] == "completed"
-    log = subprocess.run(CLI + ["log", str(run.path), "--trial", "1"], capture_output=True, text=True, timeout=60)
-    assert log.returncode == 0 and re.search(r"trial    1  \d\d:\d\d:\d\d\.\d  ", log.stdout), log.stdout[:300]
+    log = subprocess.run(
+        CLI + ["log", str(run.path), "--trial", "1"], capture_output=True, text=True, timeout=60
+    )
+    assert log.returncode == 0 and re.search(r"trial    1  \d\d:\d\d:\d\d\.\d  ", log.stdout), log.stdout[
+        :300
+    ]
     # closed on the way out: the emulators have no client left
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline and (

@@ -139,7 +139,50 @@ def check_tree(path: PathLike, registry: Mapping[str, type]) -> list[TreeError]:
         document = _read_document(file_name)
     except TreeError as error:
         return [error]
-    return _Validator(document, _node_specs(registry), None).run()
+    problems = _Validator(document, _node_specs(registry), None).run()
+    return sorted(problems + _task_problems(document, registry), key=lambda p: p.line)
+
+
+def tasks_of_tree(path: PathLike, registry: Mapping[str, type]) -> frozenset[str]:
+    """The tasks whose cell can run every skill of the tree (a skill's ``TASKS``; empty: none can).
+
+    A tree of bookkeeping skills only (``ProposeDesign``...) runs on any cell.
+    """
+    document = _read_document(os.fspath(path))
+    tasks: frozenset[str] | None = None
+    for _, needs in _skill_tasks(document, registry):
+        tasks = needs if tasks is None else tasks & needs
+    return tasks if tasks is not None else frozenset({"airplane", "gripper"})
+
+
+def _skill_tasks(
+    document: "_Document", registry: Mapping[str, type]
+) -> list[tuple[ET.Element, frozenset[str]]]:
+    """Each skill element of the trees with the tasks it serves, where it serves not all of them."""
+    found = []
+    for element in document.root.iter():
+        node_class = registry.get(element.tag)
+        tasks = getattr(node_class, "TASKS", None)
+        if tasks is not None and tasks != frozenset({"airplane", "gripper"}):
+            found.append((element, frozenset(tasks)))
+    return found
+
+
+def _task_problems(document: "_Document", registry: Mapping[str, type]) -> list[TreeError]:
+    """A tree mixing skills of different cells (folding and cutting, say) runs on no cell: say where."""
+    used = _skill_tasks(document, registry)
+    if not used or frozenset.intersection(*(tasks for _, tasks in used)):
+        return []
+    first = used[0]
+    clash = next((element, tasks) for element, tasks in used if not tasks & first[1])
+    return [
+        document.error(
+            clash[0],
+            f"<{clash[0].tag}> is a skill of the {'/'.join(sorted(clash[1]))} cell, but the tree also uses "
+            f"<{first[0].tag}> (line {document.line(first[0])}), a skill of the "
+            f"{'/'.join(sorted(first[1]))} cell: no cell runs both",
+        )
+    ]
 
 
 def model_xml(registry: Mapping[str, type], builtin_names: Collection[str] = frozenset(BUILTIN_NODES)) -> str:

@@ -162,6 +162,10 @@ def package_version() -> str:
         return "unknown"
 
 
+LOW_SPACE_BYTES = 1 << 20
+"""Below this much free space a store that cannot be opened is blamed on the full disk, not on damage."""
+
+
 def store_problem(path: Path) -> str | None:
     """What is wrong with a trial store file, read-only (None when it is a store this version reads)."""
     if path.stat().st_size == 0:
@@ -173,6 +177,13 @@ def store_problem(path: Path) -> str | None:
             check = db.execute("PRAGMA quick_check").fetchone()[0]
         finally:
             db.close()
+    except sqlite3.OperationalError as exc:  # could not be read, which is not damage
+        free = shutil.disk_usage(path.parent).free
+        if free < LOW_SPACE_BYTES:
+            return (
+                f"cannot be read: no space left on device ({free} bytes free; SQLite needs room to open it)"
+            )
+        return f"cannot be read ({exc})"
     except sqlite3.DatabaseError as exc:
         return f"damaged ({exc})"
     missing = {"trials", "events", "run_states"} - tables
@@ -335,6 +346,8 @@ class RunDirectory:
                 "is gone; restore it from a backup (nothing was started)"
             )
         problem = store_problem(self.store_file)
+        if problem and problem.startswith("cannot be read"):
+            raise RunDirError(f"{self.store_file}: {problem}; free space or fix the disk, then try again")
         if problem:
             raise RunDirError(f"{self.store_file}: {problem}; restore it from a backup (nothing was started)")
 

@@ -37,7 +37,7 @@ from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from skills.context import SkillContext
-from trees.loader import TreeError, check_tree, load_tree
+from trees.loader import TreeError, check_tree, load_tree, tasks_of_tree
 from trees.registry import resolve_tree_file, skill_nodes
 
 DEFAULT_SPACE = {"airplane": "airplane5", "gripper": "gripper4"}
@@ -64,6 +64,30 @@ class TreeCheckError(ValueError):
 def default_run_dir(task: str) -> Path:
     """``runs/<task>-<date>-<time>`` under the current directory."""
     return Path("runs") / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _task_of(tree_file: Path, space: str | None) -> str:
+    """The task a tree runs: its file's name (airplane.xml), else its --space's, else its skills'.
+
+    Raises PlanError when the tree's skills need another task's cell than the one chosen.
+    """
+    able = tasks_of_tree(tree_file, skill_nodes())
+    if tree_file.stem in DEFAULT_SPACE:
+        task_name = tree_file.stem
+    elif space in TASK_OF_SPACE:
+        task_name = TASK_OF_SPACE[space]
+    else:
+        task_name = "airplane" if "airplane" in able or not able else sorted(able)[0]
+    if task_name not in able:
+        raise PlanError(
+            f"{tree_file}: its skills need the {'/'.join(sorted(able))} cell, not the {task_name} task's"
+            + (
+                " (named by --space)"
+                if space in TASK_OF_SPACE and tree_file.stem not in DEFAULT_SPACE
+                else ""
+            )
+        )
+    return task_name
 
 
 def validate_tree_file(tree_file: Path) -> None:
@@ -100,9 +124,7 @@ def plan_run(
         raise PlanError(f"--max-failures must be at least 1, got {max_consecutive_failures}")
     tree_file = resolve_tree_file(task).resolve()
     validate_tree_file(tree_file)
-    task_name = (
-        tree_file.stem if tree_file.stem in DEFAULT_SPACE else TASK_OF_SPACE.get(space or "", "airplane")
-    )
+    task_name = _task_of(tree_file, space)
     cell_config = load_cell_config(cell, task_name)
     if cell_config.task != task_name:
         raise PlanError(f"{cell}: a {cell_config.task} cell cannot run the {task_name} task")
@@ -152,8 +174,7 @@ def plan_run(
         "adapt_from": str(Path(adapt_from).resolve()) if adapt_from is not None else None,
     }
     run = RunDirectory.create(path, config, tree=tree_file)
-    store = TrialStore(run.store_file)
-    store.close()
+    TrialStore.create(run.store_file)
     return run
 
 
@@ -259,16 +280,17 @@ def _execute_session(
             "start a new run for the edited tree"
         )
     validate_tree_file(tree_file)
-    session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
+    # everything run.json names is read and checked before the session is recorded: a refusal changes nothing
     cell_config = cell_config_from_record(config["cell"])
-    store = TrialStore(run.store_file)
     space = get_space(config["space"])
     seed = int(config["seed"])
+    store = TrialStore(run.store_file)
+    optimizer = rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options"))
+    session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
     cell = build_cell(cell_config, seed=seed * 1000 + session, run_seed=seed)
     if cell_config.simulated:
         last_sim = max((e["sim_time"] or 0.0 for e in store.events()), default=0.0)
         cell.clock.advance(last_sim)  # type: ignore[attr-defined]  # simulated time goes on across sessions
-    optimizer = rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options"))
     kept = complete_measured_trial(store, optimizer, space)
     context = SkillContext(
         cell=cell,

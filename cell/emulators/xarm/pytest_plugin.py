@@ -18,6 +18,7 @@ the environment), where a skipped emulator test would hide a missing setup: it f
 
 from __future__ import annotations
 
+import errno
 import itertools
 import os
 from collections.abc import Callable, Iterator
@@ -41,16 +42,22 @@ def xarm_emulator() -> Iterator[Callable[..., XArmEmulator]]:
     started: list[XArmEmulator] = []
 
     def start(host: str | None = None, **options: Any) -> XArmEmulator:
-        emulator = XArmEmulator(host or next_loopback_address(), **options)
-        try:
-            emulator.start()
-        except PermissionError as exc:
-            reason = (
-                f"the xArm emulator cannot bind port 502 ({exc}): run as root or grant CAP_NET_BIND_SERVICE"
-            )
-            if os.environ.get("CI"):
-                pytest.fail(reason)
-            pytest.skip(reason)
+        for _ in range(100):
+            emulator = XArmEmulator(host or next_loopback_address(), **options)
+            try:
+                emulator.start()
+                break
+            except PermissionError as exc:
+                reason = f"the xArm emulator cannot bind port 502 ({exc}): run as root or grant CAP_NET_BIND_SERVICE"
+                if os.environ.get("CI"):
+                    pytest.fail(reason)
+                pytest.skip(reason)
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE or host is not None:
+                    raise
+                # another test session on this machine holds that address: take the next one
+        else:
+            raise RuntimeError("no free loopback address for an xArm emulator after 100 tries")
         started.append(emulator)
         return emulator
 
