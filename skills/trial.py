@@ -118,6 +118,9 @@ class AskNextDesign(Skill):
 class BeginAttempt(Skill):
     """Mark the trial ``building`` and count one more build attempt."""
 
+    STARTS_ATTEMPT = True
+    """A retry above this node counts attempts and keeps its count across a resume (trees.builtins)."""
+
     INPUT_PORTS = {"trial": TRIAL_PORT}
     OUTPUT_PORTS: dict = {}
 

@@ -178,10 +178,16 @@ class KeptCounts(Context):
         self.kept[node] = failures
 
 
+class StartsAttempt(Scripted):
+    """Stands for the skills' BeginAttempt: a retry above it counts build attempts."""
+
+    STARTS_ATTEMPT = True
+
+
 def test_retry_until_successful_keeps_its_count_across_a_session_end() -> None:
     memory = KeptCounts()
     assert isinstance(memory, builtins.RetryMemory)
-    child = Scripted("build", [F, R])
+    child = StartsAttempt("build", [F, R])
     retry = RetryUntilSuccessful("build_attempts", child, num_attempts=3, context=memory)
     assert run(retry, 2) == [R, R] and memory.kept == {"build_attempts": 1}
     memory.session_ending = True  # Ctrl-C: the runner halts the tree; the count is kept for resume
@@ -190,22 +196,32 @@ def test_retry_until_successful_keeps_its_count_across_a_session_end() -> None:
 
     # the next session (a new tree, the same store) goes on from 1 failure: two more attempts, not three
     resumed = KeptCounts(memory.kept)
-    again = RetryUntilSuccessful("build_attempts", Scripted("build", [F]), num_attempts=3, context=resumed)
+    again = RetryUntilSuccessful(
+        "build_attempts", StartsAttempt("build", [F]), num_attempts=3, context=resumed
+    )
     assert run_to_end(again) == (F, 2)
     assert again.feedback_message == "all 3 attempts failed"
 
 
 def test_retry_until_successful_clears_its_count_when_done_or_halted_within_the_run() -> None:
     memory = KeptCounts()
-    retry = RetryUntilSuccessful("load", Scripted("feed", [F, S]), num_attempts=3, context=memory)
+    retry = RetryUntilSuccessful("load", StartsAttempt("feed", [F, S]), num_attempts=3, context=memory)
     assert run_to_end(retry) == (S, 2)
     assert memory.kept == {"load": 0}, "a finished retry leaves nothing to carry over"
-    halted = RetryUntilSuccessful("load", Scripted("feed", [F, R]), num_attempts=3, context=memory)
+    halted = RetryUntilSuccessful("load", StartsAttempt("feed", [F, R]), num_attempts=3, context=memory)
     run(halted, 2)
     assert memory.kept == {"load": 1}
     halted.stop(INVALID)  # its parent gave up on it: the next start counts afresh
     assert memory.kept == {"load": 0}
     assert run(halted, 1) == [R] and halted.failures == 0
+
+
+def test_a_retry_inside_an_attempt_counts_afresh_each_session() -> None:
+    """A resumed trial redoes its interrupted attempt from the start: the retries inside it too."""
+    memory = KeptCounts({"measure_retry": 2})
+    inner = RetryUntilSuccessful("measure_retry", Scripted("measure", [F, R]), num_attempts=3, context=memory)
+    assert run(inner, 2) == [R, R] and inner.failures == 1
+    assert memory.kept == {"measure_retry": 2}, "neither read nor written"
 
 
 # -- Timeout ---------------------------------------------------------------------------------------

@@ -247,10 +247,14 @@ class RetryUntilSuccessful(_Builtin, py_trees.decorators.Retry, register=False):
     py_trees' ``Retry(num_failures=N)`` already fails on the N-th failure, i.e. after exactly N
     attempts, so ``num_attempts`` maps onto ``num_failures`` one to one; only -1 needs handling.
 
-    With a :class:`RetryMemory` context the count survives the process: each failure is kept,
-    a node cut off by a crash or a stop starts its next session from the kept count, and a node
-    that finished (or was halted by its parent within the run) clears it. Without one (``tree
-    check``, plain py_trees use) it counts in memory only, as py_trees' ``Retry`` does.
+    A retry that counts a trial's build attempts (its subtree holds a node that starts one: a
+    class with ``STARTS_ATTEMPT = True``, the skills' ``BeginAttempt``) keeps its count in a
+    :class:`RetryMemory` context, so that it survives the process: each failure is kept, a node
+    cut off by a crash or a stop starts its next session from the kept count, and a node that
+    finished (or was halted by its parent within the run) clears it. Retries inside an attempt
+    do not carry counts: a resumed trial redoes the interrupted attempt from its start, and
+    those retries with it. Without a memory (``tree check``, plain py_trees use) every retry
+    counts in memory only, as py_trees' ``Retry`` does.
     """
 
     def __init__(
@@ -268,7 +272,17 @@ class RetryUntilSuccessful(_Builtin, py_trees.decorators.Retry, register=False):
             name=name, child=child, num_failures=num_attempts, behaviour_class_name=behaviour_class_name
         )
         self.num_attempts = num_attempts
-        self._memory = context if isinstance(context, RetryMemory) else None
+        self._context_memory = context if isinstance(context, RetryMemory) else None
+        self._counts_attempts: bool | None = None  # known once the tree is built (see _memory)
+
+    @property
+    def _memory(self) -> RetryMemory | None:
+        """The context's memory, for a retry whose subtree starts build attempts; else None."""
+        if self._context_memory is None:
+            return None
+        if self._counts_attempts is None:
+            self._counts_attempts = any(getattr(type(n), "STARTS_ATTEMPT", False) for n in self.iterate())
+        return self._context_memory if self._counts_attempts else None
 
     def initialise(self) -> None:
         """Start counting from zero, or from the count a stopped session left for this node."""

@@ -16,6 +16,7 @@ Example::
 from __future__ import annotations
 
 import math
+import shutil
 import sqlite3
 import time
 from collections.abc import Callable
@@ -284,7 +285,7 @@ def _execute_session(
     cell_config = cell_config_from_record(config["cell"])
     space = get_space(config["space"])
     seed = int(config["seed"])
-    store = TrialStore(run.store_file)
+    store = _open_store(run)
     optimizer = rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options"))
     session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
     cell = build_cell(cell_config, seed=seed * 1000 + session, run_seed=seed)
@@ -380,6 +381,18 @@ def _execute_session(
     if problems:
         outcome.reason += "; not recorded: " + "; ".join(problems) + " (free space, then paperbot resume)"
     return outcome
+
+
+def _open_store(run: RunDirectory) -> TrialStore:
+    """The run's store, opened for writing; a disk that will not have it (full, read-only) is one line."""
+    try:
+        return TrialStore(run.store_file)
+    except sqlite3.OperationalError as exc:
+        free = shutil.disk_usage(run.path).free
+        raise RunDirError(
+            f"{run.store_file}: cannot be opened for writing ({exc}; {free} bytes free on its disk); "
+            "free space or fix the disk, then resume (nothing was started)"
+        ) from None
 
 
 def _save_weights(optimizer: Optimizer, path: Path) -> str | None:
