@@ -26,6 +26,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from cell.devices import xarm7_kinematics as kinematics
+from cell.drivers.ipp_feeder import split_printer_uri
 from cell.sim.faults import FaultRates
 
 Vec3 = tuple[float, float, float]
@@ -158,6 +159,32 @@ class SimFeederConfig(_Strict):
     feed_s: float = Field(20.0, gt=0.0, le=600.0, description="seconds to feed one sheet")
 
 
+class IppFeederConfig(_Strict):
+    """The real paper feeder: a network printer printing one blank page per sheet, over IPP (RFC 8011)."""
+
+    type: Literal["ipp_feeder"]
+    uri: str = Field(
+        description="the printer's IPP URI, e.g. ipp://192.168.1.40/ipp/print (port 631 if omitted)"
+    )
+    timeout_s: float = Field(
+        25.0,
+        gt=0.0,
+        le=3600.0,
+        description="a feed not done this long after it began is a feeder_timeout",
+    )
+    poll_s: float = Field(1.0, gt=0.0, le=60.0, description="how often the job's state is asked")
+    document_format: Literal["application/pdf", "image/pwg-raster", "image/urf"] | None = Field(
+        None,
+        description="the blank page's format (default: PDF if the printer takes it, else PWG raster, else URF)",
+    )
+
+    @field_validator("uri")
+    @classmethod
+    def _printer_uri(cls, uri: str) -> str:
+        split_printer_uri(uri)  # the driver's own reading of it: a ValueError names what is wrong
+        return uri
+
+
 class SimHolderRackConfig(_Strict):
     """The simulated rack of sticky holders."""
 
@@ -174,10 +201,37 @@ class SimCamerasConfig(_Strict):
     locate_s: float = Field(2.0, gt=0.0, le=60.0, description="seconds to find a plane at rest")
 
 
+class OpenCVCamerasConfig(_Strict):
+    """Real ceiling cameras read with OpenCV: a V4L2 index or anything cv2.VideoCapture opens, per camera."""
+
+    type: Literal["opencv_cameras"]
+    near: int | str = Field(
+        description="the camera over x in [-0.4, 4.8] m: a V4L2 index (0), a stream URL or a file"
+    )
+    far: int | str = Field(description="the camera over x in [4.2, 9.4] m")
+    background_frames: int = Field(5, ge=1, le=60, description="frames whose median is the background")
+    settle_s: float = Field(2.0, ge=0.0, le=30.0, description="wait after the throw before the landing frame")
+    marker_side_m: float = Field(
+        0.15, gt=0.02, le=0.5, description="side of the black square of each floor marker"
+    )
+    marker_y_m: float = Field(
+        0.92, gt=0.75, le=2.0, description="distance of the marker rows from the runway's centre line"
+    )
+
+    @field_validator("near", "far")
+    @classmethod
+    def _source(cls, source: int | str) -> int | str:
+        if isinstance(source, int) and source < 0:
+            raise ValueError(f"a V4L2 device index is 0 or more, got {source}")
+        if isinstance(source, str) and not source.strip():
+            raise ValueError("a camera source must not be empty")
+        return source
+
+
 ArmConfig = Annotated[SimArmConfig | XArmConfig, Field(discriminator="type")]
-FeederConfig = Annotated[SimFeederConfig, Field(discriminator="type")]
+FeederConfig = Annotated[SimFeederConfig | IppFeederConfig, Field(discriminator="type")]
 RackConfig = Annotated[SimHolderRackConfig, Field(discriminator="type")]
-CamerasConfig = Annotated[SimCamerasConfig, Field(discriminator="type")]
+CamerasConfig = Annotated[SimCamerasConfig | OpenCVCamerasConfig, Field(discriminator="type")]
 
 
 class SimCutterConfig(_Strict):
@@ -281,8 +335,10 @@ _DEVICE_TYPES = frozenset(
         SimArmConfig,
         XArmConfig,
         SimFeederConfig,
+        IppFeederConfig,
         SimHolderRackConfig,
         SimCamerasConfig,
+        OpenCVCamerasConfig,
         SimCutterConfig,
         SimLoadCellsConfig,
     )

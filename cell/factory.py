@@ -2,8 +2,9 @@
 
 A cell file names each device by role and type (:mod:`cell.config`). This module turns each entry
 into its device: ``sim_*`` types into the simulated devices of :mod:`cell.sim`, ``xarm`` into the
-xArm driver of :mod:`cell.drivers.xarm_arm`; nothing under ``cell/sim`` or ``cell/drivers``
-imports it, so the simulator and the drivers know nothing of cell files.
+xArm driver of :mod:`cell.drivers.xarm_arm`, ``ipp_feeder`` into the IPP printer driver of
+:mod:`cell.drivers.ipp_feeder`; nothing under ``cell/sim`` or ``cell/drivers`` imports it, so
+the simulator and the drivers know nothing of cell files.
 
 Every arm, simulated or real, is wrapped in the safety guard
 (:class:`~cell.devices.safety.GuardedArm`): its workspace box always, its joint limits when the
@@ -11,7 +12,8 @@ arm's mount in the cell is known (every ``xarm``; a ``sim_arm`` with a ``base``)
 
 A cell may mix real and simulated devices. The simulated peripherals act on the task's simulated
 world, so a real arm in such a cell is coupled to that world
-(:class:`~cell.sim.world_coupling.WorldCoupledArm`). A cell whose devices are all simulated runs
+(:class:`~cell.sim.world_coupling.WorldCoupledArm`), and a sheet the printer of an ``ipp_feeder``
+feeds appears on the simulated table. A cell whose devices are all simulated runs
 on the simulated clock; any real device puts the whole cell on the wall clock.
 
 Nothing is connected here: :meth:`AirplaneCell.open` connects, when the run starts.
@@ -24,24 +26,35 @@ from cell.config import (
     AnyCellConfig,
     CellConfig,
     GripperCellConfig,
+    IppFeederConfig,
+    OpenCVCamerasConfig,
     SimArmConfig,
+    SimCamerasConfig,
+    SimFeederConfig,
     XArmConfig,
 )
 from cell.devices.clock import Clock, SimClock, WallClock
-from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, Pose
+from cell.devices.handles import DeviceFault
+from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, PaperFeeder, Pose
 from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
+from cell.drivers.ipp_feeder import IppFeeder, IppFeederSettings
+from cell.drivers.opencv_cameras import OpenCVCameras
 from cell.drivers.xarm_arm import XArmArm, XArmSettings
 from cell.sim.airplane import AirplaneCellConditions
 from cell.sim.arm import ArmWorld, SimArm
-from cell.sim.devices import SimCameras, SimFeeder, SimHolderRack
+from cell.sim.cameras import SimCameras
+from cell.sim.devices import SimFeeder, SimHolderRack
 from cell.sim.faults import FaultInjector
 from cell.sim.gripper_devices import SimCutter, SimLoadCells
 from cell.sim.gripper_world import GripperWorld
+from cell.sim.random_streams import KeyedStream
 from cell.sim.world import AirplaneWorld
 from cell.sim.world_coupling import WorldCoupledArm
+from cell.vision.runway import standard_layout
 from optimizer.gripper_space import HALF_DIAGONAL_MM
 
 ArmConfig = SimArmConfig | XArmConfig
+FeederConfig = SimFeederConfig | IppFeederConfig
 
 
 def _workspace(config: ArmConfig) -> Workspace:
@@ -115,6 +128,21 @@ def build_arm(
     return GuardedArm(device, _workspace(config), park, mount, joints=driver.joints_deg)
 
 
+def build_feeder(
+    name: str, config: FeederConfig, clock: Clock, world: AirplaneWorld, faults: FaultInjector
+) -> PaperFeeder:
+    """The paper feeder: simulated, or an IPP printer whose fed sheet also lands in the simulated world."""
+    if not isinstance(config, IppFeederConfig):
+        return SimFeeder(name, clock, world, faults, feed_s=config.feed_s)
+
+    def sheet_on_table() -> None:  # the folding happens in the simulated world: the sheet appears there
+        if not world.deliver_sheet():
+            raise DeviceFault("table_occupied", name, "the printer fed a sheet but the table was not clear")
+
+    settings = IppFeederSettings(config.uri, config.timeout_s, config.poll_s, config.document_format)
+    return IppFeeder(name, settings, on_sheet_fed=sheet_on_table)
+
+
 def _clock(config: AnyCellConfig) -> Clock:
     return SimClock() if config.simulated else WallClock()
 
@@ -151,20 +179,12 @@ def build_airplane_cell(
         bin_pose=bin_pose,
         on_holder_taken=rack.take_one,
     )
-    cameras = SimCameras(
-        "cameras",
-        clock,
-        world,
-        faults,
-        seed,
-        background_s=devices.cameras.background_s,
-        locate_s=devices.cameras.locate_s,
-    )
+    cameras = build_cameras("cameras", devices.cameras, clock, world, faults, seed, run_seed)
     cell = AirplaneCell(
         clock=clock,
         folder=build_arm("folder", devices.folder, clock, world, faults),
         presser=build_arm("presser", devices.presser, clock, world, faults),
-        feeder=SimFeeder("feeder", clock, world, faults, feed_s=devices.feeder.feed_s),
+        feeder=build_feeder("feeder", devices.feeder, clock, world, faults),
         holders=rack,
         cameras=cameras,
         sheet_origin_mm=config.sheet_origin_mm,
@@ -173,10 +193,48 @@ def build_airplane_cell(
         throw_pose=Pose(*config.throw_pose),
         kind=_kind(config),
         fault_counts=faults.counts,
-        random_streams=(faults.stream, world.stream, cameras.stream),
+        random_streams=(faults.stream, world.stream, *_streams(cameras)),
         run_seed=seed if run_seed is None else run_seed,
     )
     return cell, world
+
+
+def build_cameras(
+    name: str,
+    config: SimCamerasConfig | OpenCVCamerasConfig,
+    clock: Clock,
+    world: AirplaneWorld,
+    faults: FaultInjector,
+    seed: int,
+    run_seed: int | None,
+) -> SimCameras | OpenCVCameras:
+    """The runway cameras: simulated (rendered frames), or real ones read with OpenCV; one pipeline."""
+    if isinstance(config, OpenCVCamerasConfig):
+        layout = standard_layout(marker_side_m=config.marker_side_m, marker_y_m=config.marker_y_m)
+        return OpenCVCameras(
+            name,
+            clock,
+            {"near": config.near, "far": config.far},
+            layout,
+            background_frames=config.background_frames,
+            settle_s=config.settle_s,
+        )
+    return SimCameras(
+        name,
+        clock,
+        world,
+        faults,
+        seed,
+        background_s=config.background_s,
+        locate_s=config.locate_s,
+        rig_seed=seed if run_seed is None else run_seed,
+    )
+
+
+def _streams(device: object) -> tuple[KeyedStream, ...]:
+    """A simulated device's keyed random stream (re-keyed per attempt); a real device has none."""
+    stream = getattr(device, "stream", None)
+    return (stream,) if isinstance(stream, KeyedStream) else ()
 
 
 def build_gripper_cell(

@@ -19,8 +19,9 @@ from optimizer.base import Optimizer
 from optimizer.space import DesignSpace
 from optimizer.store import TrialStore
 
-STOP_THE_RUN = frozenset({"emergency_stop"})
-"""Fault kinds after which nothing may move until a person acts: the run pauses, arms untouched."""
+STOP_THE_RUN = {"emergency_stop": "release it", "paper_out": "refill the paper tray"}
+"""Fault kinds after which nothing may move until a person acts (and what they must do): the run
+pauses at once, arms untouched, and ``paperbot resume`` goes on once it is done."""
 
 
 @dataclass
@@ -92,12 +93,14 @@ class SkillContext:
     def record_fault(self, fault: DeviceFault, node: str) -> None:
         """Remember a fault for the trial's failure reason, count it, and append it to the store's events.
 
-        A fault that no recovery may touch (:data:`STOP_THE_RUN`: an emergency stop) asks the
+        A fault that no recovery may touch (:data:`STOP_THE_RUN`: an emergency stop, an empty paper tray) asks the
         runner to stop the run at once, the arms left where they are.
         """
         self.last_fault = fault
         if fault.kind in STOP_THE_RUN and self.stop_request is None:
-            self.stop_request = f"{fault.kind} on {fault.device} ({node}): {fault.message}"
+            self.stop_request = (
+                f"{fault.kind} on {fault.device} ({node}): {fault.message}; {STOP_THE_RUN[fault.kind]}"
+            )
         faults = self.stats["faults"]
         faults[fault.kind] = faults.get(fault.kind, 0) + 1
         self.store.note(

@@ -20,6 +20,8 @@ class MeasureLanding(DeviceSkill):
     succeeds, so a crash after it loses nothing. A camera miss is a fault, never a reward.
     """
 
+    TASKS = frozenset({"airplane"})
+
     INPUT_PORTS = {"trial": PortInformation(int, required=True, description="trial number")}
     OUTPUT_PORTS = {
         "distance_m": PortInformation(float, required=False, description="distance flown along the runway"),
@@ -45,15 +47,19 @@ class MeasureLanding(DeviceSkill):
         assert self._landing is not None
         landing = self._landing
         measurement = {"x_m": landing.x_m, "y_m": landing.y_m, "confidence": landing.confidence}
-        self.ctx.store.mark_measured(
-            self.get_input("trial"), landing.x_m, measurement, sim_time=self.ctx.sim_time
-        )
+        trial = self.get_input("trial")
+        self.ctx.store.mark_measured(trial, landing.x_m, measurement, sim_time=self.ctx.sim_time)
+        seen = getattr(self.ctx.cell.cameras, "last_measurement", None)  # frames and masks, if it has them
+        if seen is not None and self.ctx.artifacts_dir is not None:
+            seen.save(self.ctx.artifacts_dir / f"{trial:04d}")
         self._set_output("distance_m", float(landing.x_m))
         self.feedback_message = f"landed at {landing.x_m:.2f} m (lateral {landing.y_m:+.2f} m)"
 
 
 class ClearRunway(DeviceSkill):
     """Make the runway measurable again: planes now on the floor become the cameras' background."""
+
+    TASKS = frozenset({"airplane"})
 
     INPUT_PORTS: dict = {}
     OUTPUT_PORTS: dict = {}

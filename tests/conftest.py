@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+
 import py_trees
 import pytest
 from py_trees.common import Status
@@ -81,10 +83,13 @@ def read_output(node, port):
 
 
 def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> Status:
-    """Tick ``node`` on the simulated clock until it leaves RUNNING."""
+    """Tick ``node`` on the simulated clock until it leaves RUNNING (waiting, as the runner does, for held work)."""
     for _ in range(max_ticks):
         node.tick_once()
         if node.status != Status.RUNNING:
             return node.status
+        held = ctx.cell.clock.held_work()
+        if held:  # e.g. the cameras' image work: simulated time waits for it
+            concurrent.futures.wait(held, timeout=period)
         ctx.cell.clock.advance(period)
     raise AssertionError(f"{node.name} still RUNNING after {max_ticks} ticks: {node.feedback_message}")

@@ -67,8 +67,10 @@ def test_fold_makes_the_crease_the_design_asks_for(sim):
     assert crease.pressed
 
 
-def test_full_build_throw_and_measure_records_the_flight(sim):
+def test_full_build_throw_and_measure_records_the_flight(sim, tmp_path):
     ctx, world = sim
+    ctx.artifacts_dir = tmp_path / "trials"
+    assert tick_until_done(bind(ClearRunway("clear", ctx)), ctx) == Status.SUCCESS  # the cameras' background
     trial = ctx.store.propose(GOOD_DESIGN)
     ctx.store.begin_attempt(trial)
     build_plane(ctx)
@@ -78,8 +80,10 @@ def test_full_build_throw_and_measure_records_the_flight(sim):
     measure = bind(MeasureLanding("measure", ctx), trial=trial)
     assert tick_until_done(measure, ctx) == Status.SUCCESS
     distance = read_output(measure, "distance_m")
-    assert distance == pytest.approx(world.flights[0].distance_m, abs=0.05)
+    assert distance == pytest.approx(world.flights[0].distance_m, abs=0.01)  # measured in the frames
     assert ctx.store.get(trial).state == "measured"
+    saved = sorted(p.name for p in (ctx.artifacts_dir / f"{trial:04d}").iterdir())
+    assert saved == ["landing_far.jpg", "landing_far_mask.png", "landing_near.jpg", "landing_near_mask.png"]
     assert tick_until_done(bind(RecordTrial("record", ctx), trial=trial), ctx) == Status.SUCCESS
     assert ctx.store.get(trial).state == "completed"
     assert ctx.optimizer.n_observations == 1 and ctx.optimizer.rewards[0] == pytest.approx(distance)
@@ -117,12 +121,13 @@ def test_a_lost_holder_fails_attach_holder_and_uses_up_a_holder(tmp_path):
 
 def test_a_camera_miss_is_a_fault_not_a_reward(tmp_path):
     ctx, world = make_context(tmp_path, FaultRates(camera_miss=1.0))
+    assert tick_until_done(bind(ClearRunway("clear", ctx)), ctx) == Status.SUCCESS
     trial = ctx.store.propose(GOOD_DESIGN)
     ctx.store.begin_attempt(trial)
     build_plane(ctx)
     tick_until_done(bind(Throw("throw", ctx), design=GOOD_DESIGN), ctx)
     assert tick_until_done(bind(MeasureLanding("measure", ctx), trial=trial), ctx) == Status.FAILURE
-    assert ctx.last_fault.kind == "camera_miss"
+    assert ctx.last_fault.kind == "camera_miss" and "larger than a plane" in ctx.last_fault.message
     assert ctx.store.get(trial).state == "building" and ctx.store.get(trial).reward is None
 
 
@@ -135,7 +140,17 @@ def test_clear_runway_makes_the_last_plane_background(sim):
     ctx.cell.clock.advance(10.0)
     assert tick_until_done(bind(ClearRunway("clear", ctx)), ctx) == Status.SUCCESS
     assert tick_until_done(bind(MeasureLanding("measure", ctx), trial=trial), ctx) == Status.FAILURE
-    assert "no new plane" in ctx.last_fault.message
+    assert "no plane found" in ctx.last_fault.message  # the plane was picked up with the runway cleared
+
+
+def test_a_measurement_needs_a_background_first(sim):
+    ctx, world = sim
+    trial = ctx.store.propose(GOOD_DESIGN)
+    ctx.store.begin_attempt(trial)
+    build_plane(ctx)
+    tick_until_done(bind(Throw("throw", ctx), design=GOOD_DESIGN), ctx)
+    assert tick_until_done(bind(MeasureLanding("measure", ctx), trial=trial), ctx) == Status.FAILURE
+    assert "no background taken yet" in ctx.last_fault.message
 
 
 def test_an_arm_error_needs_home_arms_to_clear(tmp_path):
@@ -214,3 +229,16 @@ def test_motion_outside_the_workspace_is_refused_before_moving(sim):
     handle = arm.move_to(Pose(2000.0, 0.0, 100.0))
     assert handle.poll() is HandleState.FAILED and handle.fault.kind == "safety"
     assert "outside the workspace" in handle.fault.message and arm.pose == before
+
+
+def test_an_empty_paper_tray_pauses_the_run_for_a_person(sim):
+    from cell.devices.handles import DeviceFault
+
+    ctx, _ = sim
+    ctx.record_fault(DeviceFault("misfeed", "feeder", "no sheet reached the table"), "load_paper")
+    assert ctx.stop_request is None  # a misfeed is the tree's to recover
+    ctx.record_fault(
+        DeviceFault("paper_out", "feeder", "media-empty: a person must refill the tray"), "load_paper"
+    )
+    assert ctx.stop_request.startswith("paper_out on feeder (load_paper)")
+    assert ctx.stop_request.endswith("refill the paper tray")

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Protocol
+from concurrent.futures import Future
+from typing import Any, Protocol
 
 
 class Clock(Protocol):
@@ -40,6 +41,22 @@ class SimClock:
         """Start the clock at ``start`` seconds."""
         self._now = float(start)
         self._lock = threading.Lock()
+        self._held: list[Future[Any]] = []
+
+    def hold(self, work: Future[Any]) -> None:
+        """Real work a simulated device waits on (image processing on a worker thread).
+
+        While it runs, the runner lets simulated time pass only as fast as wall time, as it does
+        while the optimizer thinks: a simulated cell never gets ahead of its own computation.
+        """
+        with self._lock:
+            self._held = [f for f in self._held if not f.done()] + [work]
+
+    def held_work(self) -> list[Future[Any]]:
+        """The held work still running."""
+        with self._lock:
+            self._held = [f for f in self._held if not f.done()]
+            return list(self._held)
 
     def now(self) -> float:
         """Current simulated seconds."""

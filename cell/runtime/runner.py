@@ -102,9 +102,13 @@ class Runner:
             time.sleep(max(0.0, self.period - (time.monotonic() - started_wall)))
             return
         pending = self.context.pending_ask
-        if pending is not None and not pending.done():
+        working = [pending] if pending is not None and not pending.done() else []
+        working += clock.held_work()  # type: ignore[attr-defined]  # e.g. the cameras' image work
+        if working:  # real computation the cell waits on: simulated time goes at wall speed meanwhile
             before = time.monotonic()
-            concurrent.futures.wait([pending], timeout=self.period)
+            concurrent.futures.wait(
+                working, timeout=self.period, return_when=concurrent.futures.FIRST_COMPLETED
+            )
             clock.advance(time.monotonic() - before)  # type: ignore[attr-defined]
         else:
             if self.sim_speed:
@@ -162,7 +166,7 @@ class Runner:
                     self._halt_tree()
                     ctx.cell.halt()
                     outcome_state = "paused"
-                    reason = f"{ctx.stop_request}; release it, then paperbot resume"
+                    reason = f"{ctx.stop_request}, then paperbot resume"
                     break
                 if self.stop.count >= 2:
                     self.tick_log.event(

@@ -28,7 +28,7 @@ import numpy as np
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
 from cell.factory import build_cell
-from cell.runtime.rundir import RunDirectory, RunDirError, file_sha256
+from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
 from cell.sim.faults import FaultRates
@@ -389,8 +389,9 @@ def _open_store(run: RunDirectory) -> TrialStore:
         return TrialStore(run.store_file)
     except sqlite3.OperationalError as exc:
         free = shutil.disk_usage(run.path).free
+        why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
         raise RunDirError(
-            f"{run.store_file}: cannot be opened for writing ({exc}; {free} bytes free on its disk); "
+            f"{run.store_file}: cannot be opened for writing: {why}; "
             "free space or fix the disk, then resume (nothing was started)"
         ) from None
 

@@ -1,4 +1,4 @@
-"""Simulated peripherals of the airplane cell (feeder, holder rack, cameras) on the simulated clock.
+"""Simulated peripherals of the airplane cell (feeder, holder rack) on the simulated clock.
 
 Each command returns a :class:`~cell.devices.handles.CommandHandle` whose completion time is set
 from the device's speed (stated below) and is resolved when a poll finds the simulated clock
@@ -8,10 +8,10 @@ Faults are drawn by a :class:`~cell.sim.faults.FaultInjector`. The arms are
 paper's 100 s.
 
 Timing coefficients (simulated seconds):
-- sheet feed 20 s (an inkjet printer printing a blank page);
-- camera background 1.5 s, landing search 2.0 s after the plane is at rest.
+- sheet feed 20 s (an inkjet printer printing a blank page).
 
-A cell file may set other durations (``feed_s``, ``background_s``, ``locate_s``), e.g. for a
+The cameras are :class:`cell.sim.cameras.SimCameras`. A cell file may set other durations
+(``feed_s``, and the cameras' ``background_s``, ``locate_s``), e.g. for a
 quick dry run of real arms beside simulated peripherals, where the cell runs on the wall clock.
 """
 
@@ -19,16 +19,12 @@ from __future__ import annotations
 
 from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
-from cell.devices.interfaces import Landing, Pose
+from cell.devices.interfaces import Pose
 from cell.sim.faults import FaultInjector
-from cell.sim.random_streams import KeyedStream
 from cell.sim.timing import TimedCommand
 from cell.sim.world import AirplaneWorld
 
 FEED_S = 20.0
-BACKGROUND_S = 1.5
-LOCATE_S = 2.0
-LANDING_NOISE_M = 0.01
 
 
 class SimFeeder:
@@ -84,65 +80,3 @@ class SimHolderRack:
     def take_one(self) -> None:
         """A holder left the rack (picked or dropped)."""
         self._left = max(self._left - 1, 0)
-
-
-class SimCameras:
-    """The ceiling cameras: background subtraction of the runway, simulated at the result level."""
-
-    def __init__(
-        self,
-        name: str,
-        clock: Clock,
-        world: AirplaneWorld,
-        faults: FaultInjector,
-        seed: int,
-        background_s: float = BACKGROUND_S,
-        locate_s: float = LOCATE_S,
-    ) -> None:
-        """Cameras looking at ``world``'s runway."""
-        self.name = name
-        self.background_s = background_s
-        self.locate_s = locate_s
-        self.clock = clock
-        self.world = world
-        self.faults = faults
-        self.stream = KeyedStream(seed, 0xCA3)
-
-    def capture_background(self) -> CommandHandle:
-        """New background frame (``background_s``): planes now on the floor stop counting as new."""
-        description = f"{self.name} capture background"
-        return TimedCommand(
-            self.clock, description, self.background_s, self.world.absorb_into_background
-        ).handle
-
-    def locate_landing(self) -> CommandHandle:
-        """Find the newest plane at rest; waits while it is still in the air."""
-        description = f"{self.name} locate landing"
-        miss = self.faults.happens("camera_miss")
-        ready_at: list[float] = []
-
-        def poll(h: CommandHandle) -> None:
-            now = self.clock.now()
-            seen = self.world.newest_landing(now)
-            if seen == "flying":
-                h.set_progress(0.1)
-                return
-            if not ready_at:
-                ready_at.append(now + self.locate_s)
-            if now < ready_at[0]:
-                h.set_progress(0.5)
-                return
-            if miss:
-                h.fail(DeviceFault("camera_miss", self.name, "no plane found in the runway images"))
-            elif seen is None:
-                h.fail(
-                    DeviceFault(
-                        "camera_miss", self.name, "no new plane on the runway since the last background"
-                    )
-                )
-            else:
-                assert isinstance(seen, Landing)
-                x = max(seen.x_m + self.stream.rng.normal(0.0, LANDING_NOISE_M), 0.0)
-                h.succeed(Landing(x, seen.y_m + self.stream.rng.normal(0.0, LANDING_NOISE_M), 0.97))
-
-        return CommandHandle(description, poll_hook=poll)

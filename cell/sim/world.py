@@ -82,6 +82,11 @@ class PlaneOnRunway:
     flight: Flight
     lands_at: float
     in_background: bool = False
+    planform_mm: tuple[tuple[float, float], ...] = ()  #: its folded outline (s back from the nose, y)
+    rest_heading_rad: float | None = (
+        None  #: where its nose points on the floor (the cameras' first look draws it)
+    )
+    grey: float = 0.0  #: how bright its paper looks to the cameras
 
 
 class AirplaneWorld:
@@ -243,7 +248,7 @@ class AirplaneWorld:
         plane = fold_plane(*built_folds(made, self.stream.rng, self.conditions))
         flight = throw_plane(plane, release_deg, self.stream.rng, self.conditions)
         self.sheet = None
-        self.planes.append(PlaneOnRunway(flight, now + flight.flight_time_s))
+        self.planes.append(PlaneOnRunway(flight, now + flight.flight_time_s, planform_mm=plane.planform_mm))
         self.flights.append(flight)
         return flight
 
@@ -331,7 +336,7 @@ class AirplaneWorld:
         return Landing(plane.flight.distance_m, plane.flight.lateral_m, 1.0)
 
     def absorb_into_background(self) -> int:
-        """Everything on the runway becomes background; returns how many planes that was."""
+        """The runway is cleared: its planes are picked up (kept in ``planes`` for the record); returns how many."""
         fresh = [p for p in self.planes if not p.in_background]
         for plane in fresh:
             plane.in_background = True

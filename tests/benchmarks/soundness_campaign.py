@@ -675,7 +675,7 @@ def _judge(
 # -- the campaign ---------------------------------------------------------------------------------
 
 
-def run_campaign(kill_runs: int, fuzz: int, seed: int, quick: bool) -> list[Part]:
+def run_campaign(kill_runs: int, fuzz: int, seed: int, quick: bool, only: str | None = None) -> list[Part]:
     rng = random.Random(seed)
     parts = []
     with tempfile.TemporaryDirectory(prefix="paperbot-soundness-") as tmp:
@@ -696,6 +696,8 @@ def run_campaign(kill_runs: int, fuzz: int, seed: int, quick: bool) -> list[Part
             ("bad inputs", bad_input_campaign),
             ("fuzzed tree and cell files", lambda p, r: fuzz_campaign(p, r, fuzz, rng, 2 if quick else 25)),
         ):
+            if only is not None and only not in name:
+                continue
             part = Part(name)
             folder = root / name.replace(" ", "_")
             folder.mkdir()
@@ -725,9 +727,10 @@ def main() -> int:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="each part small (as the test suite runs it)")
+    parser.add_argument("--only", default=None, help="only the parts whose name holds this (e.g. 'disk')")
     args = parser.parse_args()
     kill_runs, fuzz = (1, 30) if args.quick else (args.kill_runs, args.fuzz)
-    parts = run_campaign(kill_runs, fuzz, args.seed, args.quick)
+    parts = run_campaign(kill_runs, fuzz, args.seed, args.quick, args.only)
     problems = [(p.name, problem) for p in parts for problem in p.problems]
     for name, problem in problems:
         print(f"  {name}: {problem}")

@@ -1,0 +1,656 @@
+"""The IPP paper feeder against a real IPP printer: CUPS's ``ippeveprinter`` (package cups-ipp-utils).
+
+Each test starts its own printer on a free port and stops it (and the print commands it ran, one
+process group) by its PID. ``ippeveprinter`` needs a D-Bus to start (its DNS-SD client connects
+to the system bus even with ``-r off``); a private ``dbus-daemon`` on a socket in a temporary
+directory, named by ``DBUS_SYSTEM_BUS_ADDRESS``, is enough: no avahi, nothing system-wide.
+
+Addresses: ``ippeveprinter -n HOST`` must open an IPv4 and an IPv6 listener on HOST, so a bare
+``127.0.2.N`` makes it exit ("Unable to create IPv6 listener"); ``-n localhost`` keeps it on
+loopback only (127.0.0.1 and ::1) and the free port keeps the tests apart. The unreachable
+printer has its own loopback address, 127.0.2.N.
+
+The print command (``-c``) plays the printer's mechanism: ``ippevepcl`` (CUPS's raster to PCL
+converter, which reads the page with libcups and fails the job on a raster it cannot read), a
+script that reports ``STATE: +media-jam`` and exits 1 (ippeveprinter then aborts the job and
+keeps the reason in ``printer-state-reasons``), or one that never finishes. An empty tray is
+set, and refilled, on ippeveprinter's own media page (``GET /media``), as a person would: the
+printer then holds a job, reporting ``media-needed``, and prints it once the tray is refilled.
+
+Without ippeveprinter or dbus-daemon the emulator tests skip, naming what is missing; with the
+environment variable CI set they fail instead.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import re
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import urllib.parse
+import urllib.request
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from cell.config import CellConfigError, load_cell_config
+from cell.devices.handles import CommandHandle, HandleState
+from cell.devices.lifecycle import DeviceOpenError
+from cell.drivers.ipp_feeder import (
+    JOB_CANCELED,
+    PRINTER_TAG,
+    IppFeeder,
+    IppFeederSettings,
+    blank_pdf,
+    blank_pwg_raster,
+    blank_urf,
+    decode_response,
+    encode_request,
+    fault_kind_of_reasons,
+)
+from cell.factory import build_airplane_cell
+
+SBIN = ("/usr/sbin", "/usr/local/sbin", "/sbin")  # ippeveprinter lives in sbin, often not on a user's PATH
+START_TIMEOUT_S = 10.0
+
+BUS_CONFIG = """\
+<!DOCTYPE busconfig PUBLIC "-//freedesktop//DTD D-BUS Bus Configuration 1.0//EN"
+ "http://www.freedesktop.org/standards/dbus/1.0/busconfig.dtd">
+<busconfig>
+  <type>session</type>
+  <listen>{address}</listen>
+  <auth>EXTERNAL</auth>
+  <policy context="default">
+    <allow send_destination="*" eavesdrop="true"/>
+    <allow eavesdrop="true"/>
+    <allow own="*"/>
+  </policy>
+</busconfig>
+"""
+
+
+def _tool(name: str) -> str | None:
+    return shutil.which(name) or shutil.which(name, path=os.pathsep.join(SBIN))
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason} (CI is set: the emulator tests must run)", pytrace=False)
+    pytest.skip(reason)
+
+
+def _free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return int(probe.getsockname()[1])
+
+
+_next_address = iter(range(10, 250))
+
+
+def own_loopback() -> str:
+    """A loopback address of this module's own, 127.0.2.N."""
+    return f"127.0.2.{next(_next_address)}"
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Stop a process we started, and its process group (its children), by its PID."""
+    if proc.poll() is None:
+        for sig, wait_s in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(wait_s)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+    else:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # the leader is gone; a print command may not be
+        except ProcessLookupError:
+            pass
+
+
+@pytest.fixture(scope="module")
+def system_bus() -> Iterator[str]:
+    """A private D-Bus for ippeveprinter's DNS-SD client; yields its address."""
+    dbus = _tool("dbus-daemon")
+    if dbus is None:
+        _unavailable(
+            "dbus-daemon is not installed (ippeveprinter needs a D-Bus): apt-get install dbus-daemon"
+        )
+    directory = Path(tempfile.mkdtemp(prefix="ippbus-"))  # short: a socket path has at most 107 bytes
+    address = f"unix:path={directory}/bus"
+    (directory / "bus.conf").write_text(BUS_CONFIG.format(address=address))
+    proc = subprocess.Popen(
+        [str(dbus), f"--config-file={directory / 'bus.conf'}", "--nofork", "--print-address"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], START_TIMEOUT_S)
+        if not ready or not proc.stdout.readline():  # it prints its address once it listens
+            _stop(proc)
+            _unavailable(f"dbus-daemon did not start: {proc.stderr.read().decode(errors='replace').strip()}")
+        yield address
+    finally:
+        _stop(proc)
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+@dataclass
+class Printer:
+    """One running ippeveprinter."""
+
+    uri: str
+    spool: Path
+    log: Path
+    proc: subprocess.Popen
+
+    def spooled(self, suffix: str) -> list[Path]:
+        """The documents it kept (``-k``), by suffix."""
+        return sorted(self.spool.glob(f"*{suffix}"))
+
+
+def _wait_listening(proc: subprocess.Popen, port: int) -> bool:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            return False
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def start_printer(system_bus: str, tmp_path: Path) -> Iterator[Callable[..., Printer]]:
+    """Start an ippeveprinter with a print command (``-c``) and, optionally, its formats (``-f``)."""
+    exe = _tool("ippeveprinter")
+    if exe is None:
+        _unavailable("ippeveprinter is not installed: apt-get install cups-ipp-utils")
+    started: list[subprocess.Popen] = []
+
+    def start(command: str, formats: str | None = None) -> Printer:
+        problem = "no output"
+        for _attempt in range(3):  # a free port may be taken on ::1, or between probe and bind
+            port = _free_port()
+            spool, log = tmp_path / f"spool-{port}", tmp_path / f"ippeveprinter-{port}.log"
+            spool.mkdir()
+            args = [str(exe), "-r", "off", "-n", "localhost", "-p", str(port), "-d", str(spool), "-k"]
+            args += ["-M", "PaperBot", "-m", "Test Feeder", "-c", command, "-v"]
+            args += ["-f", formats] if formats else []
+            with log.open("wb") as out:
+                proc = subprocess.Popen(
+                    [*args, f"feeder-{port}"],
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                    env={**os.environ, "DBUS_SYSTEM_BUS_ADDRESS": system_bus},
+                    start_new_session=True,  # its print commands share its process group
+                )
+            started.append(proc)
+            if _wait_listening(proc, port):
+                return Printer(f"ipp://127.0.0.1:{port}/ipp/print", spool, log, proc)
+            _stop(proc)
+            problem = (log.read_text(errors="replace").strip().splitlines() or ["no output"])[-1]
+            if "listener" not in problem:
+                break
+        _unavailable(f"ippeveprinter did not start: {problem}")
+        raise AssertionError("unreachable")  # _unavailable skips or fails
+
+    yield start
+    for proc in started:
+        _stop(proc)
+
+
+def script(tmp_path: Path, name: str, body: str) -> str:
+    """A print command: a shell script ippeveprinter runs with the document's path."""
+    path = tmp_path / name
+    path.write_text("#!/bin/sh\n" + textwrap.dedent(body))
+    path.chmod(0o755)
+    return str(path)
+
+
+def print_command(tmp_path: Path) -> str:
+    """The command of a working printer: ippevepcl (reads the raster with libcups), else a reader."""
+    return _tool("ippevepcl") or script(tmp_path, "print.sh", 'cat "$1" > /dev/null\n')
+
+
+def run(handle: CommandHandle, within_s: float = 10.0) -> HandleState:
+    """Poll ``handle`` as the tree does until it is resolved."""
+    deadline = time.monotonic() + within_s
+    while handle.poll() is HandleState.PENDING:
+        if time.monotonic() > deadline:
+            handle.cancel()
+            pytest.fail(f"{handle} still pending after {within_s} s")
+        time.sleep(0.02)
+    return handle.state
+
+
+def feeder_for(printer: Printer, **settings: object) -> IppFeeder:
+    return IppFeeder(
+        "feeder", IppFeederSettings(printer.uri, **{"timeout_s": 10.0, "poll_s": 0.1, **settings})
+    )
+
+
+def set_main_tray(printer: Printer, sheets: int) -> None:
+    """Set the main tray's paper level on ippeveprinter's own media page, as a person refilling it would.
+
+    The page's form (GET /media) has, per tray, selects ``sizeN``, ``typeN`` and ``levelN``; the
+    form is sent back as a browser would, with the main tray's level changed.
+    """
+    media = printer.uri.replace("ipp://", "http://").replace("/ipp/print", "/media")
+    page = urllib.request.urlopen(media, timeout=5).read().decode()
+    main = re.search(r'<th>main:</th><td><select name="size(\d+)"', page)
+    assert main, "ippeveprinter's media page has no main tray"
+    form = {}
+    for name, options in re.findall(r'<select name="([^"]+)">(.*?)</select>', page, re.S):
+        values = [value if value is not None else text for value, text in _options(options)]
+        chosen = [v for (v, selected) in zip(values, _selected(options), strict=True) if selected]
+        form[name] = (chosen or values)[0]  # a browser sends the first option when none is selected
+    form[f"level{main.group(1)}"] = str(sheets)
+    urllib.request.urlopen(f"{media}?{urllib.parse.urlencode(form)}", timeout=5).read()
+
+
+def _options(html: str) -> list[tuple[str | None, str]]:
+    return [
+        (v if v or 'value=""' in o else None, t)
+        for o, v, t in re.findall(r'(<option(?: value="([^"]*)")?[^>]*>)([^<]*)', html)
+    ]
+
+
+def _selected(html: str) -> list[bool]:
+    return ["selected" in o for o in re.findall(r"<option[^>]*>", html)]
+
+
+def job_state(feeder: IppFeeder, job_id: int) -> int:
+    """The job's state, asked of the printer with the feeder's own client."""
+    return feeder._job_attributes(job_id)["job-state"][0]
+
+
+def job_cancelled(feeder: IppFeeder, job_id: int) -> bool:
+    """Whether the printer took the Cancel-Job: canceled, or on its way (RFC 8011 5.3.8: a job
+    still processing says ``processing-to-stop-point`` until it stops; ippeveprinter's jobs stop
+    when their print command ends)."""
+    job = feeder._job_attributes(job_id)
+    return job["job-state"][0] == JOB_CANCELED or (
+        job["job-state"][0] == 5 and "processing-to-stop-point" in job["job-state-reasons"]
+    )
+
+
+# -- the pages, read back with libcups (what ippeveprinter's raster commands use) --------------------
+
+
+def read_raster(path: Path) -> list[dict[str, object]]:
+    """Every page of a PWG or URF raster file as libcups reads it: header fields and distinct lines."""
+    name = ctypes.util.find_library("cups")
+    if name is None:
+        _unavailable("libcups is not installed (it comes with cups-ipp-utils)")
+    cups = ctypes.CDLL(name)
+    cups.cupsRasterOpen.restype = ctypes.c_void_p
+    cups.cupsRasterOpen.argtypes = [ctypes.c_int, ctypes.c_int]
+    cups.cupsRasterReadHeader2.argtypes = [ctypes.c_void_p, ctypes.c_char_p]
+    cups.cupsRasterReadPixels.restype = ctypes.c_uint
+    cups.cupsRasterReadPixels.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_uint]
+    cups.cupsRasterClose.argtypes = [ctypes.c_void_p]
+    pages: list[dict[str, object]] = []
+    fd = os.open(path, os.O_RDONLY)
+    raster = cups.cupsRasterOpen(fd, 0)  # CUPS_RASTER_READ
+    try:
+        header = ctypes.create_string_buffer(1796)  # cups_page_header2_t
+        while cups.cupsRasterReadHeader2(raster, header):
+            raw = header.raw
+
+            def field(offset: int, raw: bytes = raw) -> int:
+                return int.from_bytes(raw[offset : offset + 4], sys.byteorder)  # libcups swapped it
+
+            width, height, bytes_per_line = field(372), field(376), field(392)
+            line = ctypes.create_string_buffer(bytes_per_line)
+            lines, read = set(), 0
+            for _ in range(height):
+                if cups.cupsRasterReadPixels(raster, line, bytes_per_line) != bytes_per_line:
+                    break
+                read += 1
+                lines.add(line.raw)
+            pages.append(
+                {
+                    "media_class": raw[:64].rstrip(b"\0"),
+                    "dpi": (field(276), field(280)),
+                    "size": (width, height),
+                    "bits": field(388),
+                    "color_space": field(400),
+                    "lines_read": read,
+                    "lines": lines,
+                }
+            )
+    finally:
+        cups.cupsRasterClose(raster)
+        os.close(fd)
+    return pages
+
+
+def check_blank_pdf(data: bytes) -> None:
+    """One page of US letter, and every cross-reference entry pointing at its object."""
+    assert data.startswith(b"%PDF-1.") and data.rstrip().endswith(b"%%EOF")
+    assert b"/Count 1" in data and b"/MediaBox [0 0 612 792]" in data
+    xref = int(re.search(rb"startxref\n(\d+)\n", data).group(1))
+    assert data[xref:].startswith(b"xref\n0 5\n")
+    entries = data[xref:].split(b"\n")[3:7]
+    for number, entry in enumerate(entries, start=1):
+        assert len(entry) == 19 and entry.endswith(b" 00000 n ")  # 20 bytes with the newline
+        assert data[int(entry[:10]) :].startswith(b"%d 0 obj\n" % number)
+
+
+# -- without a printer --------------------------------------------------------------------------------
+
+
+def test_reasons_map_to_fault_kinds():
+    assert fault_kind_of_reasons(["media-jam-error"]) == "misfeed"
+    assert fault_kind_of_reasons(["media-empty", "media-jam-report"]) == "misfeed"  # a jam first
+    assert fault_kind_of_reasons(["media-needed"]) == "paper_out"
+    assert fault_kind_of_reasons(["media-empty-report"]) == "paper_out"
+    assert fault_kind_of_reasons(["media-empty-warning"], stopping_only=True) is None  # maybe another tray
+    assert fault_kind_of_reasons(["media-empty-error"], stopping_only=True) == "paper_out"
+    assert fault_kind_of_reasons(["media-needed-warning"], stopping_only=True) == "paper_out"
+    assert fault_kind_of_reasons(["media-jam-warning"], stopping_only=True) == "misfeed"
+    assert fault_kind_of_reasons(["media-jam-report", "media-needed-report"], stopping_only=True) is None
+    assert fault_kind_of_reasons(["none", "media-low-warning", "door-open"]) is None
+
+
+def test_messages_encode_and_decode_per_rfc_8010():
+    message = encode_request(
+        0x000B,
+        7,
+        [(0x01, [(0x47, "attributes-charset", ["utf-8"]), (0x44, "requested-attributes", ["a", "b"])])],
+        version=(2, 0),
+    )
+    assert message[:8] == bytes([2, 0, 0x00, 0x0B, 0, 0, 0, 7])
+    assert message[8:9] == b"\x01" and message.endswith(b"\x03")
+    # an additional value has an empty name: tag, 0x0000, value length, value
+    assert b"\x44\x00\x14requested-attributes\x00\x01a\x44\x00\x00\x00\x01b" in message
+    answer = (
+        bytes([1, 1, 0x04, 0x06, 0, 0, 0, 7])  # client-error-not-found to request 7
+        + b"\x04"
+        + b"\x23\x00\x0dprinter-state\x00\x04\x00\x00\x00\x05"
+        + b"\x34\x00\x09media-col\x00\x00"  # a collection with one member
+        + b"\x4a\x00\x00\x00\x0amedia-type"
+        + b"\x44\x00\x00\x00\x0astationery"
+        + b"\x37\x00\x00\x00\x00"
+        + b"\x35\x00\x04info\x00\x0b\x00\x02en\x00\x05hello"  # textWithLanguage
+        + b"\x03"
+    )
+    response = decode_response(answer)
+    assert (response.status_name, response.request_id, response.ok) == ("client-error-not-found", 7, False)
+    printer = response.group(PRINTER_TAG)
+    assert printer == {"printer-state": [5], "media-col": [{"media-type": ["stationery"]}], "info": ["hello"]}
+
+
+def test_blank_pages_read_back_as_blank_letter_pages(tmp_path):
+    check_blank_pdf(blank_pdf())
+    for name, data, dpi, bits, white in (
+        ("gray.pwg", blank_pwg_raster(300, "sgray_8"), 300, 8, b"\xff"),
+        ("black.pwg", blank_pwg_raster(600, "black_1"), 600, 1, b"\x00"),
+        ("gray.urf", blank_urf(600), 600, 8, b"\xff"),
+    ):
+        (tmp_path / name).write_bytes(data)
+        [page] = read_raster(tmp_path / name)
+        width, height = round(8.5 * dpi), 11 * dpi
+        assert page["media_class"] == b"PwgRaster" and page["dpi"] == (dpi, dpi), name
+        assert page["size"] == (width, height) and page["bits"] == bits, name
+        assert page["lines_read"] == height, name
+        assert page["lines"] == {white * ((width * bits + 7) // 8)}, name
+
+
+def test_cell_file_ipp_feeder_entries(tmp_path):
+    cell = textwrap.dedent("""\
+        name: printer-cell
+        devices:
+          folder:  {type: sim_arm, tool: gripper, park: [200, 250, 300]}
+          presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
+          feeder:  {type: ipp_feeder, uri: "URI"}
+          holders: {type: sim_holder_rack}
+          cameras: {type: sim_cameras}
+        """)
+    path = tmp_path / "cell.yaml"
+    for uri in ("ipp://127.0.0.1:8631/ipp/print", "ipps://printer.lab/ipp/print", "ipp://[::1]/ipp/print"):
+        path.write_text(cell.replace("URI", uri))
+        config = load_cell_config(path)
+        assert config.devices.feeder.uri == uri and not config.simulated
+        assert (config.devices.feeder.timeout_s, config.devices.feeder.document_format) == (25.0, None)
+    for uri, why in (
+        ("http://127.0.0.1/ipp/print", "is not an ipp:// or ipps:// printer URI"),
+        ("ipp://127.0.0.1:631", "names no printer path"),
+        ("ipp:///ipp/print", "names no printer host"),
+        ("ipp://127.0.0.1:99999/ipp/print", "out of range"),
+    ):
+        path.write_text(cell.replace("URI", uri))
+        with pytest.raises(CellConfigError) as err:
+            load_cell_config(path)
+        assert f"{path}:5: devices.feeder.uri" in str(err.value) and why in str(err.value), uri
+    path.write_text(cell.replace('uri: "URI"', 'uri: "ipp://p/ipp/print", document_format: text/plain'))
+    with pytest.raises(CellConfigError, match=r":5: devices.feeder.document_format"):
+        load_cell_config(path)
+
+
+def test_an_unreachable_printer_is_a_one_line_open_error():
+    host = own_loopback()
+    uri = f"ipp://{host}:{_free_port(host)}/ipp/print"  # nothing listens there
+    feeder = IppFeeder("feeder", IppFeederSettings(uri))
+    with pytest.raises(DeviceOpenError) as err:
+        feeder.open()
+    assert str(err.value) == f"feeder ({uri}): connection refused"
+    assert err.value.address == uri and "\n" not in str(err.value)
+    assert feeder.feed_sheet().fault.kind == "not_open"
+
+
+# -- against ippeveprinter --------------------------------------------------------------------------
+
+
+def test_open_reads_the_printer_attributes(start_printer, tmp_path):
+    printer = start_printer(print_command(tmp_path))
+    feeder = feeder_for(printer)
+    feeder.open()
+    try:
+        assert feeder.printer["printer-state"] == [3]  # idle
+        assert feeder.printer["printer-is-accepting-jobs"] == [True]
+        assert feeder.printer["printer-state-reasons"] == ["none"]
+        assert "na_letter_8.5x11in" in feeder.printer["media-ready"]
+        # ippeveprinter's default formats have no PDF: the page is PWG raster at its lowest resolution
+        assert (
+            feeder.document_format == "image/pwg-raster"
+            and feeder.document_note == "PWG raster sgray_8 300 dpi"
+        )
+        info = feeder.describe()
+        assert (info["state"], info["error"], info["model"]) == ("idle", "", "PaperBot Test Feeder")
+    finally:
+        feeder.close()
+    wrong_path = IppFeeder("feeder", IppFeederSettings(printer.uri.replace("/ipp/print", "/ipp/nothing")))
+    with pytest.raises(
+        DeviceOpenError, match=r"/ipp/nothing\): Get-Printer-Attributes: client-error-not-found"
+    ):
+        wrong_path.open()
+    with pytest.raises(DeviceOpenError, match=r"does not take application/pdf \(document-format-supported: "):
+        feeder_for(printer, document_format="application/pdf").open()
+
+
+def test_a_feed_prints_one_blank_page_and_succeeds(start_printer, tmp_path):
+    printer = start_printer(print_command(tmp_path))
+    fed: list[bool] = []
+    feeder = IppFeeder(
+        "feeder",
+        IppFeederSettings(printer.uri, timeout_s=10.0, poll_s=0.1),
+        on_sheet_fed=lambda: fed.append(True),
+    )
+    feeder.open()
+    try:
+        handle = feeder.feed_sheet()
+        assert handle.state is HandleState.PENDING  # returned at once; the worker prints
+        assert run(handle) is HandleState.DONE, handle.fault
+        assert handle.result is True and fed == [True] and feeder.sheets_fed == 1
+        assert job_state(feeder, feeder.last_job_id) == 9  # completed, as the printer says
+    finally:
+        feeder.close()
+    [page] = printer.spooled(".pwg")
+    assert page.read_bytes() == feeder.document
+    [read] = read_raster(page)
+    assert read["size"] == (2550, 3300) and read["lines"] == {b"\xff" * 2550}
+    assert feeder.feed_sheet().fault.kind == "not_open"  # closed
+
+
+@pytest.mark.parametrize(
+    ("formats", "wanted", "suffix"),
+    [("application/pdf", None, ".pdf"), (None, "image/urf", ".urf")],
+    ids=["pdf-printer", "urf-configured"],
+)
+def test_the_page_goes_in_the_format_the_printer_takes(start_printer, tmp_path, formats, wanted, suffix):
+    # ippevepcl reads rasters only: a PDF printer gets a command that takes the file and succeeds
+    pdf = suffix == ".pdf"
+    command = script(tmp_path, "take.sh", 'cat "$1" > /dev/null\n') if pdf else print_command(tmp_path)
+    printer = start_printer(command, formats)
+    feeder = feeder_for(printer, document_format=wanted)
+    feeder.open()
+    try:
+        assert feeder.document_format == (wanted or formats)
+        handle = feeder.feed_sheet()
+        assert run(handle) is HandleState.DONE, handle.fault
+    finally:
+        feeder.close()
+    [document] = printer.spooled(suffix)
+    if pdf:
+        check_blank_pdf(document.read_bytes())
+    else:  # ippeveprinter's urf-supported says RS600
+        [page] = read_raster(document)
+        assert page["dpi"] == (600, 600) and page["lines"] == {b"\xff" * 5100}
+
+
+@pytest.mark.parametrize(
+    ("reason", "kind", "words"),
+    [
+        ("media-jam", "misfeed", "paper jam"),
+        ("media-empty", "paper_out", "a person must refill the tray"),
+        ("media-needed", "paper_out", "a person must refill the tray"),
+        (None, "feeder_error", "aborted by the printer"),
+    ],
+)
+def test_what_the_printer_reports_becomes_the_fault(start_printer, tmp_path, reason, kind, words):
+    state = f'echo "STATE: +{reason}" >&2\n' if reason else ""
+    command = script(tmp_path, "fail.sh", state + 'echo "ERROR: the mechanism stopped" >&2\nexit 1\n')
+    printer = start_printer(command)
+    feeder = feeder_for(printer)
+    feeder.open()
+    try:
+        handle = feeder.feed_sheet()
+        assert run(handle) is HandleState.FAILED
+        fault = handle.fault
+        assert (fault.kind, fault.device) == (kind, "feeder")
+        assert words in fault.message and "the mechanism stopped" in fault.message
+        assert f"job {feeder.last_job_id} aborted by the printer" in fault.message
+        if reason:
+            assert f"printer-state-reasons: {reason}-report" in fault.message  # idle again: a report
+        assert feeder.sheets_fed == 0
+    finally:
+        feeder.close()
+
+
+def test_an_empty_tray_is_paper_out_until_refilled_and_no_sheet_is_printed_twice(start_printer, tmp_path):
+    printer = start_printer(print_command(tmp_path))
+    set_main_tray(printer, 0)
+    feeder = feeder_for(printer, timeout_s=5.0)
+    feeder.open()  # an empty tray does not keep the printer from opening
+    try:
+        for attempt in range(2):
+            started = time.monotonic()
+            handle = feeder.feed_sheet()
+            assert run(handle) is HandleState.FAILED
+            assert handle.fault.kind == "paper_out", handle.fault.message
+            assert "a person must refill the tray" in handle.fault.message
+            assert "media-needed" in handle.fault.message  # the printer holds the job, waiting for paper
+            assert time.monotonic() - started < 3.0, attempt  # at once, not at the timeout
+        assert len(printer.spooled(".pwg")) == 1  # the second feed sent no second job
+        set_main_tray(printer, 250)  # a person refills the tray: the printer prints the held job
+        handle = feeder.feed_sheet()
+        assert run(handle) is HandleState.DONE, handle.fault
+        assert feeder.last_job_id == 1 and feeder.unfinished_job is None
+        assert len(printer.spooled(".prn")) == 1 and len(printer.spooled(".pwg")) == 1  # one sheet
+    finally:
+        feeder.close()
+
+
+def test_a_feed_that_does_not_finish_times_out_and_its_job_is_cancelled(start_printer, tmp_path):
+    printer = start_printer(script(tmp_path, "slow.sh", 'echo "INFO: feeding" >&2\nexec sleep 60\n'))
+    feeder = feeder_for(printer, timeout_s=1.0)
+    feeder.open()
+    try:
+        started = time.monotonic()
+        handle = feeder.feed_sheet()
+        assert run(handle) is HandleState.FAILED
+        assert 1.0 <= time.monotonic() - started < 4.0
+        assert handle.fault.kind == "feeder_timeout"
+        assert "not done 1 s after the feed began (job-state processing; cancelled)" in handle.fault.message
+        assert job_cancelled(feeder, feeder.last_job_id)
+    finally:
+        feeder.close()
+
+
+def test_cancelling_a_feed_cancels_its_job(start_printer, tmp_path):
+    printer = start_printer(script(tmp_path, "slow.sh", "exec sleep 60\n"))
+    feeder = feeder_for(printer)
+    feeder.open()
+    try:
+        handle = feeder.feed_sheet()
+        deadline = time.monotonic() + 5.0
+        while feeder.last_job_id is None or handle.progress < 0.2:  # the job is at the printer
+            assert handle.poll() is HandleState.PENDING and time.monotonic() < deadline
+            time.sleep(0.02)
+        handle.cancel()
+        assert handle.state is HandleState.CANCELLED
+        deadline = time.monotonic() + 5.0
+        while not job_cancelled(feeder, feeder.last_job_id):  # the worker sends Cancel-Job at its next poll
+            assert time.monotonic() < deadline, "the job was not cancelled"
+            time.sleep(0.05)
+    finally:
+        feeder.close()
+
+
+def test_the_factory_builds_the_feeder_and_its_sheet_lands_on_the_simulated_table(start_printer, tmp_path):
+    printer = start_printer(print_command(tmp_path))
+    path = tmp_path / "cell.yaml"
+    path.write_text(
+        textwrap.dedent(f"""\
+            name: printer-cell
+            devices:
+              folder:  {{type: sim_arm, tool: gripper, park: [200, 250, 300]}}
+              presser: {{type: sim_arm, tool: presser, park: [450, 250, 300]}}
+              feeder:  {{type: ipp_feeder, uri: "{printer.uri}", timeout_s: 10, poll_s: 0.1}}
+              holders: {{type: sim_holder_rack}}
+              cameras: {{type: sim_cameras}}
+            """)
+    )
+    cell, world = build_airplane_cell(load_cell_config(path), seed=1)
+    assert isinstance(cell.feeder, IppFeeder) and cell.kind == "mixed"
+    cell.open()
+    try:
+        assert world.sheet is None
+        assert run(cell.feeder.feed_sheet()) is HandleState.DONE
+        assert world.sheet is not None  # the printed sheet is on the (simulated) table
+        second = cell.feeder.feed_sheet()  # the printer prints, but the table is not clear
+        assert run(second) is HandleState.FAILED and second.fault.kind == "table_occupied"
+        assert len(printer.spooled(".pwg")) == 2
+    finally:
+        assert cell.close() == []
