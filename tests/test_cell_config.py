@@ -90,6 +90,19 @@ def test_an_xarm_entry_with_defaults_mixes_with_simulated_devices(tmp_path):
     assert not config.simulated  # a real arm puts the cell on the wall clock
 
 
+def test_every_example_cell_file_passes_cell_check(capsys):
+    from pathlib import Path
+
+    import cell
+    from cell.runtime.cli import main
+
+    examples = sorted((Path(cell.__file__).parent / "examples").glob("*.yaml"))
+    assert len(examples) >= 2
+    for path in examples:
+        assert main(["cell", "check", str(path)]) == 0, capsys.readouterr().err
+        assert f"{path}: ok" in capsys.readouterr().out
+
+
 def test_the_example_real_cell_file_loads():
     from pathlib import Path
 
