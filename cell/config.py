@@ -201,14 +201,9 @@ class SimCamerasConfig(_Strict):
     locate_s: float = Field(2.0, gt=0.0, le=60.0, description="seconds to find a plane at rest")
 
 
-class OpenCVCamerasConfig(_Strict):
-    """Real ceiling cameras read with OpenCV: a V4L2 index or anything cv2.VideoCapture opens, per camera."""
+class _RunwayCamerasConfig(_Strict):
+    """What every real pair of runway cameras is told: the background, the wait, the floor markers."""
 
-    type: Literal["opencv_cameras"]
-    near: int | str = Field(
-        description="the camera over x in [-0.4, 4.8] m: a V4L2 index (0), a stream URL or a file"
-    )
-    far: int | str = Field(description="the camera over x in [4.2, 9.4] m")
     background_frames: int = Field(5, ge=1, le=60, description="frames whose median is the background")
     settle_s: float = Field(2.0, ge=0.0, le=30.0, description="wait after the throw before the landing frame")
     marker_side_m: float = Field(
@@ -217,6 +212,16 @@ class OpenCVCamerasConfig(_Strict):
     marker_y_m: float = Field(
         0.92, gt=0.75, le=2.0, description="distance of the marker rows from the runway's centre line"
     )
+
+
+class OpenCVCamerasConfig(_RunwayCamerasConfig):
+    """Real ceiling cameras read with OpenCV: a V4L2 index or anything cv2.VideoCapture opens, per camera."""
+
+    type: Literal["opencv_cameras"]
+    near: int | str = Field(
+        description="the camera over x in [-0.4, 4.8] m: a V4L2 index (0), a stream URL or a file"
+    )
+    far: int | str = Field(description="the camera over x in [4.2, 9.4] m")
 
     @field_validator("near", "far")
     @classmethod
@@ -228,10 +233,23 @@ class OpenCVCamerasConfig(_Strict):
         return source
 
 
+class RealSenseCamerasConfig(_RunwayCamerasConfig):
+    """The paper's cameras, two Intel RealSense D435i by serial number (the optional extra paperbot[realsense])."""
+
+    type: Literal["realsense_cameras"]
+    near: str = Field(min_length=1, description="serial number of the camera over x in [-0.4, 4.8] m")
+    far: str = Field(min_length=1, description="serial number of the camera over x in [4.2, 9.4] m")
+    width: int = Field(1280, ge=320, le=1920, description="colour frame width (px)")
+    height: int = Field(720, ge=240, le=1080, description="colour frame height (px)")
+    fps: int = Field(30, ge=6, le=60, description="colour frames a second")
+
+
 ArmConfig = Annotated[SimArmConfig | XArmConfig, Field(discriminator="type")]
 FeederConfig = Annotated[SimFeederConfig | IppFeederConfig, Field(discriminator="type")]
 RackConfig = Annotated[SimHolderRackConfig, Field(discriminator="type")]
-CamerasConfig = Annotated[SimCamerasConfig | OpenCVCamerasConfig, Field(discriminator="type")]
+CamerasConfig = Annotated[
+    SimCamerasConfig | OpenCVCamerasConfig | RealSenseCamerasConfig, Field(discriminator="type")
+]
 
 
 class SimCutterConfig(_Strict):
@@ -339,6 +357,7 @@ _DEVICE_TYPES = frozenset(
         SimHolderRackConfig,
         SimCamerasConfig,
         OpenCVCamerasConfig,
+        RealSenseCamerasConfig,
         SimCutterConfig,
         SimLoadCellsConfig,
     )

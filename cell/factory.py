@@ -28,6 +28,7 @@ from cell.config import (
     GripperCellConfig,
     IppFeederConfig,
     OpenCVCamerasConfig,
+    RealSenseCamerasConfig,
     SimArmConfig,
     SimCamerasConfig,
     SimFeederConfig,
@@ -39,6 +40,7 @@ from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, PaperFeeder,
 from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
 from cell.drivers.ipp_feeder import IppFeeder, IppFeederSettings
 from cell.drivers.opencv_cameras import OpenCVCameras
+from cell.drivers.realsense_cameras import RealSenseCameras
 from cell.drivers.xarm_arm import XArmArm, XArmSettings
 from cell.sim.airplane import AirplaneCellConditions
 from cell.sim.arm import ArmWorld, SimArm
@@ -201,24 +203,22 @@ def build_airplane_cell(
 
 def build_cameras(
     name: str,
-    config: SimCamerasConfig | OpenCVCamerasConfig,
+    config: SimCamerasConfig | OpenCVCamerasConfig | RealSenseCamerasConfig,
     clock: Clock,
     world: AirplaneWorld,
     faults: FaultInjector,
     seed: int,
     run_seed: int | None,
-) -> SimCameras | OpenCVCameras:
-    """The runway cameras: simulated (rendered frames), or real ones read with OpenCV; one pipeline."""
-    if isinstance(config, OpenCVCamerasConfig):
+) -> SimCameras | OpenCVCameras | RealSenseCameras:
+    """The runway cameras: simulated (rendered frames), or real ones (OpenCV, RealSense); one pipeline."""
+    if isinstance(config, OpenCVCamerasConfig | RealSenseCamerasConfig):
         layout = standard_layout(marker_side_m=config.marker_side_m, marker_y_m=config.marker_y_m)
-        return OpenCVCameras(
-            name,
-            clock,
-            {"near": config.near, "far": config.far},
-            layout,
-            background_frames=config.background_frames,
-            settle_s=config.settle_s,
-        )
+        common = {"background_frames": config.background_frames, "settle_s": config.settle_s}
+        sources = {"near": config.near, "far": config.far}
+        if isinstance(config, RealSenseCamerasConfig):
+            size = {"width": config.width, "height": config.height, "fps": config.fps}
+            return RealSenseCameras(name, clock, sources, layout, **common, **size)
+        return OpenCVCameras(name, clock, sources, layout, **common)
     return SimCameras(
         name,
         clock,
