@@ -314,42 +314,44 @@ class RunDirectory:
             )
         return run_dir
 
-    def store_unborn(self) -> bool:
-        """Whether the store holds nothing yet: no session ran, and it is missing, empty or half made.
+    def _store_state(self) -> tuple[bool, int, str | None]:
+        """(unborn, sessions that ran, the store's problem): the store is read and checked once.
 
-        That is what a kill while ``run`` was creating the directory leaves; the first session
-        makes the store afresh. Once a session has run, the store is the run's record.
+        Unborn: no session ran, and the store is missing, empty or half made, which is what a kill
+        while ``run`` was creating the directory leaves; the first session makes the store
+        afresh. Once a session has run, the store is the run's record.
         """
-        if self.read().get("sessions"):
-            return False
+        sessions = len(self.read().get("sessions", []))
         if not self.store_file.exists():
-            return True
+            return sessions == 0, sessions, None
         problem = store_problem(self.store_file)
-        return problem is not None and problem.startswith(("empty", "not a trial store"))
+        unborn = sessions == 0 and problem is not None and problem.startswith(("empty", "not a trial store"))
+        return unborn, sessions, problem
 
-    def check_store(self, clear_unborn: bool = False) -> None:
+    def check_store(self, clear_unborn: bool = False) -> bool:
         """Refuse (RunDirError, one line) a run whose trial store is missing, empty or damaged.
 
-        A store that is not yet born (:meth:`store_unborn`) is accepted; with ``clear_unborn``
-        (a session about to start, under the run's lock) its half-made file is removed so that the
-        session creates it. Read-only callers (``status``) leave it as it is.
+        A store that is not yet born (see :meth:`_store_state`) is accepted, and True is returned for
+        it; with ``clear_unborn`` (a session about to start, under the run's lock) its half-made
+        file is removed so that the session creates it. Read-only callers (``status``) leave it as
+        it is.
         """
-        if self.store_unborn():
+        unborn, sessions, problem = self._store_state()
+        if unborn:
             if clear_unborn:
                 for suffix in ("", "-journal", "-wal"):
                     (self.path / (STORE_FILE + suffix)).unlink(missing_ok=True)
-            return
-        sessions = self.read().get("sessions", [])
+            return True
         if not self.store_file.exists():
             raise RunDirError(
-                f"{self.store_file}: missing, though {len(sessions)} session(s) ran: the run's record "
+                f"{self.store_file}: missing, though {sessions} session(s) ran: the run's record "
                 "is gone; restore it from a backup (nothing was started)"
             )
-        problem = store_problem(self.store_file)
         if problem and problem.startswith("cannot be read"):
             raise RunDirError(f"{self.store_file}: {problem}; free space or fix the disk, then try again")
         if problem:
             raise RunDirError(f"{self.store_file}: {problem}; restore it from a backup (nothing was started)")
+        return False
 
     def read(self) -> dict[str, Any]:
         """The run.json contents."""

@@ -29,9 +29,9 @@ from optimizer.store import TrialStore
 STALE_AFTER_S = 60.0
 
 
-def _store_readings(run: RunDirectory) -> tuple[dict[str, int], Any, Any, Any]:
+def _store_readings(run: RunDirectory, unborn: bool) -> tuple[dict[str, int], Any, Any, Any]:
     """(counts, best, run state, trial in progress) from the store, read-only; nothing if it was never created."""
-    if run.store_unborn():  # killed between run.json and the store's tables: nothing recorded yet
+    if unborn:  # killed between run.json and the store's tables: nothing recorded yet
         return {"completed": 0, "failed": 0}, None, None, None
     store = TrialStore(run.store_file, readonly=True)
     try:
@@ -43,8 +43,8 @@ def _store_readings(run: RunDirectory) -> tuple[dict[str, int], Any, Any, Any]:
 def run_status(run: RunDirectory) -> dict[str, Any]:
     """The status object of ``run``."""
     config = run.read()
-    run.check_store()
-    counts, best, state, current = _store_readings(run)
+    unborn = run.check_store()
+    counts, best, state, current = _store_readings(run, unborn)
     sessions = config.get("sessions", [])
     last = sessions[-1] if sessions else {}
     first = sessions[0] if sessions else {}

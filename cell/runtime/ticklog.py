@@ -27,17 +27,7 @@ import py_trees
 import structlog
 from py_trees.common import Status
 
-from cell.runtime.ticklog_index import IndexWriter, index_path
-
-
-def _ends_torn(path: Path) -> bool:
-    """Whether the file's last line lacks its newline (a process killed while writing it)."""
-    with path.open("rb") as f:
-        f.seek(0, 2)
-        if f.tell() == 0:
-            return False
-        f.seek(-1, 2)
-        return f.read(1) != b"\n"
+from cell.runtime.ticklog_index import IndexWriter, ends_torn, index_path
 
 
 class _CountingFile:
@@ -75,7 +65,7 @@ class TickLog:
         """Append to ``path`` (created if needed) for session number ``session``."""
         self.path = Path(path)
         self._file = _CountingFile(self.path)
-        if _ends_torn(self.path):  # a kill mid-line: the next session starts on a fresh line
+        if ends_torn(self.path):  # a kill mid-line: the next session starts on a fresh line
             self._file.write("\n")
             self._file.flush()
         self._index = IndexWriter(index_path(self.path), session)

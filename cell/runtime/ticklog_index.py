@@ -66,7 +66,7 @@ class IndexWriter:
         """Append to ``path`` (created if needed); entries of session ``session``."""
         self.path = Path(path)
         self._file: IO[str] = self.path.open("a", encoding="utf-8")
-        if self._file.tell() > 0 and _ends_torn(self.path):
+        if ends_torn(self.path):
             self._file.write("\n")  # a kill mid-entry: start on a fresh line
         self._session = session
         self._trial: int | None = None
@@ -97,8 +97,12 @@ class IndexWriter:
         self._file.close()
 
 
-def _ends_torn(path: Path) -> bool:
+def ends_torn(path: Path) -> bool:
+    """Whether the file's last line lacks its newline (a process killed while writing it)."""
     with path.open("rb") as f:
+        f.seek(0, 2)
+        if f.tell() == 0:
+            return False
         f.seek(-1, 2)
         return f.read(1) != b"\n"
 
