@@ -19,11 +19,21 @@ Errors name the file, the field and (where YAML knows it) the line:
 from __future__ import annotations
 
 import ipaddress
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
+import serial
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from cell.devices import xarm7_kinematics as kinematics
 from cell.drivers.ipp_feeder import split_printer_uri
@@ -264,8 +274,117 @@ class SimLoadCellsConfig(_Strict):
     type: Literal["sim_load_cells"]
 
 
-CutterConfig = Annotated[SimCutterConfig, Field(discriminator="type")]
-LoadCellsConfig = Annotated[SimLoadCellsConfig, Field(discriminator="type")]
+def _serial_port(port: str) -> str:
+    """A device path (``/dev/ttyACM0``) or a pyserial URL (``socket://host:port``, ``rfc2217://...``)."""
+    if not port.strip():
+        raise ValueError("a serial port must not be empty")
+    if "://" in port:
+        try:
+            serial.serial_for_url(port, do_not_open=True)
+        except (ValueError, serial.SerialException) as exc:
+            raise ValueError(f"{port!r} is not a serial port pyserial knows: {exc}") from None
+    return port
+
+
+SerialPort = Annotated[
+    str,
+    AfterValidator(_serial_port),
+    Field(
+        description="a device path (/dev/ttyACM0, /dev/serial/by-id/...) or a pyserial URL (socket://host:port)"
+    ),
+]
+BaudRate = Annotated[int, Field(ge=300, le=4_000_000, description="serial speed, bits a second")]
+
+
+class KnifeConfig(_Strict):
+    """How the drag knife goes down through the sheet and up for travel: a Z move on the cutter's Z axis."""
+
+    up_z_mm: float = Field(
+        3.0, ge=-100.0, le=100.0, description="knife up: clear of the sheet, for every travel"
+    )
+    down_z_mm: float = Field(
+        -0.3, ge=-100.0, le=100.0, description="knife down: through the paper into the mat's adhesive layer"
+    )
+    plunge_mm_min: float = Field(120.0, gt=0.0, le=10000.0, description="feed of the knife going down")
+
+    @model_validator(mode="after")
+    def _up_above_down(self) -> KnifeConfig:
+        if not self.up_z_mm > self.down_z_mm:
+            raise ValueError(f"up_z_mm {self.up_z_mm:g} must be above down_z_mm {self.down_z_mm:g}")
+        return self
+
+
+class GrblCutterConfig(_Strict):
+    """A GRBL drag-knife plotter on a serial port: each design's cut pattern becomes G-code streamed to it."""
+
+    type: Literal["grbl_cutter"]
+    port: SerialPort
+    baud: BaudRate = 115200
+    feed_mm_min: float = Field(600.0, gt=0.0, le=20000.0, description="cutting feed")
+    knife: KnifeConfig = KnifeConfig()
+    sheet_origin_mm: tuple[float, float] = Field(
+        (0.0, 0.0),
+        description="where the sheet's lower-left corner lies on the mat, in the cutter's coordinates (mm)",
+    )
+    homing: bool = Field(
+        False,
+        description="the cutter has homing switches ($22=1): recovery homes ($H) instead of unlocking ($X)",
+    )
+    wake_delay_s: float = Field(
+        2.0, ge=0.0, le=30.0, description="wait after waking GRBL (it boots in about 2 s)"
+    )
+    reply_timeout_s: float = Field(
+        10.0,
+        gt=0.0,
+        le=600.0,
+        description="longest wait for a reply, or a busy status, before cutter_timeout",
+    )
+
+
+class LoadCellChannelConfig(_Strict):
+    """One load cell's calibration: raw HX711 counts per newton (from a known weight), and its zero."""
+
+    counts_per_newton: float = Field(
+        description="slope from a known weight; negative if the cell is mounted reversed"
+    )
+    offset_counts: float = Field(0.0, description="counts at zero force until the first tare")
+
+    @field_validator("counts_per_newton")
+    @classmethod
+    def _slope(cls, value: float) -> float:
+        if not math.isfinite(value) or value == 0.0:
+            raise ValueError(f"must be finite and non-zero, got {value:g}")
+        return value
+
+
+class LoadCellCalibrationConfig(_Strict):
+    """Both cells' calibrations, by side of the fixture."""
+
+    left: LoadCellChannelConfig
+    right: LoadCellChannelConfig
+
+
+class Hx711LoadCellsConfig(_Strict):
+    """The fixture's two load cells: HX711 amplifiers read by a board that prints ``millis,left,right``."""
+
+    type: Literal["hx711_load_cells"]
+    port: SerialPort
+    baud: BaudRate = 115200
+    calibration: LoadCellCalibrationConfig
+    tare_s: float = Field(0.5, gt=0.0, le=10.0, description="board time averaged into each tare")
+    sample_timeout_s: float = Field(
+        0.5, gt=0.0, le=10.0, description="longest gap without a valid line before loadcell_timeout"
+    )
+    rate_check: Literal["fail", "warn", "off"] = Field(
+        "fail", description="what a board sampling far from 80 Hz does: fail the recording, warn, or nothing"
+    )
+    open_timeout_s: float = Field(
+        3.0, gt=0.0, le=60.0, description="longest wait for the first sample at open"
+    )
+
+
+CutterConfig = Annotated[SimCutterConfig | GrblCutterConfig, Field(discriminator="type")]
+LoadCellsConfig = Annotated[SimLoadCellsConfig | Hx711LoadCellsConfig, Field(discriminator="type")]
 
 
 class AirplaneDevices(_Strict):
@@ -359,7 +478,9 @@ _DEVICE_TYPES = frozenset(
         OpenCVCamerasConfig,
         RealSenseCamerasConfig,
         SimCutterConfig,
+        GrblCutterConfig,
         SimLoadCellsConfig,
+        Hx711LoadCellsConfig,
     )
 )
 """Every device ``type`` a cell file may name."""

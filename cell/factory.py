@@ -3,7 +3,9 @@
 A cell file names each device by role and type (:mod:`cell.config`). This module turns each entry
 into its device: ``sim_*`` types into the simulated devices of :mod:`cell.sim`, ``xarm`` into the
 xArm driver of :mod:`cell.drivers.xarm_arm`, ``ipp_feeder`` into the IPP printer driver of
-:mod:`cell.drivers.ipp_feeder`; nothing under ``cell/sim`` or ``cell/drivers`` imports it, so
+:mod:`cell.drivers.ipp_feeder`, ``grbl_cutter`` and ``hx711_load_cells`` into the serial drivers
+behind :mod:`cell.drivers.pattern_cutter` and :mod:`cell.drivers.fixture_load_cells`, the camera
+types into :mod:`cell.sim.cameras` or the frame cameras of :mod:`cell.drivers`; nothing under ``cell/sim`` or ``cell/drivers`` imports it, so
 the simulator and the drivers know nothing of cell files.
 
 Every arm, simulated or real, is wrapped in the safety guard
@@ -12,8 +14,8 @@ arm's mount in the cell is known (every ``xarm``; a ``sim_arm`` with a ``base``)
 
 A cell may mix real and simulated devices. The simulated peripherals act on the task's simulated
 world, so a real arm in such a cell is coupled to that world
-(:class:`~cell.sim.world_coupling.WorldCoupledArm`), and a sheet the printer of an ``ipp_feeder``
-feeds appears on the simulated table. A cell whose devices are all simulated runs
+(:class:`~cell.sim.world_coupling.WorldCoupledArm`), a sheet the printer of an ``ipp_feeder``
+feeds appears on the simulated table, and a sheet a ``grbl_cutter`` cuts on the simulated mat. A cell whose devices are all simulated runs
 on the simulated clock; any real device puts the whole cell on the wall clock.
 
 Nothing is connected here: :meth:`AirplaneCell.open` connects, when the run starts.
@@ -25,21 +27,29 @@ from cell.config import (
     TOOL_TCP_OFFSET_MM,
     AnyCellConfig,
     CellConfig,
+    GrblCutterConfig,
     GripperCellConfig,
+    Hx711LoadCellsConfig,
     IppFeederConfig,
     OpenCVCamerasConfig,
     RealSenseCamerasConfig,
     SimArmConfig,
     SimCamerasConfig,
+    SimCutterConfig,
     SimFeederConfig,
+    SimLoadCellsConfig,
     XArmConfig,
 )
 from cell.devices.clock import Clock, SimClock, WallClock
 from cell.devices.handles import DeviceFault
-from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, PaperFeeder, Pose
+from cell.devices.interfaces import AirplaneCell, Arm, Cutter, GripperCell, LoadCells, PaperFeeder, Pose
 from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
+from cell.drivers.fixture_load_cells import FixtureLoadCells
+from cell.drivers.grbl_cutter import GrblCutter
 from cell.drivers.ipp_feeder import IppFeeder, IppFeederSettings
+from cell.drivers.load_cells import LoadCellCalibration, SerialLoadCells
 from cell.drivers.opencv_cameras import OpenCVCameras
+from cell.drivers.pattern_cutter import KnifeSettings, PatternCutter
 from cell.drivers.realsense_cameras import RealSenseCameras
 from cell.drivers.xarm_arm import XArmArm, XArmSettings
 from cell.sim.airplane import AirplaneCellConditions
@@ -237,6 +247,71 @@ def _streams(device: object) -> tuple[KeyedStream, ...]:
     return (stream,) if isinstance(stream, KeyedStream) else ()
 
 
+def build_cutter(
+    name: str,
+    config: SimCutterConfig | GrblCutterConfig,
+    clock: Clock,
+    world: GripperWorld,
+    faults: FaultInjector,
+) -> Cutter:
+    """The gripper cell's cutter: simulated, or a GRBL plotter whose cut sheet also lands on the simulated mat."""
+    if not isinstance(config, GrblCutterConfig):
+        return SimCutter(name, clock, world, faults)
+
+    def mat_clear() -> None:  # the arms pick the sheet in the simulated world: it must be free there
+        if not world.mat_is_clear():
+            raise DeviceFault("mat_occupied", name, "a sheet is still on the mat: take it off first")
+
+    def sheet_on_mat(design: dict[str, float]) -> None:
+        world.sheet_cut(design, torn=False)
+
+    grbl = GrblCutter(
+        config.port,
+        config.baud,
+        name,
+        wake_delay_s=config.wake_delay_s,
+        reply_timeout_s=config.reply_timeout_s,
+        homing=config.homing,
+    )
+    knife = KnifeSettings(
+        feed_mm_min=config.feed_mm_min,
+        plunge_mm_min=config.knife.plunge_mm_min,
+        up_z_mm=config.knife.up_z_mm,
+        down_z_mm=config.knife.down_z_mm,
+        sheet_origin_mm=tuple(config.sheet_origin_mm),  # type: ignore[arg-type]
+    )
+    return PatternCutter(name, grbl, knife, check_mat=mat_clear, on_sheet_cut=sheet_on_mat)
+
+
+def build_load_cells(
+    name: str,
+    config: SimLoadCellsConfig | Hx711LoadCellsConfig,
+    clock: Clock,
+    world: GripperWorld,
+    faults: FaultInjector,
+) -> LoadCells:
+    """The fixture's load cells: simulated (reading the simulated pull), or an HX711 board on a serial port."""
+    if not isinstance(config, Hx711LoadCellsConfig):
+        return SimLoadCells(name, clock, world, faults)
+    left, right = config.calibration.left, config.calibration.right
+    calibration = LoadCellCalibration(
+        counts_per_newton_left=left.counts_per_newton,
+        counts_per_newton_right=right.counts_per_newton,
+        offset_left=left.offset_counts,
+        offset_right=right.offset_counts,
+    )
+    driver = SerialLoadCells(
+        config.port,
+        calibration,
+        config.baud,
+        name,
+        sample_timeout_s=config.sample_timeout_s,
+        open_timeout_s=config.open_timeout_s,
+        rate_check=config.rate_check,
+    )
+    return FixtureLoadCells(name, driver, tare_s=config.tare_s)
+
+
 def build_gripper_cell(
     config: GripperCellConfig, seed: int, object_size_cm: float | None = None, run_seed: int | None = None
 ) -> tuple[GripperCell, GripperWorld]:
@@ -254,8 +329,8 @@ def build_gripper_cell(
         clock=clock,
         left_arm=build_arm("left_arm", devices.left_arm, clock, world, faults),
         right_arm=build_arm("right_arm", devices.right_arm, clock, world, faults),
-        cutter=SimCutter("cutter", clock, world, faults),
-        load_cells=SimLoadCells("load_cells", clock, world, faults),
+        cutter=build_cutter("cutter", devices.cutter, clock, world, faults),
+        load_cells=build_load_cells("load_cells", devices.load_cells, clock, world, faults),
         mat_pose=mat,
         fixture_pose=fixture,
         corner_offset_mm=HALF_DIAGONAL_MM,

@@ -5,7 +5,7 @@ XML tag; :data:`SKILLS` is both (a tree file may use any of them, the registry c
 """
 
 from skills.arms import HomeArms
-from skills.cutting import Cut
+from skills.cutting import Cut, RecoverCutter
 from skills.folding import Fold, PressCrease
 from skills.holder import AttachHolder
 from skills.measuring import ClearRunway, MeasureLanding
@@ -59,6 +59,7 @@ GRIPPER_SKILLS: dict[str, type] = {
     cls.__name__: cls
     for cls in (
         Cut,
+        RecoverCutter,
         PickSheet,
         PlaceOnFixture,
         GraspCorners,

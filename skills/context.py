@@ -19,7 +19,12 @@ from optimizer.base import Optimizer
 from optimizer.space import DesignSpace
 from optimizer.store import TrialStore
 
-STOP_THE_RUN = {"emergency_stop": "release it", "paper_out": "refill the paper tray"}
+STOP_THE_RUN = {
+    "emergency_stop": "release it",
+    "paper_out": "refill the paper tray",
+    "cutter_disconnected": "reconnect the cutter's serial cable",
+    "loadcell_disconnected": "reconnect the load cells' serial cable",
+}
 """Fault kinds after which nothing may move until a person acts (and what they must do): the run
 pauses at once, arms untouched, and ``paperbot resume`` goes on once it is done."""
 

@@ -1,4 +1,4 @@
-"""Cut the trial's gripper design from a fresh sheet (a failed cut takes a new sheet).
+"""Cut the trial's gripper design from a fresh sheet, and bring a failed cutter back (a failed cut takes a new sheet).
 
 Before cutting, the pattern is saved with the trial, as SVG (the vector path in mm) and PNG
 (what the paper's Cricut took), in ``RUN_DIR/trials/NNNN/``, so a run records exactly what was cut.
@@ -37,3 +37,23 @@ class Cut(DeviceSkill):
                 expect_held(cell.cutter.name, "cut_failed", "nothing cut"),
             )
         ]
+
+
+class RecoverCutter(DeviceSkill):
+    """Bring the cutter back after a failed cut: out of an alarm lock or a stuck job, ready to cut.
+
+    On a GRBL cutter this is a feed hold if moving, a soft reset, ``$X`` (or ``$H`` when it has
+    homing switches) and a wait for ``Idle``; it fails (``cutter_locked``, ``cutter_timeout``)
+    when the controller stays locked, so the tree stops cutting on a cutter that cannot cut.
+    """
+
+    TASKS = frozenset({"gripper"})
+
+    INPUT_PORTS: dict = {}
+    OUTPUT_PORTS: dict = {}
+    ACTION = "recovering the cutter"
+
+    def plan(self) -> list[Step]:
+        """One step: the cutter's recovery."""
+        cutter = self.gripper_cell().cutter
+        return [Step("reset and unlock the cutter", cutter.recover)]

@@ -171,3 +171,64 @@ def test_malformed_cell_files_get_one_line_naming_the_file(tmp_path, content, ex
     with pytest.raises(CellConfigError) as err:
         load_cell_config(path)
     assert f"{path}{expected}" in str(err.value) and "\n" not in str(err.value)
+
+
+GRIPPER_WITH_SERIAL_DEVICES = """\
+task: gripper
+devices:
+  left_arm: {type: sim_arm, tool: gripper, park: [250, 150, 250]}
+  right_arm: {type: sim_arm, tool: gripper, park: [650, 150, 250]}
+  cutter:
+    type: grbl_cutter
+    port: /dev/ttyUSB0
+    knife: {up_z_mm: 3.0, down_z_mm: -0.3}
+  load_cells:
+    type: hx711_load_cells
+    port: socket://127.0.0.1:7001
+    calibration:
+      left: {counts_per_newton: 42800}
+      right: {counts_per_newton: -43150}
+"""
+
+
+def test_a_gripper_cell_file_names_its_serial_cutter_and_load_cells(tmp_path):
+    path = tmp_path / "gripper.yaml"
+    path.write_text(GRIPPER_WITH_SERIAL_DEVICES)
+    config = load_cell_config(path)
+    assert config.devices.cutter.type == "grbl_cutter" and config.devices.cutter.baud == 115200
+    assert config.devices.load_cells.calibration.right.counts_per_newton == -43150  # a reversed cell
+    assert not config.simulated
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        (
+            ("port: /dev/ttyUSB0", "port: ''"),
+            ":7: devices.cutter.port: Value error, a serial port must not be empty",
+        ),
+        (
+            ("port: socket://127.0.0.1:7001", "port: usb://loadcells"),
+            ":11: devices.load_cells.port: Value error, 'usb://loadcells' is not a serial port pyserial knows",
+        ),
+        (
+            ("down_z_mm: -0.3", "down_z_mm: 5"),
+            ":8: devices.cutter.knife: Value error, up_z_mm 3 must be above down_z_mm 5",
+        ),
+        (
+            ("{counts_per_newton: 42800}", "{counts_per_newton: 0}"),
+            ":13: devices.load_cells.calibration.left.counts_per_newton: Value error, must be finite and non-zero",
+        ),
+        (
+            ("right: {counts_per_newton: -43150}", ""),
+            ":13: devices.load_cells.calibration.right: Field required",
+        ),
+        (("port: /dev/ttyUSB0", "port: /dev/ttyUSB0\n    baud: 100"), ":8: devices.cutter.baud"),
+    ],
+)
+def test_a_bad_serial_device_entry_is_refused_naming_its_line_and_field(tmp_path, change, expected):
+    path = tmp_path / "gripper.yaml"
+    path.write_text(GRIPPER_WITH_SERIAL_DEVICES.replace(*change))
+    with pytest.raises(CellConfigError) as err:
+        load_cell_config(path)
+    assert expected in str(err.value), str(err.value)

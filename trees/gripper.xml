@@ -5,7 +5,8 @@
   `paperbot tree check trees/gripper.xml` validates it against the cell's skills.
 
   Recovery, from the inside out:
-    - a failed cut discards the torn sheet and cuts a new one          (cut_retry)
+    - a failed cut discards the torn sheet, brings the cutter back (out of an alarm lock,
+      a stuck job) and cuts a new one                                  (cut_retry)
     - a load-cell timeout re-tares and repeats the pull                (pull_retry)
     - anything else that fails in a build (a dropped sheet, a missed corner, an arm error,
       a timeout) lets go, homes the arms, discards the sheet, and the build starts over
@@ -76,6 +77,9 @@
           <Sequence name="discard_torn_sheet">
             <Timeout name="discard_torn_timeout" msec="90000">
               <DiscardCutSheet name="discard_torn"/>
+            </Timeout>
+            <Timeout name="recover_cutter_timeout" msec="60000">
+              <RecoverCutter name="recover_cutter"/>
             </Timeout>
             <AlwaysFailure name="cut_again"/>
           </Sequence>
@@ -153,6 +157,7 @@
       <input_port name="trial" type="int">trial number</input_port>
       <output_port name="reward" type="double">the reward told</output_port>
     </Action>
+    <Action ID="RecoverCutter"/>
     <Action ID="ReleaseCorners"/>
     <Action ID="Tare"/>
     <Condition ID="TrialsRemaining"/>

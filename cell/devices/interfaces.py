@@ -131,6 +131,10 @@ class Cutter(Protocol):
         """Take a fresh sheet and cut the design's pattern; fails with ``cut_failed`` on a torn cut."""
         ...
 
+    def recover(self) -> CommandHandle:
+        """Bring the cutter back to a state in which it cuts (out of an alarm lock, a stuck job)."""
+        ...
+
 
 @runtime_checkable
 class LoadCells(Protocol):

@@ -1,8 +1,8 @@
 """Simulated peripherals of the gripper cell: the cutter and the two load cells, on the simulated clock.
 
 Timing coefficients (simulated seconds): a cut takes ``CUT_S`` (a drag-knife plotter cutting a
-3 inch sheet, loading it from its stock included), a tare ``TARE_S``, and a recording its
-samples at 80 Hz. Faults: ``cut_fail`` tears the sheet (the cut handle fails, the torn sheet is
+3 inch sheet, loading it from its stock included), a recovery of the cutter ``RECOVER_S`` (a
+controller's soft reset and unlock), a tare ``TARE_S``, and a recording its samples at 80 Hz. Faults: ``cut_fail`` tears the sheet (the cut handle fails, the torn sheet is
 left on the mat and must be discarded), ``loadcell_timeout`` silences the cells part-way
 through a recording.
 """
@@ -16,6 +16,7 @@ from cell.sim.gripper_world import GripperWorld
 from cell.sim.timing import TimedCommand
 
 CUT_S = 45.0
+RECOVER_S = 2.5
 TARE_S = 0.5
 SAMPLE_RATE_HZ = 80.0
 
@@ -30,6 +31,7 @@ class SimCutter:
         self.world = world
         self.faults = faults
         self.cuts = 0
+        self.recoveries = 0
 
     def cut(self, design: dict[str, float]) -> CommandHandle:
         """Cut one sheet (``CUT_S``); refused while the mat still holds a sheet."""
@@ -52,6 +54,11 @@ class SimCutter:
             return True
 
         return TimedCommand(self.clock, description, CUT_S, done, fail_at).handle
+
+    def recover(self) -> CommandHandle:
+        """Reset the cutter (``RECOVER_S``); the simulated cutter has no lock, so it always comes back."""
+        self.recoveries += 1
+        return TimedCommand(self.clock, f"{self.name} recover", RECOVER_S, lambda: True).handle
 
 
 class SimLoadCells:

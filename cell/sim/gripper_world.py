@@ -215,3 +215,17 @@ class GripperWorld:
             return t, pull.left_n[:n_samples].copy(), pull.right_n[:n_samples].copy()
         noise = c.noise_sd_n * self.stream.rng.standard_normal((2, n_samples))
         return t, noise[0], noise[1]
+
+    def forces_at(self, now: float) -> tuple[float, float]:
+        """The forces (N) on the left and right load cells at time ``now``: the pull's, else none.
+
+        What a real load cell stands under at that moment, for emulated load-cell boards that
+        sample the simulated pull test as a real board samples the physical one.
+        """
+        pull = self.pull
+        if pull is None or now < pull.started_at:
+            return 0.0, 0.0
+        k = int((now - pull.started_at) * self.conditions.sample_rate_hz)
+        if k >= pull.left_n.size:
+            return 0.0, 0.0
+        return float(pull.left_n[k]), float(pull.right_n[k])

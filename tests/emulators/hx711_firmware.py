@@ -61,6 +61,7 @@ class HX711Firmware(PtyDevice):
         split_lines: bool = False,
         noise_counts: float = 0.0,
         idle_n: tuple[float, float] = (0.0, 0.0),
+        force_source: Callable[[], tuple[float, float]] | None = None,
         seed: int = 0,
         name: str = "hx711",
     ) -> None:
@@ -71,7 +72,9 @@ class HX711Firmware(PtyDevice):
         boot, as a real board resets when the port opens).
         ``split_lines`` writes each line in two parts with a pause between (the split point
         moves from line to line). ``noise_counts`` is the standard deviation of white noise
-        added to each count.
+        added to each count. ``force_source``, when given, is asked for the forces (N) of each
+        sample while no profile plays, instead of ``idle_n``: the physics the cells stand under
+        (a test ties it to a simulated pull test).
         """
         super().__init__(name)
         if rate_hz <= 0 or speedup <= 0:
@@ -86,6 +89,7 @@ class HX711Firmware(PtyDevice):
         self.split_lines = split_lines
         self.noise_counts = noise_counts
         self.idle_n = idle_n
+        self.force_source = force_source
         self.sent: deque[SentSample] = deque(maxlen=200_000)  #: every sample printed, oldest first
         self.boots = 0  #: times the board booted (start, :meth:`reboot`)
         self._rng = np.random.default_rng(seed)
@@ -200,7 +204,7 @@ class HX711Firmware(PtyDevice):
 
     def _next_sample(self) -> tuple[bytes | None, SentSample | None]:
         millis = (self.boot_ms + round(self._index * 1000.0 / self.rate_hz)) % MILLIS_WRAP
-        left_n, right_n = self.idle_n
+        left_n, right_n = self.idle_n if self.force_source is None else self.force_source()
         k = -1
         if self._profile is not None:
             k = self._index - self._profile_start
