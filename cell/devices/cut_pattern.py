@@ -3,7 +3,7 @@
 Use :func:`cut_paths` to turn a gripper4 design into a :class:`CutPattern`, then :func:`to_svg`
 (a vector file for the run record or a vector cutter), :func:`render_png` (what the paper's Cricut
 Maker 3 took: an image of black cut lines on white) or :func:`to_gcode` (a GRBL drag-knife
-plotter, which unlike the Cricut speaks an open protocol; see ``shared/reference/peripherals.md``).
+plotter, which unlike the Cricut speaks an open protocol: the ``grbl_cutter`` of a cell file).
 The pattern is kept as vector paths in mm, so every output records exactly what was cut.
 
 Frame: the square sheet as it lies on the cutter's mat, axis-aligned, in mm: origin at its

@@ -4,8 +4,9 @@ Use :class:`GrblCutter` on the real cell: ``open()`` it in setup, then ``cut(lin
 G-code of a cut pattern (what :func:`cell.devices.cut_pattern.to_gcode` writes); it returns a
 :class:`~cell.devices.handles.CommandHandle` at once and a worker thread streams the job, so a
 behaviour only polls. ``cancel()`` on the handle stops the knife. The paper's Cricut has no open
-programming interface, so the unattended cell uses a GRBL plotter instead (see
-``shared/reference/peripherals.md``).
+programming interface (cloud-only software, a closed USB protocol), so the unattended cell uses
+a GRBL plotter instead; :class:`~cell.drivers.pattern_cutter.PatternCutter` is the cell's cutter
+over this driver.
 
 Protocol: GRBL 1.1 at 115200 baud, the simple *send-response* streaming of GRBL's own
 ``simple_stream.py``: send one line, wait for its ``ok`` (or ``error:N``) before the next. That
