@@ -289,3 +289,23 @@ def test_the_cutter_refuses_to_cut_while_the_simulated_mat_still_holds_a_sheet(t
             assert len(grbl.received()) == received  # nothing was sent
         finally:
             cell.close()
+
+
+def test_paperbot_run_drives_the_serial_devices_from_the_cell_file_alone(tmp_path, rig):
+    """``paperbot run`` in its own process, nothing patched: the cell file names every port and address."""
+    r = rig()  # (the board in this process cannot see the run's simulated paper: it reads no pull)
+    result = subprocess.run(
+        CLI
+        + ["run", "gripper", "--cell", str(r.cell_file), "--trials", "1", "--optimizer", "random"]
+        + ["--seed", "4", "--run-dir", str(tmp_path / "cli-run")],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stderr
+    store = TrialStore(tmp_path / "cli-run" / "trials.sqlite")
+    (trial,) = store.trials("completed")
+    store.close()
+    assert "M2" in sent_jobs(r) and sent_jobs(r)[-1] == "M2"  # its cut went through GRBL
+    assert trial.reward is not None and abs(trial.reward) < 0.01  # the cells' noise: nothing pulled on them
+    assert r.worlds == []  # no view into the run's paper from here
