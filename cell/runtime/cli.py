@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -147,41 +146,72 @@ def cmd_status(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _when(line: dict) -> str:
-    """The line's time: simulated seconds on a simulated cell, else the wall clock's time of day."""
-    if line.get("sim_time") is not None:
-        return f"t={line['sim_time']:>9.1f}s"
-    wall = line.get("wall")
-    if wall is None:
-        return " " * 12
-    return time.strftime("%H:%M:%S", time.localtime(wall)) + f".{int(wall * 10) % 10}  "
-
-
 def cmd_log(args: argparse.Namespace) -> int:
-    """``paperbot log``."""
-    from cell.runtime.ticklog_reader import read_tick_log
+    """``paperbot log``: the tick log's lines, filtered; the whole tree at a tick."""
+    from cell.runtime.log_query import LogFilter, format_record, parse_statuses, parse_time_bound
+    from cell.runtime.rundir import lock_holder_alive
+    from cell.runtime.ticklog_reader import follow_tick_log, read_tick_log
 
     run = RunDirectory.open(args.run_dir)
+    statuses = parse_statuses("FAILURE" if args.only_failures and args.status is None else args.status)
+    if args.at_tick is not None or args.tree:
+        return _show_tree_at(run, args, statuses)
+    started = next((r.get("wall") for r in read_tick_log(run.tick_log_file) if "wall" in r), None)
+    query = LogFilter(
+        trial=args.trial,
+        tick=args.tick,
+        statuses=statuses,
+        node=args.node,
+        session=args.session,
+        since=parse_time_bound(args.since, started),
+        until=parse_time_bound(args.until, started),
+    )
+    if args.follow:
+        records = follow_tick_log(run.tick_log_file, live=lambda: bool(lock_holder_alive(run.path)))
+    else:
+        records = read_tick_log(run.tick_log_file, trial=args.trial, tick=args.tick)
     shown = 0
-    for line in read_tick_log(run.tick_log_file, trial=args.trial, tick=args.tick):
-        if args.node is not None and args.node not in str(line.get("node", "")):
-            continue
-        if args.only_failures and line.get("to") != "FAILURE":
-            continue
-        shown += 1
-        if args.json:
-            print(json.dumps(line))
-        elif line.get("event") == "status":
-            print(
-                f"tick {line['tick']:>7}  trial {line.get('trial') or '-':>4}  {_when(line)}  "
-                f"{str(line['node']).rsplit('.', 1)[-1]}  {line['from']} -> {line['to']}"
-                + (f"  {line['feedback']}" if line.get("feedback") else "")
-            )
-        else:
-            rest = {k: v for k, v in line.items() if k not in ("event", "wall", "traceback")}
-            print(f"== {line.get('event')}: {json.dumps(rest)}")
+    try:
+        for record in records:
+            if not query.shows(record):
+                continue
+            shown += 1
+            print(json.dumps(record) if args.json else format_record(record), flush=args.follow)
+    except KeyboardInterrupt:  # Ctrl-C ends --follow
+        return EXIT_OK
     if shown == 0:
         print("no matching log lines", file=sys.stderr)
+    return EXIT_OK
+
+
+def _show_tree_at(run: RunDirectory, args: argparse.Namespace, statuses: frozenset[str] | None) -> int:
+    """``--at-tick N``, ``--tick N --tree`` or ``--trial N --tree``: the whole tree at that moment."""
+    from cell.runtime.log_query import when
+    from cell.runtime.tree_at_tick import TickNotInLog, render_tree, tree_at
+
+    tick = args.at_tick if args.at_tick is not None else args.tick
+    if tick is None and args.trial is None:
+        raise CliError("--tree needs --tick N or --trial N (or use --at-tick N)")
+    try:
+        snapshot = tree_at(
+            run.tree_copy, run.tick_log_file, tick=tick, trial=None if tick is not None else args.trial
+        )
+    except TickNotInLog as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        nodes = [
+            {k: getattr(n, k) for k in ("path", "name", "kind", "status", "feedback", "changed_at")}
+            for n in snapshot.nodes()
+        ]
+        print(
+            json.dumps(
+                {"tick": snapshot.tick, "session": snapshot.session, "trial": snapshot.trial, "nodes": nodes}
+            )
+        )
+        return EXIT_OK
+    trial = f"trial {snapshot.trial}" if snapshot.trial is not None else "between trials"
+    print(f"tick {snapshot.tick}  session {snapshot.session}  {trial}  {when(snapshot.when).strip()}")
+    print(render_tree(snapshot, status=set(statuses) if statuses else None, color=sys.stdout.isatty()))
     return EXIT_OK
 
 
@@ -414,11 +444,40 @@ def build_parser() -> argparse.ArgumentParser:
         "log", help="the tick log of a run", description="Behaviour status changes, filtered."
     )
     log.add_argument("run_dir")
-    log.add_argument("--trial", type=int, default=None, help="only this trial")
-    log.add_argument("--node", default=None, help="only nodes whose path contains NODE")
-    log.add_argument("--tick", type=int, default=None, help="only this tick")
+    log.add_argument(
+        "--trial", type=int, default=None, help="only this trial (with --tree: the tree when it ended)"
+    )
+    log.add_argument(
+        "--node",
+        default=None,
+        help="only nodes whose name or path matches the glob NODE (or whose path contains it)",
+    )
+    log.add_argument("--tick", type=int, default=None, help="only this tick (with --tree: the tree at it)")
+    log.add_argument(
+        "--status",
+        default=None,
+        help="only changes to these statuses: RUNNING, SUCCESS, FAILURE, INVALID (comma list)",
+    )
     log.add_argument("--failures", dest="only_failures", action="store_true", help="only changes to FAILURE")
-    log.add_argument("--json", action="store_true", help="raw JSON lines")
+    log.add_argument(
+        "--session", type=int, default=None, help="only this session (0 the first run, 1 the first resume...)"
+    )
+    log.add_argument(
+        "--since",
+        default=None,
+        help="from this time: simulated seconds, HH:MM[:SS] or a date and time (2026-12-17T02:30)",
+    )
+    log.add_argument("--until", default=None, help="up to this time (as --since)")
+    log.add_argument(
+        "--at-tick",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the whole tree at tick N: each node's status and feedback",
+    )
+    log.add_argument("--tree", action="store_true", help="show the tree at --tick N or when --trial N ended")
+    log.add_argument("--follow", action="store_true", help="keep printing new lines while the run is running")
+    log.add_argument("--json", action="store_true", help="raw JSON lines (with --tree: the tree as JSON)")
     log.set_defaults(func=cmd_log)
 
     report = sub.add_parser(

@@ -68,13 +68,18 @@ class RunLockedError(RunDirError):
 
 
 def _process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: it exists and, where /proc tells, is not a zombie (ended, not yet reaped)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True  # alive, someone else's
-    return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True  # no /proc (not Linux): existing is all we can tell
+    return stat.rsplit(")", 1)[-1].split()[:1] != ["Z"]
 
 
 class RunLock:

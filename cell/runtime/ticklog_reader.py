@@ -10,7 +10,8 @@ are skipped.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -72,3 +73,41 @@ def _records(log: IO[bytes], start: int, end: int | None) -> Iterator[dict[str, 
             continue  # a line torn by a kill (or cut by a full disk)
         if isinstance(record, dict):
             yield record
+
+
+def follow_tick_log(
+    path: str | Path, *, live: Callable[[], bool], poll_s: float = 0.5
+) -> Iterator[dict[str, Any]]:
+    """Yield the log's records as they are written, like ``tail -f``: all of them, then each new one.
+
+    At the end of the log it waits ``poll_s`` and looks again while ``live()`` says the run is
+    still being written (a session holds it); once it is not, the rest is read and the iteration
+    ends. A line still being written is held back until it is whole.
+    """
+    path = Path(path)
+    while not path.exists():
+        if not live():
+            return
+        time.sleep(poll_s)
+    with path.open("rb") as log:
+        pending = b""
+        while True:
+            chunk = log.readline()
+            if not chunk:
+                if not live():
+                    chunk = log.readline()  # what was written before the session let go
+                    if not chunk:
+                        return
+                else:
+                    time.sleep(poll_s)
+                    continue
+            pending += chunk
+            if not pending.endswith(b"\n"):
+                continue  # the writer is mid-line: wait for the rest
+            raw, pending = pending, b""
+            try:
+                record = json.loads(raw)
+            except ValueError:
+                continue  # a line torn by a kill
+            if isinstance(record, dict):
+                yield record
