@@ -254,27 +254,21 @@ def cmd_tree_check(args: argparse.Namespace) -> int:
 
 
 def cmd_tree_show(args: argparse.Namespace) -> int:
-    """``paperbot tree show``."""
-    import py_trees
-
+    """``paperbot tree show``: the tree as a unicode tree of names, kinds and ports; ``--png`` through Graphviz."""
     from cell.runtime.session import validate_tree_file
-    from trees.loader import load_tree
-    from trees.registry import resolve_tree_file, skill_nodes
+    from trees.outline import render_outline, tree_outline, write_png
+    from trees.registry import resolve_tree_file
 
     path = resolve_tree_file(args.tree)
     validate_tree_file(path)
-    root = load_tree(path, skill_nodes())
-    print(py_trees.display.unicode_tree(root))
+    outline = tree_outline(path)
+    print(render_outline(outline))
     if args.png:
         try:
-            py_trees.display.render_dot_tree(
-                root,
-                target_directory=str(Path(args.png).parent or "."),
-                name=Path(args.png).stem,
-                with_blackboard_variables=False,
-            )
-        except Exception as exc:  # pydot/graphviz missing
-            raise CliError(f"--png needs pydot and graphviz's 'dot' installed ({exc})") from None
+            write_png(outline, Path(args.png))
+        except (FileNotFoundError, RuntimeError) as exc:
+            raise CliError(f"--png: {exc}") from None
+        print(f"wrote {args.png}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -535,7 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.set_defaults(func=cmd_tree_check)
     show = tree.add_parser("show", help="print a tree")
     show.add_argument("tree")
-    show.add_argument("--png", default=None, help="also render to this PNG (needs pydot and graphviz)")
+    show.add_argument("--png", default=None, help="also draw it to this PNG (needs Graphviz's dot)")
     show.set_defaults(func=cmd_tree_show)
 
     cell = sub.add_parser("cell", help="check a cell file").add_subparsers(dest="cell_command", required=True)
