@@ -147,12 +147,14 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_log(args: argparse.Namespace) -> int:
-    """``paperbot log``: the tick log's lines, filtered; the whole tree at a tick."""
+    """``paperbot log``: the tick log's lines, filtered; the whole tree at a tick; a Groot2 replay file."""
     from cell.runtime.log_query import LogFilter, format_record, parse_statuses, parse_time_bound
     from cell.runtime.rundir import lock_holder_alive
     from cell.runtime.ticklog_reader import follow_tick_log, read_tick_log
 
     run = RunDirectory.open(args.run_dir)
+    if args.export is not None:
+        return _export_btlog(run, Path(args.export))
     statuses = parse_statuses("FAILURE" if args.only_failures and args.status is None else args.status)
     if args.at_tick is not None or args.tree:
         return _show_tree_at(run, args, statuses)
@@ -181,6 +183,18 @@ def cmd_log(args: argparse.Namespace) -> int:
         return EXIT_OK
     if shown == 0:
         print("no matching log lines", file=sys.stderr)
+    return EXIT_OK
+
+
+def _export_btlog(run: RunDirectory, out: Path) -> int:
+    """``--export FILE.btlog``: the run's tree and every status change, as BT.CPP's FileLogger2 file."""
+    from cell.runtime.btlog_export import BtlogExportError, export_btlog
+
+    try:
+        exported = export_btlog(run, out)
+    except BtlogExportError as exc:
+        raise CliError(str(exc)) from None
+    print(exported.summary())
     return EXIT_OK
 
 
@@ -471,6 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     log.add_argument("--tree", action="store_true", help="show the tree at --tick N or when --trial N ended")
     log.add_argument("--follow", action="store_true", help="keep printing new lines while the run is running")
+    log.add_argument(
+        "--export", default=None, metavar="FILE", help="write the run as a Groot2 replay file (FILE.btlog)"
+    )
     log.add_argument("--json", action="store_true", help="raw JSON lines (with --tree: the tree as JSON)")
     log.set_defaults(func=cmd_log)
 
