@@ -31,63 +31,14 @@ class CliError(Exception):
 # -- run and resume -------------------------------------------------------------------------------
 
 
-class _Progress:
-    """Progress on stderr: a rich bar on a terminal, one plain line per finished trial otherwise."""
-
-    def __init__(self, planned: int, quiet: bool) -> None:
-        self.planned = planned
-        self.quiet = quiet
-        self.seen = (0, 0)
-        self._recorded = -1
-        self._bar: Any = None
-        if not quiet and sys.stderr.isatty():
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self._bar = Progress(
-                TextColumn("[bold]trials"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                TextColumn("{task.description}"),
-                transient=False,
-            )
-            self._task = self._bar.add_task("", total=planned)
-            self._bar.start()
-
-    def __call__(self, ctx: Any, tick: int) -> None:
-        if self.quiet or tick % 10 or ctx.trials_recorded == self._recorded:
-            return  # the store is asked only when a trial was recorded: a long run stays cheap
-        self._recorded = ctx.trials_recorded
-        counts = ctx.store.counts()
-        now = (counts["completed"], counts["failed"])
-        if now == self.seen and self._bar is None:
-            return
-        best = ctx.optimizer.best()
-        best_text = f"best {best[1]:.3f}" if best else "best -"
-        if self._bar is not None:
-            self._bar.update(self._task, completed=now[0], description=f"{best_text}, {now[1]} failed")
-        elif now != self.seen:
-            last = ctx.store.last_finished()
-            what = f"{last.reward:.3f}" if last.state == "completed" else f"failed ({last.reason})"
-            print(
-                f"trial {last.trial}: {what}  ({now[0]}/{self.planned} completed, {now[1]} failed, {best_text})",
-                file=sys.stderr,
-                flush=True,
-            )
-        self.seen = now
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.stop()
-
-
 def _execute(run: RunDirectory, quiet: bool) -> int:
+    from cell.runtime.progress import RunProgress
     from cell.runtime.session import CellOpenError, execute
 
     config = run.read()
-    progress = _Progress(int(config["trials_planned"]), quiet)
+    progress = RunProgress(int(config["trials_planned"]), quiet)
     try:
-        outcome = execute(run, on_tick=progress)
+        outcome = execute(run, on_tick=progress, on_tree=progress.watch)
     except CellOpenError as exc:
         print(f"paperbot: {exc}; nothing moved: fix it, then 'paperbot resume {run.path}'", file=sys.stderr)
         return EXIT_CELL
@@ -343,6 +294,7 @@ def cmd_emulate_xarm(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     """``paperbot bench``: the defaults of --spaces, --trials and --optimizers depend on --suite."""
     from cell.runtime.bench import bench, get_suite
+    from cell.runtime.progress import BenchProgress
     from optimizer import available_strategies
 
     suite = get_suite(args.suite)
@@ -354,22 +306,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     command = "paperbot bench " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["bench"] else "paperbot bench"
 
-    def done(record: dict[str, Any], n: int, total: int) -> None:
-        if args.quiet:
-            return
-        if "regret_so_far" in record:
-            best = f"best regret {record['regret_so_far'][-1]:.3g}"
-        else:
-            best = f"best {record['best_so_far'][-1]:.2f}"
-        print(
-            f"[{n}/{total}] {record['optimizer']:>8} {record['space']} seed {record['seed']}: {best}",
-            file=sys.stderr,
-            flush=True,
+    progress = BenchProgress(len(optimizers) * len(spaces) * len(seeds), args.quiet)
+    try:
+        rows = bench(
+            optimizers,
+            spaces,
+            seeds,
+            trials,
+            args.workers,
+            Path(args.out),
+            command,
+            progress,
+            suite=args.suite,
         )
-
-    rows = bench(
-        optimizers, spaces, seeds, trials, args.workers, Path(args.out), command, done, suite=args.suite
-    )
+    finally:
+        progress.close()
     print(suite.format_table(rows, command))
     print(f"curves, figures and table in {args.out}/", file=sys.stderr)
     return EXIT_OK

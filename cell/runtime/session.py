@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import py_trees
 
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
@@ -247,9 +248,14 @@ def complete_measured_trial(store: TrialStore, optimizer: Optimizer, space: Desi
 
 
 def execute(
-    run: RunDirectory | str | Path, on_tick: Callable[[SkillContext, int], None] | None = None
+    run: RunDirectory | str | Path,
+    on_tick: Callable[[SkillContext, int], None] | None = None,
+    on_tree: Callable[[py_trees.behaviour.Behaviour], None] | None = None,
 ) -> RunOutcome:
     """Run (or resume) the run in ``run`` until it completes, is stopped, or aborts.
+
+    ``on_tick(context, tick)`` is called after every tick, ``on_tree(root)`` once with the tree
+    before the first (progress displays use both; neither may change the run).
 
     The session holds the run's lock throughout (RunLockedError, naming the holder, if another
     process drives it), and refuses a run whose store is missing or damaged, or whose tree copy
@@ -259,13 +265,16 @@ def execute(
     kind = "run" if not run.read().get("sessions") else "resume"
     lock = run.lock(kind)
     try:
-        return _execute_session(run, kind, on_tick)
+        return _execute_session(run, kind, on_tick, on_tree)
     finally:
         lock.release()
 
 
 def _execute_session(
-    run: RunDirectory, kind: str, on_tick: Callable[[SkillContext, int], None] | None
+    run: RunDirectory,
+    kind: str,
+    on_tick: Callable[[SkillContext, int], None] | None,
+    on_tree: Callable[[py_trees.behaviour.Behaviour], None] | None = None,
 ) -> RunOutcome:
     """One session of a run, under its lock."""
     run.check_store(clear_unborn=True)
@@ -335,6 +344,8 @@ def _execute_session(
         on_tick=(lambda tick: on_tick(context, tick)) if on_tick else None,
         sim_speed=config.get("sim_speed"),
     )
+    if on_tree is not None:
+        on_tree(root)
     try:
         outcome = runner.run()
     finally:
