@@ -3,10 +3,16 @@
 As in the paper: two arms grasp opposite corners of the sheet on the fixture and pull apart at
 10 mm/s for 30 mm (5 mm/s and 15 mm each) while the two load cells record 240 samples at 80 Hz;
 the force is the peak of the paper's filtered traces (:func:`cell.devices.force.grip_force`).
+
+The traces a force was measured on are saved with the trial, ``RUN_DIR/trials/NNNN/force_traces.csv``
+(columns ``t_s,left_n,right_n``, full float precision), so a run records what its rewards came
+from and ``paperbot report`` can plot them.
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +29,29 @@ from skills.cell_steps import above, moves
 PULL_PER_ARM_MM = 15.0
 PULL_SPEED_PER_ARM_MM_S = 5.0
 N_SAMPLES = 240
+TRACES_FILE = "force_traces.csv"
+"""The pull test's traces in the trial's folder: a header ``t_s,left_n,right_n``, then one sample a row."""
+
+
+def write_traces(folder: Path, t_s: Any, left_n: Any, right_n: Any) -> Path | None:
+    """Write one pull test's traces to ``folder/force_traces.csv``; returns the path, or None if it cannot be written.
+
+    Values are written with 17 significant digits, so that reading the file back gives the very
+    floats that were measured (and :func:`grip_force` of them gives the stored reward). The file
+    is written beside itself and renamed into place, so a kill never leaves half of one. A file
+    that cannot be written (a full disk) is left out: the measurement itself is in the trial store.
+    """
+    columns = np.column_stack([np.asarray(c, dtype=float) for c in (t_s, left_n, right_n)])
+    target = folder / TRACES_FILE
+    partial = folder / (TRACES_FILE + ".tmp")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savetxt(partial, columns, fmt="%.17g", delimiter=",", header="t_s,left_n,right_n", comments="")
+        os.replace(partial, target)
+    except OSError:
+        partial.unlink(missing_ok=True)
+        return None
+    return target
 
 
 def corner_poses(cell: GripperCell) -> tuple[Pose, Pose]:
@@ -119,7 +148,11 @@ class PullTest(DeviceSkill):
 
 
 class MeasureForce(Skill):
-    """The paper's force from the recorded traces; committed to the trial store as the measurement."""
+    """The paper's force from the recorded traces; committed to the trial store as the measurement.
+
+    The traces are saved to the trial's folder first (:func:`write_traces`, when the run has an
+    artifacts folder), so every measured trial has the traces its force came from.
+    """
 
     TASKS = frozenset({"gripper"})
 
@@ -130,18 +163,21 @@ class MeasureForce(Skill):
     OUTPUT_PORTS = {"force_n": PortInformation(float, required=False, description="grip force, N")}
 
     def update(self) -> Status:
-        """Filter, take the peak, commit; never RUNNING."""
+        """Filter, take the peak, save the traces, commit; never RUNNING."""
         traces = self.get_input("traces")
+        trial = self.get_input("trial")
         force = grip_force(traces["left_n"], traces["right_n"])
+        if self.ctx.artifacts_dir is not None:
+            write_traces(
+                self.ctx.artifacts_dir / f"{trial:04d}", traces["t_s"], traces["left_n"], traces["right_n"]
+            )
         measurement = {
             "force_n": force.force_n,
             "left_n": force.left_n,
             "right_n": force.right_n,
             "at_s": force.time_s,
         }
-        self.ctx.store.mark_measured(
-            self.get_input("trial"), force.force_n, measurement, sim_time=self.ctx.sim_time
-        )
+        self.ctx.store.mark_measured(trial, force.force_n, measurement, sim_time=self.ctx.sim_time)
         self._set_output("force_n", float(force.force_n))
         self.feedback_message = (
             f"grip force {force.force_n:.3f} N (left {force.left_n:.3f}, right {force.right_n:.3f})"

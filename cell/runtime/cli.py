@@ -181,15 +181,31 @@ def _show_tree_at(run: RunDirectory, args: argparse.Namespace, statuses: frozens
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """``paperbot report``: every trial of a run, one line each."""
+    """``paperbot report``: the status and every trial, one line each; with --out, the plots and report.md."""
     from optimizer.store import TrialStore
 
     run = RunDirectory.open(args.run_dir)
     print(format_status(run_status(run)))
     print()
-    if not run.store_file.exists():
+    if run.store_file.exists():
+        _print_trials(TrialStore(run.store_file, readonly=True))
+    if args.out is None:  # a report only reads the run: a run directory may be read-only, or in use
         return EXIT_OK
-    store = TrialStore(run.store_file, readonly=True)
+    from cell.runtime.report import write_report
+
+    out = Path(args.out)
+    try:
+        report = write_report(run, out)
+    except OSError as exc:
+        raise CliError(f"{out}: the report cannot be written: {exc.strerror or exc}") from None
+    print()
+    for line in report.lines():
+        print(line)
+    return EXIT_OK
+
+
+def _print_trials(store: Any) -> None:
+    """One line per trial: state, attempts, reward, design, reason."""
     try:
         print(f"{'trial':>5}  {'state':<10} {'tries':>5} {'reward':>8}  design / reason")
         for t in store.trials():
@@ -201,7 +217,6 @@ def cmd_report(args: argparse.Namespace) -> int:
             )
     finally:
         store.close()
-    return EXIT_OK
 
 
 # -- trees and cells ----------------------------------------------------------------------------------
@@ -443,9 +458,18 @@ def build_parser() -> argparse.ArgumentParser:
     log.set_defaults(func=cmd_log)
 
     report = sub.add_parser(
-        "report", help="every trial of a run", description="Status and one line per trial."
+        "report",
+        help="a run's trials, plots and Markdown summary",
+        description="Status and one line per trial; then PNG plots (reward, landings or force traces, "
+        "failures, time per trial, the best design) and report.md, drawn headless.",
     )
     report.add_argument("run_dir")
+    report.add_argument(
+        "--out", default=None, help="folder for the plots and report.md (default RUN_DIR/report)"
+    )
+    report.add_argument(
+        "--text", dest="text_only", action="store_true", help="only the status and the trial lines"
+    )
     report.set_defaults(func=cmd_report)
 
     bench = sub.add_parser(
