@@ -15,32 +15,39 @@ A figure needs data: one that has none (no trial yet, no saved traces) is not dr
 Markdown says why in a sentence; a missing or unreadable file is such a sentence too, never a
 traceback. The run is only read (the store read-only, no lock), so a report can be made of a
 run while it runs, and of one that stopped in any state. The figures are drawn by
-:mod:`cell.runtime.report_plots` on matplotlib's Agg canvas, so no display is needed.
+:mod:`cell.runtime.report_plots` on matplotlib's Agg canvas, so no display is needed; what is
+read from the run directory is read by :mod:`cell.runtime.report_data`.
 """
 
 from __future__ import annotations
 
-import json
-import re
-import sqlite3
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from cell.devices.cut_pattern import cut_paths
 from cell.devices.force import grip_force
 from cell.runtime import report_plots as plots
-from cell.runtime.rundir import RunDirectory, RunDirError
-from cell.runtime.status import format_status, run_status
-from cell.vision.landing import PLANE_AREA_M2, CameraMiss, build_view_model, find_blobs
-from cell.vision.runway import RunwayLayout, standard_layout
+from cell.runtime.report_data import (
+    TIMEOUT_KIND,
+    RunData,
+    landing_outlines,
+    read_run,
+    read_traces,
+    reason_group,
+    runway_layout,
+    tick_log_faults,
+    trial_folder,
+    trial_points,
+)
+from cell.runtime.rundir import RunDirectory
+from cell.runtime.status import format_status
 from optimizer.airplane_spaces import airplane_fold_parameters
 from optimizer.spaces import get_space
-from optimizer.store import IN_PROGRESS, TrialRecord, TrialStore
+from optimizer.store import IN_PROGRESS
 from skills.pull_testing import TRACES_FILE
 
 MARKDOWN_FILE = "report.md"
@@ -56,13 +63,6 @@ PLOT_FILES = {
 
 REWARD = {"airplane": ("landing distance", "m"), "gripper": ("grip force", "N")}
 """What the reward is on each task, and its unit."""
-
-FAULT_FEEDBACK = re.compile(r"^([a-z][a-z0-9_]*): [^:]+: ")
-"""A skill's FAILURE feedback that names its fault: ``kind: device: message`` (``Skill.fail_with``)."""
-LAST_FAULT = re.compile(r"last fault ([a-z][a-z0-9_]*):")
-"""The fault kind in a failed trial's reason (``RecordFailedTrial``)."""
-TIMEOUT_KIND = "timed out (Timeout node)"
-"""A Timeout decorator that failed its child: the tick log shows it, the store records no fault for it."""
 
 
 @dataclass(frozen=True)
@@ -96,124 +96,10 @@ class _Section:
     notes: list[str] = field(default_factory=list)
 
 
-@dataclass
-class _RunData:
-    """Everything the report reads from a run directory, read once."""
-
-    run: RunDirectory
-    config: dict[str, Any]
-    status: dict[str, Any] | None
-    problem: str | None  # why the status or the store could not be read (None: read, or not yet made)
-    trials: list[TrialRecord]
-    events: list[dict[str, Any]]
-
-    @property
-    def task(self) -> str:
-        return str(self.config.get("task", "?"))
-
-    @property
-    def completed(self) -> list[TrialRecord]:
-        return [t for t in self.trials if t.state == "completed" and t.reward is not None]
-
-    @property
-    def best(self) -> TrialRecord | None:
-        """The store's rule: the highest reward, the earliest trial on ties."""
-        return min(self.completed, key=lambda t: (-float(t.reward or 0.0), t.trial), default=None)
-
-
-def _read(run: RunDirectory) -> _RunData:
-    """Read run.json, the status and the store (read-only); a store that cannot be read is a problem, not an error."""
-    config = run.read()
-    try:
-        status = run_status(run)
-        if run.check_store():  # not born yet: nothing recorded
-            return _RunData(run, config, status, None, [], [])
-        store = TrialStore(run.store_file, readonly=True)
-        try:
-            return _RunData(run, config, status, None, store.trials(), store.events())
-        finally:
-            store.close()
-    except (RunDirError, sqlite3.Error, OSError) as exc:
-        return _RunData(run, config, None, str(exc), [], [])
-
-
-def tick_log_faults(path: Path) -> Counter[str]:
-    """Fault kinds the tick log shows: skills' FAILURE lines naming a fault, and Timeout nodes that ran out.
-
-    Read line by line (a log of millions of lines stays cheap: only lines saying FAILURE are
-    parsed); a line torn by a kill is skipped. A missing log counts nothing.
-    """
-    counts: Counter[str] = Counter()
-    if not path.is_file():
-        return counts
-    with path.open("rb") as log:
-        for raw in log:
-            if b'"FAILURE"' not in raw:
-                continue
-            try:
-                record = json.loads(raw)
-            except ValueError:
-                continue
-            if (
-                not isinstance(record, dict)
-                or record.get("event") != "status"
-                or record.get("to") != "FAILURE"
-            ):
-                continue
-            feedback = str(record.get("feedback") or "")
-            match = FAULT_FEEDBACK.match(feedback)
-            if match:
-                counts[match.group(1)] += 1
-            elif record.get("behaviour") == "Timeout" and feedback.startswith("timed out"):
-                counts[TIMEOUT_KIND] += 1
-    return counts
-
-
-def reason_group(reason: str | None) -> str:
-    """A failed trial's reason, grouped: the last fault's kind where the reason names one."""
-    if not reason:
-        return "no reason recorded"
-    match = LAST_FAULT.search(reason)
-    if match:
-        return match.group(1)
-    return reason.split(";")[0][:48]
-
-
-def _trial_duration(events: list[dict[str, Any]], simulated: bool) -> float | None:
-    """Seconds from a trial's first event (its proposal) to its last, on the simulated clock or the wall's."""
-    times = (
-        [e["sim_time"] for e in events if e["sim_time"] is not None]
-        if simulated
-        else [e["wall"] for e in events]
-    )
-    return float(max(times) - min(times)) if times else None
-
-
-def _points(data: _RunData, simulated: bool) -> list[plots.TrialPoint]:
-    by_trial: dict[int, list[dict[str, Any]]] = {}
-    for event in data.events:
-        if event["trial"] is not None:
-            by_trial.setdefault(int(event["trial"]), []).append(event)
-    return [
-        plots.TrialPoint(
-            trial=t.trial,
-            state=t.state,
-            reward=t.reward if t.state == "completed" else None,
-            attempts=t.attempts,
-            duration_s=_trial_duration(by_trial.get(t.trial, []), simulated),
-        )
-        for t in data.trials
-    ]
-
-
-def _folder(data: _RunData, trial: int) -> Path:
-    return data.run.path / "trials" / f"{trial:04d}"
-
-
 # -- sections ------------------------------------------------------------------------------------------
 
 
-def _reward_section(data: _RunData, points: list[plots.TrialPoint], out: Path) -> _Section:
+def _reward_section(data: RunData, points: list[plots.TrialPoint], out: Path) -> _Section:
     name, unit = REWARD.get(data.task, ("reward", ""))
     section = _Section("Reward per trial")
     if not data.trials:
@@ -231,58 +117,7 @@ def _reward_section(data: _RunData, points: list[plots.TrialPoint], out: Path) -
     return section
 
 
-def runway_layout(config: dict[str, Any]) -> RunwayLayout:
-    """The runway the cell's cameras were calibrated on (the floor markers of its cell file)."""
-    cameras = config.get("cell", {}).get("devices", {}).get("cameras", {})
-    sizes = {k: float(cameras[k]) for k in ("marker_side_m", "marker_y_m") if k in cameras}
-    return standard_layout(**sizes)
-
-
-def landing_outlines(
-    folder: Path, layout: RunwayLayout, landing: tuple[float, float]
-) -> tuple[list[np.ndarray], float | None, str | None]:
-    """A trial's landing blobs on the floor, from its saved frames and change masks.
-
-    Each view's homography is fitted, as the landing pipeline does it
-    (:func:`~cell.vision.landing.build_view_model`), on the floor markers its saved frame shows;
-    the mask's outlines (speckle dropped as :func:`~cell.vision.landing.find_blobs` drops it)
-    are mapped through it. Returns ``(floor polygons, distance in m from the nearest plane-sized
-    blob's centroid to the stored landing point, or None, a sentence on what was missing)``.
-    """
-    polygons: list[np.ndarray] = []
-    nearest: float | None = None
-    missing: list[str] = []
-    for view in layout.views:
-        mask_path, frame_path = folder / f"landing_{view.name}_mask.png", folder / f"landing_{view.name}.jpg"
-        if not mask_path.is_file() or not frame_path.is_file():
-            missing.append(f"{view.name}: no saved frame and mask")
-            continue
-        mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
-        frame = cv2.imread(str(frame_path), cv2.IMREAD_UNCHANGED)
-        if mask is None or frame is None:
-            missing.append(f"{view.name}: frame or mask unreadable")
-            continue
-        try:
-            model = build_view_model(view, [frame], layout)
-        except CameraMiss as exc:
-            missing.append(f"{view.name}: {exc}")
-            continue
-        mask = np.where(mask > 127, 255, 0).astype(np.uint8)
-        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        for contour in contours:
-            points = contour.reshape(-1, 1, 2).astype(np.float64)
-            if len(points) < 3:
-                continue
-            floor = cv2.perspectiveTransform(points, model.pixels_to_floor).reshape(-1, 2)
-            if abs(cv2.contourArea(floor.astype(np.float32))) >= PLANE_AREA_M2[0] / 4:
-                polygons.append(floor)
-        for blob in find_blobs(model, mask, PLANE_AREA_M2[0]):
-            apart = float(np.hypot(blob.x_m - landing[0], blob.y_m - landing[1]))
-            nearest = apart if nearest is None else min(nearest, apart)
-    return polygons, nearest, ("; ".join(missing) if missing and not polygons else None)
-
-
-def _landings_section(data: _RunData, out: Path) -> _Section:
+def _landings_section(data: RunData, out: Path) -> _Section:
     section = _Section("Landing positions")
     landed = [
         t
@@ -298,7 +133,7 @@ def _landings_section(data: _RunData, out: Path) -> _Section:
     matched: list[float] = []
     without: list[str] = []
     for t, x, y in points:
-        polygons, nearest, why = landing_outlines(_folder(data, t), layout, (x, y))
+        polygons, nearest, why = landing_outlines(trial_folder(data, t), layout, (x, y))
         outlines.extend((t, p) for p in polygons)
         if nearest is not None:
             matched.append(nearest)
@@ -331,20 +166,7 @@ def _landings_section(data: _RunData, out: Path) -> _Section:
     return section
 
 
-def _read_traces(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
-    """``(t_s, left_n, right_n)`` from a trial's force_traces.csv, or a sentence on why not."""
-    try:
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
-        return f"{path.name} unreadable ({exc})"
-    if table.shape[1] != 3 or table.shape[0] < 14:
-        return (
-            f"{path.name} holds a {table.shape[0]} x {table.shape[1]} table, not t_s,left_n,right_n samples"
-        )
-    return table[:, 0], table[:, 1], table[:, 2]
-
-
-def _force_section(data: _RunData, out: Path) -> _Section:
+def _force_section(data: RunData, out: Path) -> _Section:
     section = _Section("Force traces")
     done = data.completed
     if not done:
@@ -359,11 +181,11 @@ def _force_section(data: _RunData, out: Path) -> _Section:
     )
     traces: list[plots.Traces] = []
     for label, record in chosen:
-        path = _folder(data, record.trial) / TRACES_FILE
+        path = trial_folder(data, record.trial) / TRACES_FILE
         if not path.is_file():
             section.notes.append(f"Trial {record.trial} ({label}): no {TRACES_FILE} saved with it.")
             continue
-        read = _read_traces(path)
+        read = read_traces(path)
         if isinstance(read, str):
             section.notes.append(f"Trial {record.trial} ({label}): {read}.")
             continue
@@ -389,7 +211,7 @@ def _force_section(data: _RunData, out: Path) -> _Section:
     return section
 
 
-def _failures_section(data: _RunData, out: Path) -> _Section:
+def _failures_section(data: RunData, out: Path) -> _Section:
     section = _Section("Failures and faults")
     failed = [t for t in data.trials if t.state == "failed"]
     reasons = Counter(reason_group(t.reason) for t in failed)
@@ -441,7 +263,7 @@ def _failures_section(data: _RunData, out: Path) -> _Section:
     return section
 
 
-def _time_section(data: _RunData, points: list[plots.TrialPoint], simulated: bool, out: Path) -> _Section:
+def _time_section(data: RunData, points: list[plots.TrialPoint], simulated: bool, out: Path) -> _Section:
     section = _Section("Time per trial")
     if not any(p.duration_s is not None for p in points):
         section.notes.append("No trial has been recorded yet, so there is no time to show.")
@@ -462,7 +284,7 @@ def _time_section(data: _RunData, points: list[plots.TrialPoint], simulated: boo
     return section
 
 
-def _design_section(data: _RunData, out: Path) -> _Section:
+def _design_section(data: RunData, out: Path) -> _Section:
     section = _Section("Best design")
     best = data.best
     if best is None:
@@ -507,7 +329,7 @@ def _cell(text: Any) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def _trial_table(data: _RunData) -> list[str]:
+def _trial_table(data: RunData) -> list[str]:
     if data.problem is not None:
         return ["The trials cannot be listed: the trial store cannot be read (see the status above)."]
     if not data.trials:
@@ -526,7 +348,7 @@ def _trial_table(data: _RunData) -> list[str]:
     return rows
 
 
-def _status_lines(data: _RunData) -> list[str]:
+def _status_lines(data: RunData) -> list[str]:
     cell = data.config.get("cell", {})
     lines = [
         f"Cell **{cell.get('name', '?')}** (from `{data.config.get('cell_spec', '?')}`), task "
@@ -547,11 +369,11 @@ def write_report(run: RunDirectory, out_dir: Path) -> Report:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = _read(run)
+    data = read_run(run)
     simulated = bool(data.status and data.status.get("clock") == "simulated") and all(
         e["sim_time"] is not None for e in data.events if e["trial"] is not None
     )
-    points = _points(data, simulated)
+    points = trial_points(data, simulated)
     sections: list[_Section] = []
     if data.problem is None:  # else the status says why there is nothing to draw
         sections.append(_reward_section(data, points, out_dir))
