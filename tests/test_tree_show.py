@@ -36,7 +36,8 @@ def test_tree_show_draws_names_kinds_ports_and_the_subtree_each_part_came_from()
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert lines[0] == "gripper_run  [Sequence]"
-    assert "├── prepare_cell_timeout  [Timeout]  msec=120000" in lines
+    assert "├── prepare_cell_retry  [RetryUntilSuccessful]  num_attempts=3" in lines
+    assert "│   └── prepare_cell_timeout  [Timeout]  msec=120000" in lines
     assert any(line.endswith("cut_sheet  [Cut]  design={design}") for line in lines)
     assert any(
         "cut_place_pull  [Sequence]  <- SubTree build (CutPlacePull, design={design}, trial={trial})" in line

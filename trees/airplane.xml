@@ -5,6 +5,8 @@
   `paperbot tree check trees/airplane.xml` validates it against the cell's skills.
 
   Recovery, from the inside out:
+    - a fault while the cell is made ready at the start (an arm error while homing or clearing)
+      homes and clears again                   (prepare_cell_retry)
     - a misfeed loads another sheet            (load_paper_retry)
     - a lost holder is attached again          (attach_holder_retry)
     - a camera miss measures again             (measure_retry)
@@ -20,13 +22,15 @@
 <root BTCPP_format="4" main_tree_to_execute="Airplane">
   <BehaviorTree ID="Airplane">
     <Sequence name="airplane_run">
-      <Timeout name="prepare_cell_timeout" msec="120000">
-        <Sequence name="prepare_cell">
-          <HomeArms name="home_arms_at_start"/>
-          <DiscardSheet name="clear_table_at_start"/>
-          <ClearRunway name="clear_runway_at_start"/>
-        </Sequence>
-      </Timeout>
+      <RetryUntilSuccessful name="prepare_cell_retry" num_attempts="3">
+        <Timeout name="prepare_cell_timeout" msec="120000">
+          <Sequence name="prepare_cell">
+            <HomeArms name="home_arms_at_start"/>
+            <DiscardSheet name="clear_table_at_start"/>
+            <ClearRunway name="clear_runway_at_start"/>
+          </Sequence>
+        </Timeout>
+      </RetryUntilSuccessful>
       <Fallback name="run_all_trials">
         <KeepRunningUntilFailure name="trial_loop">
           <Sequence name="one_trial">

@@ -5,6 +5,8 @@
   `paperbot tree check trees/gripper.xml` validates it against the cell's skills.
 
   Recovery, from the inside out:
+    - a fault while the cell is made ready at the start (an arm error while homing or clearing)
+      homes and clears again                                           (prepare_cell_retry)
     - a failed cut discards the torn sheet, brings the cutter back (out of an alarm lock,
       a stuck job) and cuts a new one                                  (cut_retry)
     - a load-cell timeout re-tares and repeats the pull                (pull_retry)
@@ -19,12 +21,14 @@
 <root BTCPP_format="4" main_tree_to_execute="Gripper">
   <BehaviorTree ID="Gripper">
     <Sequence name="gripper_run">
-      <Timeout name="prepare_cell_timeout" msec="120000">
-        <Sequence name="prepare_cell">
-          <HomeArms name="home_arms_at_start"/>
-          <DiscardCutSheet name="clear_fixture_at_start"/>
-        </Sequence>
-      </Timeout>
+      <RetryUntilSuccessful name="prepare_cell_retry" num_attempts="3">
+        <Timeout name="prepare_cell_timeout" msec="120000">
+          <Sequence name="prepare_cell">
+            <HomeArms name="home_arms_at_start"/>
+            <DiscardCutSheet name="clear_fixture_at_start"/>
+          </Sequence>
+        </Timeout>
+      </RetryUntilSuccessful>
       <Fallback name="run_all_trials">
         <KeepRunningUntilFailure name="trial_loop">
           <Sequence name="one_trial">

@@ -201,7 +201,9 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
 def render_tree(snapshot: TreeSnapshot, *, status: set[str] | None = None, color: bool = False) -> str:
     """A unicode tree of node names with each node's kind, status mark and last feedback.
 
-    The running branch is marked ``>>`` (and bold, with ``color``). ``status`` keeps only
+    The running branch is marked ``>>`` (and bold, with ``color``). The log records a node's
+    feedback when its status changes, so a node running since an earlier tick shows the feedback
+    of that tick, marked ``[as of tick N]``. ``status`` keeps only
     nodes with those statuses, and the nodes above them, so the shape stays readable.
     """
     running = {id(n) for n in snapshot.running_path()}
@@ -220,6 +222,8 @@ def render_tree(snapshot: TreeSnapshot, *, status: set[str] | None = None, color
         text = f"{head}{prefix}{connector}[{mark}] {node.name}  ({node.kind})"
         if node.feedback and node.status != "INVALID":
             text += f"  {short_paths(node.feedback)}"
+            if node.status == "RUNNING" and node.changed_at is not None and node.changed_at < snapshot.tick:
+                text += f"  [as of tick {node.changed_at}]"  # the log keeps feedback at status changes only
         lines.append(style(text, node))
         children = [c for c in node.children if keep is None or id(c) in keep]
         child_prefix = prefix + (
