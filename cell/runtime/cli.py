@@ -13,10 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cell.config import CellConfigError, load_cell_config
 from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.status import format_status, run_status
-from optimizer.space import DesignError
 from optimizer.store import StoreError
 from trees.errors import TreeError
 
@@ -254,6 +252,8 @@ def cmd_tree_show(args: argparse.Namespace) -> int:
 
 def cmd_cell_check(args: argparse.Namespace) -> int:
     """``paperbot cell check [--connect]``: validate the file; with --connect, ask each device."""
+    from cell.config import load_cell_config
+
     config = load_cell_config(args.cell)
     devices = ", ".join(f"{role}={dev.type}" for role, dev in config.devices)
     print(f"{args.cell}: ok ({config.name}: {devices}; tick {config.tick_hz:g} Hz)")
@@ -560,12 +560,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (
+    except (  # a bad cell file (CellConfigError) or design (DesignError) is a ValueError too
         CliError,
         TreeError,
-        CellConfigError,
         RunDirError,
-        DesignError,
         StoreError,
         FileNotFoundError,
         ValueError,

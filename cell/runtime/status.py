@@ -22,7 +22,6 @@ import time
 from datetime import datetime
 from typing import Any
 
-from cell.config import cell_config_from_record
 from cell.runtime.rundir import RunDirectory, lock_holder_alive
 from optimizer.store import TrialStore
 
@@ -74,7 +73,7 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         "sessions": len(sessions),
         "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
         "faults": last.get("faults", {}),
-        "clock": "simulated" if cell_config_from_record(config["cell"]).simulated else "wall",
+        "clock": "simulated" if _simulated(config["cell"]) else "wall",
         "started_at": _iso(first.get("started")),
         "last_tick_at": _iso(last_tick_wall),
         "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
@@ -128,3 +127,10 @@ def format_status(status: dict[str, Any]) -> str:
             f"{status['wall_s']:.0f} s of wall time ({status['clock']} clock)"
         )
     return "\n".join(lines)
+
+
+def _simulated(cell: dict[str, Any]) -> bool:
+    """Whether the run's cell (its run.json record, validated) is all simulated: it runs on the simulated clock."""
+    from cell.config import cell_config_from_record  # pydantic: only when a status is asked for
+
+    return cell_config_from_record(cell).simulated

@@ -111,3 +111,23 @@ def follow_tick_log(
                 continue  # a line torn by a kill
             if isinstance(record, dict):
                 yield record
+
+
+def read_session_of_tick(path: str | Path, tick: int) -> Iterator[dict[str, Any]]:
+    """The log's records from the start of the session that ``tick`` belongs to, to the end of the log.
+
+    A session builds its tree afresh, so what the tree looked like at a tick depends only on that
+    session's lines: the index's first entry of the session (checked, as every entry) says where
+    they start. Where the index cannot tell (entries lost, a log without one), from the start.
+    """
+    path = Path(path)
+    if not path.exists():
+        return
+    entries = read_index(path)
+    session = None
+    for entry in entries:
+        if entry.tick is not None and entry.tick <= tick:
+            session = entry.session
+    start = next((e.offset for e in entries if e.session == session and e.number == 0), 0)
+    with path.open("rb") as log:
+        yield from _records(log, start, None)

@@ -18,9 +18,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import py_trees
-
-from cell.runtime.ticklog_reader import read_tick_log
+from cell.runtime.ticklog_reader import read_session_of_tick, read_tick_log
 
 #: how each status is drawn (the symbols of py_trees' own unicode trees)
 STATUS_MARKS = {"RUNNING": "*", "SUCCESS": "\u2713", "FAILURE": "\u2715", "INVALID": "-"}
@@ -83,21 +81,19 @@ class TreeSnapshot:
 
 
 def tree_shape(tree_file: Path) -> NodeState:
-    """The node tree of a tree file (names, kinds, children), every node not yet ticked."""
-    from trees.loader import load_tree
-    from trees.registry import skill_nodes
+    """The node tree of a tree file (names, kinds, children), every node not yet ticked.
 
-    root = load_tree(tree_file, skill_nodes())
+    Read from the XML alone (:mod:`trees.outline`, whose paths and kinds are those the loader
+    builds, as its tests prove), so no skill is imported and a long log opens quickly.
+    """
+    from trees.outline import OutlineNode, tree_outline
 
-    def state_of(node: py_trees.behaviour.Behaviour) -> NodeState:
+    def state_of(node: OutlineNode) -> NodeState:
         return NodeState(
-            path=node.name,
-            name=node.name.rsplit(".", 1)[-1],
-            kind=type(node).__name__,
-            children=[state_of(child) for child in node.children],
+            path=node.path, name=node.name, kind=node.kind, children=[state_of(c) for c in node.children]
         )
 
-    return state_of(root)
+    return state_of(tree_outline(tree_file))
 
 
 RECORDING_NODES = ("RecordTrial", "RecordFailedTrial")
@@ -161,7 +157,7 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
     last: dict | None = None
     seen: list[dict] = []  # the changes of the current session up to the tick
     beyond = False  # the log goes on after the tick
-    for record in read_tick_log(log):
+    for record in read_session_of_tick(log, tick):
         if record.get("event") != "status":
             continue
         if record["tick"] > tick:

@@ -9,6 +9,8 @@ the index beside it is the one a run writes. Then, in this process:
   start, middle and end of the log;
 - baseline: what ``paperbot log`` did before the index, every line parsed into a list, then
   filtered;
+- the whole tree at a tick and at a trial's end (:func:`cell.runtime.tree_at_tick.tree_at`,
+  ``paperbot log --at-tick N``), which replays the changes of the tick's session only;
 
 and prints the median time and the peak Python memory (tracemalloc) of each, their ratios, and
 the wall time and peak resident memory of ``paperbot log RUN --trial N`` as a command.
@@ -34,6 +36,7 @@ from typing import Any
 from cell.runtime.session import execute, plan_run
 from cell.runtime.ticklog import TickLog
 from cell.runtime.ticklog_reader import read_tick_log
+from cell.runtime.tree_at_tick import tree_at
 
 SESSION_EVERY = 100
 """Trials per session of the made-up log (a resume every 100 trials)."""
@@ -148,6 +151,17 @@ def main() -> None:
                 f"{label:<28} {found:>8} {1e3 * seconds:>8.1f}ms {peak:>8.2f} "
                 f"{t_base / seconds:>9.0f} {m_base / max(peak, 1e-3):>14.0f}"
             )
+
+        # the whole tree at a tick (replaying the changes of that tick's session) and at a trial's end
+        print(f"\n{'tree rebuilt from the log':<28} {'nodes':>8} {'median':>10} {'peak MB':>8}")
+        tree_file = long_run / "tree.xml"
+        for label, query in [(f"--at-tick {k}", {"tick": k}) for k in (5, last_tick // 2, last_tick)] + [
+            (f"--trial {args.trials // 2} --tree", {"trial": args.trials // 2})
+        ]:
+            seconds, peak, found = measure(
+                lambda q=query: len(tree_at(tree_file, log, **q).nodes()), args.repeats
+            )
+            print(f"{label:<28} {found:>8} {1e3 * seconds:>8.1f}ms {peak:>8.2f}")
 
         # the command in a process of its own that reports its own peak resident memory: VmHWM of
         # its address space (ru_maxrss would carry over this big process's, from before the exec)
