@@ -155,7 +155,6 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
 
     session: int | None = None
     last: dict | None = None
-    seen: list[dict] = []  # the changes of the current session up to the tick
     beyond = False  # the log goes on after the tick
     for record in read_session_of_tick(log, tick):
         if record.get("event") != "status":
@@ -168,15 +167,10 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
                 beyond = True
                 break
             changes_in_tick -= 1
-        if record.get("session") != session:
-            session, seen = record.get("session"), []
-        seen.append(record)
-        last = record
-    if last is None:
-        raise TickNotInLog(f"{log}: tick {tick} comes before the log's first status change")
-    if last["tick"] < tick and not beyond:
-        raise TickNotInLog(f"{log}: tick {tick} is after the log's last tick ({last['tick']})")
-    for record in seen:
+        if record.get("session") != session:  # a new session builds its tree afresh
+            session = record.get("session")
+            for node in by_path.values():
+                node.status, node.feedback, node.changed_at = "INVALID", "", None
         node = by_path.get(record["node"])
         if node is None:
             raise TickNotInLog(
@@ -185,6 +179,11 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
         node.status, node.changed_at = record["to"], record["tick"]
         if record.get("feedback"):
             node.feedback = record["feedback"]
+        last = record
+    if last is None:
+        raise TickNotInLog(f"{log}: tick {tick} comes before the log's first status change")
+    if last["tick"] < tick and not beyond:
+        raise TickNotInLog(f"{log}: tick {tick} is after the log's last tick ({last['tick']})")
     return TreeSnapshot(
         root=shape,
         tick=tick,
