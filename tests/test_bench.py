@@ -10,17 +10,22 @@ import sys
 import numpy as np
 import pytest
 
-from cell.runtime.bench import (
-    bench,
+from cell.runtime.bench import bench
+from cell.runtime.cli import main
+from cell.runtime.function_suite import (
+    aggregate,
     format_function_table,
+    leave_one_family_out,
     plot_regret,
     regret_checkpoints,
     summarise_functions,
 )
-from cell.runtime.cli import main
 from optimizer.benchmark_functions import (
+    FAMILIES,
     FUNCTIONS,
+    NOISE_RELATIVE,
     SHIFT,
+    TUNING_FUNCTIONS,
     BenchmarkFunction,
     available_functions,
     get_function,
@@ -32,9 +37,10 @@ HAS_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
 needs_botorch = pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines' extra (botorch)")
 needs_matplotlib = pytest.mark.skipif(not HAS_MATPLOTLIB, reason="the bench's figures need matplotlib")
 
-NAMES = ["branin", "rosenbrock4", "shekel4", "styblinski_tang5", "griewank5"]
+NAMES = list(FUNCTIONS)
+TUNED = ["branin", "rosenbrock4", "shekel4", "styblinski_tang5", "griewank5"]
 DIMS = {"branin": 2, "rosenbrock4": 4, "shekel4": 4, "styblinski_tang5": 5, "griewank5": 5}
-#: the global optimum in the shifted box's unit cube, as the module docstring states it
+#: the global optimum in the shifted box's unit cube, for the five the strategies were first tuned on
 UNIT_OPTIMUM = {
     "branin": [0.743, 0.352],
     "rosenbrock4": [0.6] * 4,
@@ -44,10 +50,20 @@ UNIT_OPTIMUM = {
 }
 
 
-def test_the_bench_knows_the_five_functions_by_name():
-    assert available_functions() == NAMES
+def test_the_suite_spans_families_dimensions_noise_and_a_constraint():
+    assert available_functions()[:5] == TUNED and list(TUNING_FUNCTIONS) == TUNED
+    assert len(NAMES) >= 15
+    assert {f.family for f in FUNCTIONS.values()} == set(FAMILIES)
+    assert all(sum(f.family == family for f in FUNCTIONS.values()) >= 1 for family in FAMILIES)
+    assert any(f.noisy for f in FUNCTIONS.values()) and any(f.ball for f in FUNCTIONS.values())
     with pytest.raises(ValueError, match="known functions: branin, rosenbrock4, shekel4"):
         get_function("ackley")
+
+
+@needs_botorch
+def test_every_problem_is_two_to_six_dimensional():
+    assert all(2 <= f.dim <= 6 for f in FUNCTIONS.values())
+    assert {f.dim for f in FUNCTIONS.values()} >= {2, 3, 4, 5, 6}
 
 
 # -- the functions -------------------------------------------------------------------------------
@@ -61,14 +77,14 @@ def test_space_optimum_reward_and_regret(name):
 
     f = get_function(name)
     space = f.space()
-    assert space.names == tuple(f"x{i + 1}" for i in range(DIMS[name])) and f.dim == DIMS[name]
+    assert space.names == tuple(f"x{i + 1}" for i in range(f.dim)) and f.dim == DIMS.get(name, f.dim)
     default = getattr(synthetic, f.botorch_class)(**f.options).bounds.double().numpy()
     span = default[1] - default[0]
     np.testing.assert_allclose(space.low, default[0] - SHIFT * span)
     np.testing.assert_allclose(space.high, default[1] - SHIFT * span)
 
     # f* is f at BoTorch's optimizer, float64; BoTorch's optimal_value is the same to its rounding
-    assert f.f_star == pytest.approx(f.optimal_value, abs=2e-6)
+    assert f.f_star == pytest.approx(f.optimal_value, abs=1e-4 * max(1.0, abs(f.f_star)))
     for x in f.optimizers:
         assert f.regret(x) == 0.0
         assert f.reward(x) == -f.value(x) == pytest.approx(-f.f_star, abs=0)
@@ -91,10 +107,17 @@ def test_shift_keeps_the_optimum_inside_and_off_the_centre(name):
     listed = f.problem.optimizers.double().numpy()  # every optimizer BoTorch lists
     inside = listed[np.all((listed >= low) & (listed <= high), axis=1)]
     assert len(inside) >= 1
+    if f.ball:
+        inside = inside[np.linalg.norm(inside, axis=1) <= 1.0]
+    # nothing in the shifted box lies below f* (a function can fall lower outside its default box)
+    x = low + np.random.default_rng(2).random((4096, f.dim)) * (high - low)
+    values = np.array([f.value(z) for z in x[f.space().is_feasible(x)]])
+    assert values.min() >= f.f_star - 1e-9 * max(1.0, abs(f.f_star))
     np.testing.assert_array_equal(inside, f.optimizers)
     unit = (inside - low) / (high - low)
     assert np.all(np.abs(unit - 0.5).max(axis=1) > 0.05)  # no optimum within 0.05 of the centre
-    np.testing.assert_allclose(unit[0], UNIT_OPTIMUM[name], atol=0.005)
+    if name in UNIT_OPTIMUM:
+        np.testing.assert_allclose(unit[0], UNIT_OPTIMUM[name], atol=0.005)
     if name == "branin":  # three global minima, the shift keeps (pi, 2.275) alone
         np.testing.assert_allclose(inside, [[np.pi, 2.275]])
 
@@ -147,15 +170,18 @@ def test_table_has_regret_at_30_and_the_last_and_the_ratio_to_gp(tmp_path):
         ("shekel4", "random"),
     ]
     gp, random = rows[1], rows[2]
-    assert list(gp["regret"]) == [30, 35] and gp["seeds"] == 3
+    assert list(gp["regret"]) == [30, 35] and gp["seeds"] == 3 and gp["family"] == "narrow"
     assert gp["regret"][35]["median"] == pytest.approx(2e-3)
     assert gp["regret"][30]["q25"] == pytest.approx(np.percentile([curve[29] * k for k in (1, 2, 3)], 25))
     assert gp["ratio_to_gp"] == pytest.approx(1.0) and random["ratio_to_gp"] == pytest.approx(10.0)
     assert rows[0]["ratio_to_gp"] is None and rows[0]["regret"][35]["median"] == 0.0
+    assert gp["normalised"][35] == pytest.approx(0.1) and random["normalised"][35] == pytest.approx(1.0)
+    assert rows[0]["normalised"][35] is None  # random's own median regret is 0: nothing to normalise by
     table = format_function_table(rows, "paperbot bench --suite functions")
-    assert "regret at 30 evaluations, median [IQR]" in table and "regret at 35 evaluations" in table
-    assert "| shekel4 | random | 3 | " in table and "| 10 |" in table
-    assert "| branin | random | 1 | 1 [1, 1] | 0 [0, 0] | - | 0.010 |" in table
+    assert "regret at 30, median [IQR]" in table and "regret at 35, median [IQR]" in table
+    assert "| shekel4 | narrow | random | 3 | " in table and "| 1 | 10 |" in table
+    assert "| branin | multimodal | random | 1 | 1 [1, 1] | 0 [0, 0] | - | - | 0.010 |" in table
+    assert "| gp | 35 | 1 | 0.1 | - | - |" in table  # median normalised over the problems with random
     assert [p.name for p in plot_regret(records, tmp_path)] == ["regret.png"]
 
 
@@ -187,10 +213,11 @@ def test_functions_suite_end_to_end_and_resume(tmp_path):
     assert {p.name for p in tmp_path.iterdir()} == {"runs.jsonl", "curves.json", "table.md", "regret.png"}
     table = (tmp_path / "table.md").read_text()
     assert (
-        "| function | strategy | seeds | regret at 6 evaluations, median [IQR] | ratio to gp at 6 |" in table
+        "| function | family | strategy | seeds | regret at 6, median [IQR] | normalised at 6 | ratio to gp at 6 |"
+        in table
     )
     for r in rows:
-        assert f"| {r['space']} | {r['optimizer']} | 2 | " in table
+        assert f"| {r['space']} | {r['family']} | {r['optimizer']} | 2 | " in table
     assert all(r["ratio_to_gp"] == pytest.approx(1.0) for r in rows if r["optimizer"] == "gp")
 
     runs = json.loads((tmp_path / "curves.json").read_text())["runs"]
@@ -219,7 +246,7 @@ def test_cli_functions_suite(tmp_path, capsys):
     argv = ["bench", "--suite", "functions", "--optimizers", "random", "--spaces", "branin"]
     assert main([*argv, "--seeds", "1", "--trials", "5", "--workers", "1", "--out", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "| branin | random | 1 | " in printed and "regret at 5 evaluations" in printed
+    assert "| branin | multimodal | random | 1 | " in printed and "regret at 5, median" in printed
     assert (out / "regret.png").exists()
     record = json.loads((out / "runs.jsonl").read_text())
     assert (record["space"], record["trials"], len(record["regret_so_far"])) == ("branin", 5, 5)
@@ -265,3 +292,105 @@ def test_benchmark_function_is_built_lazily():
     # listing the functions builds no BoTorch problem
     assert all(isinstance(f, BenchmarkFunction) for f in FUNCTIONS.values())
     assert BenchmarkFunction("branin", "Branin")._problem is None
+
+
+# -- noise, the constraint, and the suite's scores ---------------------------------------------------
+
+
+@needs_botorch
+def test_a_noisy_problem_adds_noise_at_the_cells_relative_level_and_regret_stays_noiseless():
+    f = get_function("hartmann6_noisy")
+    assert f.noise_sd == pytest.approx(NOISE_RELATIVE * f.spread) and f.noise_sd > 0
+    z = (f.low + f.high) / 2
+    told = np.array([f.observe(z, np.random.default_rng([3, k])) for k in range(4000)])
+    assert np.mean(told) == pytest.approx(-f.value(z), abs=4 * f.noise_sd / np.sqrt(4000))
+    assert np.std(told) == pytest.approx(f.noise_sd, rel=0.05)
+    assert get_function("hartmann6").observe(z, np.random.default_rng(0)) == -get_function("hartmann6").value(
+        z
+    )
+
+
+@needs_botorch
+def test_the_constrained_problem_projects_into_the_ball_and_keeps_its_optimum_feasible():
+    f = get_function("hartmann6_ball")
+    space = f.space()
+    rng = np.random.default_rng(1)
+    z = space.low + rng.random((500, f.dim)) * (space.high - space.low)
+    outside = np.linalg.norm(z, axis=1) > 1.0
+    assert outside.any() and (~outside).any()
+    assert not np.any(space.is_feasible(z[outside]))
+    projected = space.project(z)
+    assert np.all(np.linalg.norm(projected, axis=1) <= 1.0 + 1e-9)
+    assert np.all((projected >= space.low - 1e-12) & (projected <= space.high + 1e-12))
+    np.testing.assert_array_equal(projected[~outside], z[~outside])  # feasible designs stay where they are
+    assert np.all(space.is_feasible(f.optimizers)) and f.regret(f.optimizers[0]) == 0.0
+
+
+@needs_botorch
+def test_on_a_noisy_problem_the_regret_curve_is_the_answers_not_the_best_evaluated(tmp_path):
+    bench(["random"], ["branin_noisy"], [0, 1, 2], 40, 1, tmp_path, "test", suite="functions")
+    f = get_function("branin_noisy")
+    differs = 0
+    for line in (tmp_path / "runs.jsonl").read_text().splitlines():
+        record = json.loads(line)
+        rewards, regrets = np.array(record["rewards"]), np.array(record["regrets"])
+        for k in range(len(rewards)):
+            answer = int(np.argmax(rewards[: k + 1]))  # the best observed design so far
+            assert record["regret_so_far"][k] == regrets[answer]
+        assert np.all(np.array(record["regret_so_far"]) >= np.minimum.accumulate(regrets))
+        differs += int(np.any(np.array(record["regret_so_far"]) > np.minimum.accumulate(regrets)))
+        assert not np.allclose(
+            -rewards, regrets + f.f_star
+        )  # what was told carried noise; the regrets do not
+    assert differs >= 1  # the noise made some run answer with a design worse than its best evaluated
+
+
+def _scored(optimizer, space, medians):
+    """A row as summarise_functions makes it, with these median regrets at 60 and 100."""
+    return {
+        "space": space,
+        "family": FUNCTIONS[space].family,
+        "optimizer": optimizer,
+        "seeds": 10,
+        "trials": 100,
+        "regret": {c: {"median": m, "q25": m, "q75": m} for c, m in zip((60, 100), medians, strict=True)},
+        "normalised": {},
+        "think_median_s": 0.1,
+    }
+
+
+def test_wins_ties_losses_against_gp_and_the_worst_ratio():
+    rows = [
+        _scored("gp", "branin", (1.0, 1.0)),
+        _scored("gp", "powell4", (1.0, 1.0)),
+        _scored("gp", "shekel4", (1.0, 0.0)),
+        _scored("mine", "branin", (0.5, 0.5)),  # a win
+        _scored("mine", "powell4", (1.05, 3.0)),  # a tie at 60, a loss at 100 (3x)
+        _scored("mine", "shekel4", (2.0, 0.0)),  # a loss at 60; both solved at 100: a tie
+    ]
+    scores = {(a["optimizer"], a["at"]): a for a in aggregate(rows)}
+    assert (scores["mine", 60]["wins"], scores["mine", 60]["ties"], scores["mine", 60]["losses"]) == (1, 1, 1)
+    assert (scores["mine", 100]["wins"], scores["mine", 100]["ties"], scores["mine", 100]["losses"]) == (
+        1,
+        1,
+        1,
+    )
+    assert (
+        scores["mine", 60]["worst_ratio"] == pytest.approx(2.0) and scores["mine", 100]["worst_ratio"] == 3.0
+    )
+
+
+def test_leave_one_family_out_never_scores_a_choice_on_the_problems_that_made_it():
+    rows = []
+    # "a" is better on bowls and valleys, "b" on multimodal problems; random is the yardstick
+    for space, family_a, family_b in (("powell4", 0.1, 0.5), ("rosenbrock4", 0.1, 0.5), ("branin", 0.9, 0.2)):
+        for name, value in (("a", family_a), ("b", family_b), ("random", 1.0)):
+            row = _scored(name, space, (value, value))
+            row["normalised"] = {60: value, 100: value}
+            rows.append(row)
+    chosen = {c["family"]: c for c in leave_one_family_out(rows, ["a", "b"], 100)}
+    # left out, the multimodal family gets the choice of the bowl and the valley: "a", which is poor there
+    assert chosen["multimodal"]["chosen"] == "a" and chosen["multimodal"]["on_family"] == 0.9
+    # left out, the bowl gets the choice of the valley and the multimodal problem: "b" (median 0.35 to 0.5)
+    assert chosen["bowl"]["chosen"] == "b" and chosen["bowl"]["on_others"] == pytest.approx(0.35)
+    assert chosen["bowl"]["on_family"] == 0.5 and chosen["valley"]["chosen"] == "b"

@@ -7,12 +7,14 @@ Two suites (``--suite``):
   or pull test on the 5 cm object (:func:`cell.sim.gripper.pull_test`) on ``airplane5``,
   ``airplane3`` or ``gripper4``, with the physics noise drawn from a stream derived from the
   seed and the trial;
-- ``functions``: the same runs on BoTorch's synthetic test functions on shifted boxes
-  (:mod:`optimizer.benchmark_functions`: ``branin``, ``rosenbrock4``, ``shekel4``,
-  ``styblinski_tang5``, ``griewank5``), whose known optimum gives each trial a simple regret
-  ``f(best x so far) - f*``: how far a strategy is from the best, not only how it ranks::
+- ``functions``: the same runs on 21 of BoTorch's synthetic test functions on shifted boxes, in
+  families of landscape, some noisy, one constrained (:mod:`optimizer.benchmark_functions`),
+  whose known optimum gives each trial the simple regret of the run's answer
+  ``f(best observed x) - f*``: how far a strategy is from the best, not only how it ranks;
+  :mod:`cell.runtime.function_suite` summarises them (normalised regret, wins/ties/losses
+  against the GP, leave-one-family-out)::
 
-      paperbot bench --suite functions --optimizers random,gp --seeds 10 --trials 60
+      paperbot bench --suite functions --optimizers random,gp --seeds 10 --trials 100
 
 Both run without the tree and the cell's clock: the bench measures the strategies, the
 tree-level machinery is exercised by ``paperbot run``. Runs go to parallel processes (spawned,
@@ -31,10 +33,10 @@ may hold both suites' runs):
   across seeds, one line per strategy (one panel per space); ``fig6.png``, the same for 3
   against 5 parameters, per strategy; ``table.md``, median and interquartile range at the last
   trial, per strategy and space;
-- functions suite: ``regret.png``, best-so-far regret against evaluation on a log scale,
-  median and interquartile band, one panel per function; ``table.md``, median and IQR of the
-  simple regret at 30 evaluations and at the last, the ratio of each strategy's median regret
-  at the last evaluation to gp's, and the think time per ask.
+- functions suite: ``regret.png``, the answer's regret against evaluation on a log scale,
+  median and interquartile band, one panel per function; ``table.md``, the suite's scores per
+  strategy and family, then per function the median and IQR of the regret at 30, 60 and the
+  last evaluation, the normalised regret, the ratio to gp and the think time per ask.
 
 The answer of a run is its best observed trial (the paper's rule). Because a single noisy throw
 can flatter a design, the cell table also gives the noiseless reward of that chosen design.
@@ -53,6 +55,12 @@ from typing import Any
 
 import numpy as np
 
+from cell.runtime.function_suite import (
+    FUNCTION_OPTIMIZERS,
+    format_function_table,
+    plot_regret,
+    summarise_functions,
+)
 from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
 
 
@@ -153,26 +161,34 @@ def run_one(run: BenchRun) -> dict[str, Any]:
 
 
 def _run_function(run: BenchRun) -> dict[str, Any]:
-    """A run on a test function: the cell record's fields, plus each trial's regret and its best so far.
+    """A run on a test function: the cell record's fields, plus each trial's regret and the answer's.
 
-    The functions are noiseless, so the reward told is ``-f(z)`` itself and the regret
-    ``f(z) - f*`` comes from the same value.
+    The reward told is ``-f(z)``, with the problem's noise on a noisy one (drawn from a stream of
+    the seed and the trial, as the cell suite's). ``regrets`` are each design's noiseless regret;
+    ``regret_so_far`` is the regret of the run's answer after each evaluation, its best observed
+    design (the paper's rule), which on a noisy problem need not be the best design it evaluated.
     """
     from optimizer import make_optimizer
 
     function = get_function(run.space)
     space = function.space()
     opt = make_optimizer(run.optimizer, space, seed=run.seed)
-    rewards, designs, think = _ask_and_tell(opt, run.trials, lambda z, _trial: -function.value(z))
-    regrets = [function.regret_of_value(-reward) for reward in rewards]
+    rewards, designs, think = _ask_and_tell(
+        opt,
+        run.trials,
+        lambda z, trial: function.observe(z, np.random.default_rng([run.seed, 0xF0C7, trial])),
+    )
+    regrets = [function.regret(np.array(z)) for z in designs]
+    answer = np.maximum.accumulate(rewards)
+    chosen = [int(np.flatnonzero(np.asarray(rewards[: k + 1]) == answer[k])[0]) for k in range(len(rewards))]
     record = _record(run, space, rewards, designs, think)
     return {
         **record,
         "suite": "functions",
-        "best_noiseless": rewards[record["best_trial"] - 1],
+        "best_noiseless": -function.value(np.array(designs[record["best_trial"] - 1])),
         "f_star": function.f_star,
         "regrets": regrets,
-        "regret_so_far": np.minimum.accumulate(regrets).tolist(),
+        "regret_so_far": [regrets[k] for k in chosen],
     }
 
 
@@ -284,121 +300,6 @@ def plot(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
 
 # -- the functions suite ------------------------------------------------------------------------
 
-REGRET_CHECKPOINT = 30  #: the table's first checkpoint; the second is the last trial
-REGRET_FLOOR = 1e-12  #: what a regret of exactly 0 is drawn as on the log scale
-FUNCTION_OPTIMIZERS = ("paperbot", "ensemble", "gp", "snes", "random")  #: the functions suite's default
-
-
-def regret_checkpoints(trials: int) -> list[int]:
-    """Evaluations at which the table reports the regret: 30 and the last, or only the last if fewer."""
-    return [c for c in (REGRET_CHECKPOINT,) if c < trials] + [trials]
-
-
-def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (function, strategy): seeds, median and IQR of the simple regret at each checkpoint, and more.
-
-    ``ratio_to_gp`` is the strategy's median regret at the last evaluation over gp's on the
-    same function (None when gp was not run, or its median is 0).
-    """
-    rows = []
-    functions = [f for f in available_functions() if any(r["space"] == f for r in records)]
-    for function in functions:
-        names = dict.fromkeys(r["optimizer"] for r in records if r["space"] == function)
-        for name in names:
-            group = [r for r in records if r["space"] == function and r["optimizer"] == name]
-            trials = group[0]["trials"]
-            regret = {}
-            for c in regret_checkpoints(trials):
-                at = np.array([r["regret_so_far"][c - 1] for r in group])
-                regret[c] = {
-                    "median": float(np.median(at)),
-                    "q25": float(np.percentile(at, 25)),
-                    "q75": float(np.percentile(at, 75)),
-                }
-            think = np.array([t for r in group for t in r["think_s"]])
-            rows.append(
-                {
-                    "space": function,
-                    "optimizer": name,
-                    "seeds": len(group),
-                    "trials": trials,
-                    "regret": regret,
-                    "think_median_s": float(np.median(think)),
-                }
-            )
-    for row in rows:
-        gp = next((g for g in rows if g["space"] == row["space"] and g["optimizer"] == "gp"), None)
-        last = row["trials"]
-        gp_median = gp["regret"][last]["median"] if gp is not None and last in gp["regret"] else 0.0
-        row["ratio_to_gp"] = row["regret"][last]["median"] / gp_median if gp_median > 0 else None
-    return rows
-
-
-def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
-    """The markdown table of :func:`summarise_functions`'s rows, with the command that produced it."""
-    checkpoints = regret_checkpoints(rows[0]["trials"]) if rows else []
-    last = checkpoints[-1] if checkpoints else 0
-    regret_columns = " | ".join(f"regret at {c} evaluations, median [IQR]" for c in checkpoints)
-    lines = [
-        f"`{command}`",
-        "",
-        "Simple regret: f(best design so far) - f*, lower is better (0 at the optimum); "
-        f"ratio: median regret at {last} evaluations over gp's on the same function.",
-        "",
-        f"| function | strategy | seeds | {regret_columns} | ratio to gp at {last} | think per ask, median (s) |",
-        "|---|---|---|" + "---|" * len(checkpoints) + "---|---|",
-    ]
-    for r in rows:
-        cells = " | ".join(
-            f"{q['median']:.3g} [{q['q25']:.3g}, {q['q75']:.3g}]" for q in r["regret"].values()
-        )
-        ratio = "-" if r["ratio_to_gp"] is None else f"{r['ratio_to_gp']:.3g}"
-        lines.append(
-            f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {cells} | {ratio} | {r['think_median_s']:.3f} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def plot_regret(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
-    """regret.png: median best-so-far regret against evaluation, log scale, IQR band, one panel per function."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    functions = [f for f in available_functions() if any(r["space"] == f for r in records)]
-    names = list(dict.fromkeys(r["optimizer"] for r in records))
-    colours = {n: f"C{i}" for i, n in enumerate(names)}
-    columns = min(3, len(functions))
-    rows = -(-len(functions) // columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.8 * rows), squeeze=False)
-    for ax in axes.flat[len(functions) :]:
-        ax.set_visible(False)
-    for ax, function in zip(axes.flat, functions, strict=False):
-        for name in names:
-            curves = [
-                r["regret_so_far"] for r in records if r["space"] == function and r["optimizer"] == name
-            ]
-            if not curves:
-                continue
-            lo, mid, hi = (np.maximum(q, REGRET_FLOOR) for q in _quantiles(curves))
-            x = np.arange(1, len(mid) + 1)
-            ax.plot(x, mid, color=colours[name], label=f"{name} (n={len(curves)})")
-            ax.fill_between(x, lo, hi, color=colours[name], alpha=0.2)
-        ax.set_yscale("log")
-        ax.set(
-            title=function, xlabel="evaluation", ylabel=f"best regret so far (0 drawn at {REGRET_FLOOR:g})"
-        )
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(loc="upper right", fontsize="small")
-    fig.suptitle("Simple regret f(best x so far) - f*: median and interquartile band across seeds")
-    fig.tight_layout()
-    path = out_dir / "regret.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return [path]
-
-
 # -- suites -------------------------------------------------------------------------------------
 
 
@@ -436,7 +337,7 @@ SUITES: dict[str, Suite] = {
     "functions": Suite(
         spaces=tuple(available_functions()),
         default_spaces=tuple(available_functions()),
-        default_trials=60,
+        default_trials=100,
         default_optimizers=FUNCTION_OPTIMIZERS,
         summarise=summarise_functions,
         format_table=format_function_table,

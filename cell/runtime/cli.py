@@ -477,11 +477,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="compare strategies on the simulated physics or on test functions",
         description="Strategies x seeds x design spaces. --suite cell (default): the simulated throw "
         "and pull test, writes curves.json, fig5.png, fig6.png and table.md. --suite functions: "
-        "BoTorch's test functions on boxes shifted by -20%% of their range (branin, rosenbrock4, "
-        "shekel4, styblinski_tang5, griewank5), reward -f(x); writes curves.json, regret.png and "
-        "table.md with the simple regret f(best x) - f* at 30 and at the last evaluation, e.g. "
-        "paperbot bench --suite functions --optimizers random,gp --seeds 10. runs.jsonl in --out "
-        "makes an interrupted bench resume.",
+        "21 of BoTorch's test functions in seven families (some noisy, one constrained) on boxes "
+        "shifted by -20%% of their range, reward -f(x); writes curves.json, regret.png and table.md "
+        "with the regret f(answer) - f* at 30, 60 and the last evaluation, normalised by random "
+        "search's, and wins/ties/losses against gp, e.g. paperbot bench --suite functions "
+        "--optimizers random,gp --seeds 10. runs.jsonl in --out makes an interrupted bench resume.",
     )
     bench.add_argument(
         "--suite",
@@ -504,7 +504,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seeds", type=int, default=10, help="seeds per strategy and space (default 10)")
     bench.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     bench.add_argument(
-        "--trials", type=int, default=None, help="trials per run (default: cell 100, functions 60)"
+        "--trials",
+        type=int,
+        default=None,
+        help="trials per run (default 100: the functions suite reports 30, 60 and 100)",
     )
     bench.add_argument(
         "--workers", type=int, default=2, help="parallel processes (default 2; 1 runs in this process)"
