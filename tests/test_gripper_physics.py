@@ -145,18 +145,55 @@ def test_sensor_noise_drift_and_spikes_at_their_rates():
     assert np.abs(q.left_n).max() < 0.02
 
 
+def noiseless_forces() -> dict[float, list[float]]:
+    """``forces[design_size][i]``: noiseless peak force (N) of BEST[design_size] on the object SIZES[i]."""
+    return {s: [float(peak_forces(np.array(BEST[s]), t)[0]) for t in SIZES] for s in SIZES}
+
+
 def test_the_best_design_depends_on_the_object_size():
-    forces = {s: [float(peak_forces(np.array(BEST[s]), t)[0]) for t in SIZES] for s in SIZES}
+    forces = noiseless_forces()
     for i, target in enumerate(SIZES):
         own = forces[target][i]
         assert all(own > forces[other][i] + 0.2 for other in SIZES if other != target), (target, forces)
-    # the paper's scale (Table I and Fig. 5): 5 cm design 0.93 N at 5 cm, 0.302 at 1.5, 0.055 at 8;
-    # adapted designs 0.442 N at 1.5 cm and 1.131 N at 8 cm
-    assert forces[5.0][1] == pytest.approx(0.81, abs=0.03)
-    assert forces[5.0][0] == pytest.approx(0.25, abs=0.03)
-    assert forces[5.0][2] < 0.06
-    assert forces[1.5][0] == pytest.approx(0.55, abs=0.03)
-    assert forces[8.0][2] == pytest.approx(1.13, abs=0.03)
+
+
+def test_the_calibrated_designs_keep_the_models_noiseless_forces():
+    # A regression check of the model, not a comparison with the paper: the noiseless peak forces the
+    # calibrated model gives BEST (tests/benchmarks/gripper_calibration.py; its measured, noisy counterparts
+    # are the table in cell/sim/gripper.py). A change to the model's mechanics or coefficients shows here;
+    # test_measured_forces_match_the_papers_table_i compares with the paper.
+    forces = noiseless_forces()
+    assert forces[5.0] == pytest.approx([0.2489, 0.8117, 0.0], abs=0.005)
+    assert forces[1.5] == pytest.approx([0.5542, 0.0120, 0.0], abs=0.005)
+    assert forces[8.0] == pytest.approx([0.0, 0.2877, 1.1273], abs=0.005)
+
+
+#: The paper's force figures (mean, sd in N; sd None where the paper gives none): Fig. 5 and the abstract for
+#: the 5 cm design on the 5 cm object, Table I for the rest (the "adapted" designs were found in 50 trials).
+PAPER_FORCES_N = {
+    (5.0, 5.0): (0.93, None),
+    (5.0, 1.5): (0.302, 0.012),
+    (5.0, 8.0): (0.055, 0.027),
+    (1.5, 1.5): (0.442, 0.080),
+    (8.0, 8.0): (1.131, 0.235),
+}
+PAPER_REL_TOLERANCE = 0.25
+"""The model is calibrated to the paper's scale, not fitted to each figure (cell/sim/gripper.py: its 5 cm
+optimum is about 15 % under 0.93 N): a figure matches when the model's mean measurement is within 25 % of
+the paper's mean, or within two of the paper's standard deviations where that is wider."""
+
+
+def test_measured_forces_match_the_papers_table_i():
+    measured = {}
+    for (design, size), (mean, sd) in PAPER_FORCES_N.items():
+        z = np.tile(BEST[design], (40, 1))
+        m = pull_tests(z, size, np.random.default_rng(1)).measured_grip_force_n.mean()
+        measured[design, size] = m
+        allowed = max(PAPER_REL_TOLERANCE * mean, 2 * sd if sd is not None else 0.0)
+        assert abs(m - mean) <= allowed, f"{design} cm design on {size} cm: {m:.3f} N, paper {mean} N"
+    # the paper's own comparison: adapting to the object gives 46 % more force at 1.5 cm, >20 x at 8 cm
+    assert measured[1.5, 1.5] >= 1.46 * measured[5.0, 1.5]
+    assert measured[8.0, 8.0] > 20 * measured[5.0, 8.0]
 
 
 def test_random_designs_mostly_fail_and_stay_in_the_paper_range():

@@ -131,11 +131,42 @@ def test_bad_tells_are_refused_and_change_nothing(name):
     np.testing.assert_array_equal(opt.ask(), twin.ask())
 
 
+# Strategies that rely on ask()'s projection for the constraint: their own proposal is only kept in the box
+# (gp: "the acquisition optimum is projected onto the feasible set ... as for every strategy").
+PROJECTED_BY_ASK = {"gp"}
+# paperbot greedy at every ask after the first two, with enough ascent steps to reach the constraint's edge
+# (with OPTIONS' 3 steps and epsilon 0.3 an inverse design that forgot to project would stay inside it)
+CONSTRAINED_OPTIONS = {**OPTIONS, "paperbot": {**OPTIONS["paperbot"], "design_steps": 20, "epsilon": 0.0}}
+
+
 @pytest.mark.parametrize("name", ALL)
-def test_asks_are_feasible_in_a_constrained_space(name):
+def test_a_strategys_own_proposals_are_feasible_in_a_constrained_space(name):
+    """What the strategy proposes, before ask() projects it: ask()'s projection would hide an infeasible one."""
     space = DesignSpace(("x", "y", "w"), np.zeros(3), np.array([1.0, 1.0, 5.0]), constraint=SumAtMost(0.9))
-    opt = make_optimizer(name, space, seed=1, **OPTIONS.get(name, {}))
-    run(opt, 12, f=lambda s, z: float(z[0] + z[1] - 0.1 * z[2]))
+    opt = make_optimizer(name, space, seed=1, **CONSTRAINED_OPTIONS.get(name, {}))
+    proposed = []
+    own_propose = opt._propose
+
+    def recording_propose(rng):
+        z = own_propose(rng)
+        proposed.append(np.array(z, dtype=float, copy=True))
+        return z
+
+    opt._propose = recording_propose
+    asked = []
+    for _ in range(12):
+        z = opt.ask()
+        asked.append(z)
+        opt.tell(z, float(z[0] + z[1] - 0.1 * z[2]))  # best on the constraint's edge, x + y = 0.9
+    assert len(proposed) == len(asked) == 12
+    for raw, z in zip(proposed, asked, strict=True):
+        assert np.all(raw >= space.low) and np.all(raw <= space.high), (name, raw)
+        if name in PROJECTED_BY_ASK:
+            np.testing.assert_array_equal(z, space.project(raw))
+        else:
+            assert space.is_feasible(raw), (name, raw, space.violation(raw))
+            np.testing.assert_allclose(z, raw, rtol=0.0, atol=1e-9)  # ask()'s projection changed nothing
+    assert max(z[0] + z[1] for z in asked) > 0.6, "the asks never went near the constraint"
 
 
 def test_missing_library_error_says_what_to_install(monkeypatch):

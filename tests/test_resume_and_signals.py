@@ -14,7 +14,7 @@ from pathlib import Path
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import StoreError, TrialRecord, TrialStore
+from optimizer.store import StoreError, TrialRecord, TrialStore, connect_readonly
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -40,33 +40,90 @@ def wait_for_trials(run_dir: Path, n: int, timeout: float = 90.0) -> None:
     raise AssertionError(f"{n} trials not completed within {timeout} s")
 
 
-def kill_at_random_moments(
-    run_cmd: list[str], run_dir: Path, cwd: Path, rng: random.Random, gap_s: tuple[float, float], tries: int
-) -> int:
-    """Start the run, SIGKILL it after random gaps and resume it each time, until it ends; returns the kills."""
+def wait_for_tick_log_line(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0, **fields) -> dict:
+    """Poll the running run's ticks.jsonl (with a deadline) for its first line that has ``fields``."""
+    path, offset = run_dir / "ticks.jsonl", 0
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
+        data = b""
+        if path.exists():  # the run makes it once its directory is set up
+            with path.open("rb") as log:
+                log.seek(offset)
+                data = log.read()
+        whole = data.rfind(b"\n") + 1  # a line still being written is read next time
+        offset += whole
+        for raw in data[:whole].splitlines():
+            line = json.loads(raw) if raw.strip() else {}
+            if all(line.get(key) == value for key, value in fields.items()):
+                return line
+        time.sleep(0.005)
+    raise AssertionError(f"no tick log line with {fields} within {timeout} s")
+
+
+def events_in(run_dir: Path) -> int:
+    """How many events the run's store holds (0 while it has none, or no store yet), read without writing."""
+    try:
+        db = connect_readonly(run_dir / "trials.sqlite")
+    except sqlite3.Error:
+        return 0
+    try:
+        return int(db.execute("SELECT COUNT(*) FROM events").fetchone()[0])
+    except sqlite3.Error:  # created, tables not yet there
+        return 0
+    finally:
+        db.close()
+
+
+def event_count(store_file: Path) -> int:
+    store = TrialStore(store_file, readonly=True)
+    try:
+        return len(store.events())
+    finally:
+        store.close()
+
+
+def kill_points(rng: random.Random, calm_events: int, kills: int) -> list[int]:
+    """``kills`` distinct moments, as counts of store events, drawn from the first 85 % of a calm run's.
+
+    An interrupted run writes at least the events of the uninterrupted one (and more for the attempts it
+    redoes), so each point is reached before the run can end.
+    """
+    return sorted(rng.sample(range(1, int(0.85 * calm_events)), kills))
+
+
+def kill_at_points_of_progress(run_cmd: list[str], run_dir: Path, cwd: Path, points: list[int]) -> None:
+    """Start the run; SIGKILL it once its store holds ``points[0]`` events, resume it, kill it at the next point...
+
+    The count of kills is ``len(points)`` whatever the machine's speed: a kill waits (with a deadline) for
+    the run's progress, and for at least one event of the session it ends, so every session gets somewhere.
+    The last session runs to the end.
+    """
     proc = start(run_cmd, cwd)
-    kills = 0
-    for _ in range(tries):
-        try:
-            proc.wait(timeout=rng.uniform(*gap_s))
-            break  # finished on its own
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            kills += 1
-            # killed before the run directory existed: start again, as a user would
-            proc = start(["resume", str(run_dir)] if (run_dir / "run.json").exists() else run_cmd, cwd)
-    else:
-        proc.wait(timeout=120)
+    reached = 0
+    for point in points:
+        target = max(point, reached + 1)
+        deadline = time.monotonic() + 120
+        while events_in(run_dir) < target:
+            assert proc.poll() is None, f"the run ended before {target} events: {proc.communicate()[1]}"
+            assert time.monotonic() < deadline, f"no {target} events within 120 s"
+            time.sleep(0.005)
+        proc.kill()
+        proc.wait()
+        reached = events_in(run_dir)
+        proc = start(["resume", str(run_dir)], cwd)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
-    assert kills >= 3, "the run finished before it could be killed a few times"
-    return kills
 
 
 def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once(tmp_path):
+    # the run the killed one must equal (random search ignores rewards, which differ), and its length in events
+    calm = plan_run("airplane", trials=20, seed=5, optimizer="random", run_dir=tmp_path / "calm")
+    assert execute(calm).state == "completed"
+    calm_designs = [t.design for t in TrialStore(calm.store_file).trials("completed")]
+    points = kill_points(random.Random(20), event_count(calm.store_file), kills=5)
+
     run_dir = tmp_path / "run"
-    rng = random.Random(20)
     # 20 trials of about 90 simulated s at 1000x real time: about 2 s of ticking to interrupt
     run_cmd = [
         "run",
@@ -80,7 +137,7 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
         "--sim-speed",
         "1000",
     ]
-    kills = kill_at_random_moments(run_cmd, run_dir, tmp_path, rng, (0.4, 1.0), tries=40)
+    kill_at_points_of_progress(run_cmd, run_dir, tmp_path, points)
 
     store = TrialStore(run_dir / "trials.sqlite")
     completed = store.trials("completed")
@@ -94,13 +151,10 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
         assert [e["state"] for e in history].count("completed") == 1
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "completed" and status["trials_completed"] == 20
-    assert len(RunDirectory.open(run_dir).read()["sessions"]) <= kills + 1
+    assert len(RunDirectory.open(run_dir).read()["sessions"]) == len(points) + 1  # each kill ended a session
 
     # the optimizer was rebuilt from the store each time: the killed run asked for exactly the
-    # designs of a run that was never interrupted (random search ignores rewards, which differ)
-    calm = plan_run("airplane", trials=20, seed=5, optimizer="random", run_dir=tmp_path / "calm")
-    assert execute(calm).state == "completed"
-    calm_designs = [t.design for t in TrialStore(calm.store_file).trials("completed")]
+    # designs of a run that was never interrupted
     assert [t.design for t in completed] == calm_designs
 
 
@@ -190,30 +244,24 @@ def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(
 
 def test_second_sigint_halts_at_once(tmp_path):
     run_dir = tmp_path / "run"
-    # at 20x real time a skill takes a good fraction of a second to finish: the second signal
-    # arrives while the first is still waiting for it
-    args = [
-        "run",
-        "airplane",
-        "--trials",
-        "50",
-        "--seed",
-        "2",
-        "--run-dir",
-        str(run_dir),
-        "--sim-speed",
-        "20",
-    ]
+    # the first signal comes while the paper is loading, 20 simulated s, 4 s of wall time at 5x real time;
+    # the second comes as soon as the run has logged the first: the run is still waiting for that skill
+    args = ["run", "airplane", "--trials", "2", "--seed", "2", "--run-dir", str(run_dir), "--sim-speed", "5"]
     proc = start(args, tmp_path)
-    wait_for_trials(run_dir, 1)
+    loading = wait_for_tick_log_line(run_dir, proc, event="status", behaviour="LoadPaper", to="RUNNING")
     proc.send_signal(signal.SIGINT)
-    time.sleep(0.05)
+    first = wait_for_tick_log_line(run_dir, proc, event="signal", action="finish running skill, park, pause")
+    assert first["running"] == [loading["node"]]
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     status = run_status(RunDirectory.open(run_dir))
-    assert status["state"] == "paused" and "halted at once" in status["reason"]
-    assert status["trials_completed"] < 50
+    assert status["state"] == "paused" and status["reason"] == "halted at once by a second SIGINT"
+    lines = [json.loads(line) for line in (run_dir / "ticks.jsonl").read_text().splitlines() if line]
+    after = lines[lines.index(first) + 1 :]
+    assert any(line["event"] == "signal" and line["action"] == "halt now" for line in after)
+    ends = [line["to"] for line in after if line.get("node") == loading["node"]]
+    assert ends == ["INVALID"], f"the loading was not halted at once: {ends}"
 
 
 def test_sighup_from_a_closed_terminal_stops_like_sigterm(tmp_path):
@@ -234,16 +282,17 @@ def test_a_run_killed_at_random_moments_ends_as_the_uninterrupted_run_of_its_see
     and a retry cut off by a kill goes on counting from where it was (no trial gets more build
     attempts than the tree's num_attempts="3", however often it was interrupted)."""
     faults = "misfeed=0.1,fold_slip=0.12,holder_miss=0.1,camera_miss=0.1"
-    run_dir = tmp_path / "run"
-    rng = random.Random(7)
-    run_cmd = ["run", "airplane", "--trials", "12", "--seed", "9", "--faults", faults]
-    run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
-    kill_at_random_moments(run_cmd, run_dir, tmp_path, rng, (0.3, 0.9), tries=30)
-
     calm = plan_run(
         "airplane", trials=12, seed=9, optimizer="random", faults=faults, run_dir=tmp_path / "calm"
     )
     assert execute(calm).state == "completed"
+
+    run_dir = tmp_path / "run"
+    run_cmd = ["run", "airplane", "--trials", "12", "--seed", "9", "--faults", faults]
+    run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
+    points = kill_points(random.Random(7), event_count(calm.store_file), kills=4)
+    kill_at_points_of_progress(run_cmd, run_dir, tmp_path, points)
+    assert len(RunDirectory.open(run_dir).read()["sessions"]) == len(points) + 1
 
     def outcomes(store_file: Path) -> list[tuple]:
         store = TrialStore(store_file, readonly=True)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+from importlib import metadata
 
 import pytest
 
 from cell.runtime.cli import main
-from cell.runtime.rundir import file_sha256
 from cell.runtime.session import TreeCheckError, execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
@@ -53,16 +54,33 @@ def test_run_json_records_configuration_tree_hash_and_version(tmp_path):
     run = plan_run("airplane", trials=1, seed=7, optimizer="random", run_dir=tmp_path / "run", faults="0.05")
     config = run.read()
     assert config["seed"] == 7 and config["trials_planned"] == 1
-    assert len(config["tree_sha256"]) == 64 and config["tree_source"].endswith("airplane.xml")
-    assert config["tree_file"] == "tree.xml" and file_sha256(run.path / "tree.xml") == config["tree_sha256"]
     assert config["cell"]["faults"]["misfeed"] == 0.05
-    assert "paperbot_version" in config and config["schema_version"] == 1
+    assert config["schema_version"] == 1
+    assert config["paperbot_version"] == metadata.version("paperbot") != "unknown"
+    # the run's own copy of its tree, byte for byte the shipped one, and its sha256 computed here
+    assert config["tree_file"] == "tree.xml" and config["tree_source"].endswith("airplane.xml")
+    copy = (run.path / "tree.xml").read_bytes()
+    assert copy == TASK_TREES["airplane"].read_bytes()
+    assert config["tree_sha256"] == hashlib.sha256(copy).hexdigest()
+    # each session records the hash of the tree it ran (a resume refuses a changed copy:
+    # tests/test_run_directory.py::test_a_resume_runs_the_tree_the_run_started_with)
+    assert execute(run).state == "completed"
+    (session,) = run.read()["sessions"]
+    assert session["tree_sha256"] == hashlib.sha256(copy).hexdigest()
+    assert session["tree_file"] == str(run.path / "tree.xml")
+
+
+# The paper's strategy with a tiny surrogate: the same ask/fit/inverse-design path at a fraction of the
+# cost (the paper's 4 x 512 network fitted 1000 steps per ask made the 100-trial run below take minutes).
+CHEAP_PAPERBOT = {"fit_iterations": 20, "hidden_width": 8, "n_starts": 2, "design_steps": 3}
 
 
 def test_every_fault_at_ten_percent_is_retried_or_recovered_and_never_a_reward(tmp_path):
     run = plan_run(
         "airplane", trials=100, seed=3, faults="0.1", run_dir=tmp_path / "run", max_consecutive_failures=10
     )
+    assert run.read()["optimizer"] == "paperbot"  # the default, the paper's
+    run.update(optimizer_options=CHEAP_PAPERBOT)  # read when the session builds its optimizer
     outcome = execute(run)
     assert outcome.state == "completed", outcome.reason
     store = TrialStore(run.store_file)
@@ -81,6 +99,8 @@ def test_every_fault_at_ten_percent_is_retried_or_recovered_and_never_a_reward(t
     assert retried, "no trial needed a rebuild at 10% faults"
     # the run's optimizer saw exactly the completed trials
     assert run_status(run)["trials_completed"] == 100
+    branches = {t.proposal["branch"] for t in completed}
+    assert branches == {"random", "greedy"}, branches  # the paper's epsilon-greedy inverse design ran
 
 
 def test_a_malformed_tree_is_refused_with_file_and_line_before_anything_runs(tmp_path, capsys):

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import threading
+
+import numpy as np
 import pytest
 from py_trees.common import Status
 
 from cell.devices.handles import HandleState
 from cell.sim.faults import FaultRates
 from optimizer.airplane_geometry import fold_from_crease
+from optimizer.strategies.random_search import RandomSearch
 from skills import (
+    AskNextDesign,
     AttachHolder,
     ClearRunway,
     DiscardSheet,
@@ -175,15 +181,115 @@ def test_terminate_invalid_halts_the_running_motion(sim):
     assert handles and all(h.state is HandleState.CANCELLED for h in handles)
 
 
-def test_propose_design_thinks_off_the_tick_and_commits_before_building(sim):
-    ctx, _ = sim
+GATE_DEADLINE_S = 20.0
+"""How long a gated ask waits for the test to open its gate (only a broken, synchronous ask waits that long)."""
+
+
+class GatedAsks(RandomSearch):
+    """Random search whose asks block, wherever they run, until the test opens the gate.
+
+    An ask made on the tick thread would block the tick (until the deadline, after which it
+    answers anyway, so that a broken implementation fails the test rather than hanging it).
+    """
+
+    def __init__(self, space) -> None:
+        super().__init__(space, seed=0)
+        self.started = threading.Event()  # an ask is thinking
+        self.gate = threading.Event()
+        self.threads: list[str] = []
+        self.answers: list[np.ndarray] = []
+
+    def _propose(self, rng: np.random.Generator) -> np.ndarray:
+        self.threads.append(threading.current_thread().name)
+        self.started.set()
+        self.gate.wait(timeout=GATE_DEADLINE_S)
+        return super()._propose(rng)
+
+    def ask(self) -> np.ndarray:
+        z = super().ask()
+        self.answers.append(z.copy())
+        return z
+
+
+@pytest.fixture
+def gated(sim):
+    """The sim context with a :class:`GatedAsks` strategy; its gate is opened at the end whatever happened."""
+    ctx, world = sim
+    strategy = GatedAsks(ctx.space)
+    ctx.optimizer = strategy
+    yield ctx, strategy
+    strategy.gate.set()  # so that the context's worker can shut down
+
+
+def wait_for_answer(ctx) -> None:
+    """Wait (with a deadline) until the pending ask has answered."""
+    done, _ = concurrent.futures.wait([ctx.pending_ask], timeout=GATE_DEADLINE_S)
+    assert done, "the released ask did not answer"
+
+
+def test_propose_design_thinks_off_the_tick_and_commits_before_building(gated):
+    ctx, strategy = gated
     node = bind(ProposeDesign("propose", ctx))
-    status = tick_until_done(node, ctx)
-    assert status == Status.SUCCESS
+    node.tick_once()
+    assert node.status == Status.RUNNING  # the tick came back while the ask blocks
+    assert strategy.started.wait(timeout=GATE_DEADLINE_S), "no ask started"
+    assert strategy.threads[0].startswith("optimizer")  # on the context's worker, not the tick's thread
+    for _ in range(3):  # the tree keeps ticking while the strategy thinks
+        ctx.cell.clock.advance(0.1)
+        node.tick_once()
+        assert node.status == Status.RUNNING
+        assert node.feedback_message == "thinking over 0 observations"
+    assert ctx.store.counts()["proposed"] == 0  # nothing is committed before the answer
+    strategy.gate.set()
+    wait_for_answer(ctx)
+    assert tick_until_done(node, ctx) == Status.SUCCESS
     trial, design = read_output(node, "trial"), read_output(node, "design")
+    assert len(strategy.answers) == 1 and design == ctx.space.as_dict(strategy.answers[0])
     record = ctx.store.get(trial)
     assert record.state == "proposed" and record.design == design
     assert ctx.space.is_feasible(ctx.space.from_mapping(design))
+    assert ctx.pending_ask is None
+
+
+def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_its_answer(gated):
+    ctx, strategy = gated
+    think_ahead = bind(AskNextDesign("think_ahead", ctx))
+    think_ahead.tick_once()
+    assert think_ahead.status == Status.SUCCESS  # at once, while the ask still blocks
+    assert strategy.started.wait(timeout=GATE_DEADLINE_S), "no ask started"
+    assert strategy.threads == [strategy.threads[0]] and strategy.threads[0].startswith("optimizer")
+    pending = ctx.pending_ask
+    assert pending is not None and not pending.done()
+    # the cell resets (the tree's reset_cell) while the ask is thinking
+    assert tick_until_done(bind(ClearRunway("clear_runway_after", ctx)), ctx) == Status.SUCCESS
+    assert tick_until_done(bind(HomeArms("park_arms_after", ctx)), ctx) == Status.SUCCESS
+    assert not pending.done()
+    again = bind(AskNextDesign("think_ahead_again", ctx))
+    assert tick_until_done(again, ctx) == Status.SUCCESS and again.feedback_message == "already thinking"
+    assert ctx.pending_ask is pending
+    strategy.gate.set()
+    wait_for_answer(ctx)
+    propose = bind(ProposeDesign("propose", ctx))
+    propose.tick_once()
+    assert propose.status == Status.SUCCESS  # the answer was there: no second ask, no wait
+    assert len(strategy.threads) == 1 and len(strategy.answers) == 1
+    design = read_output(propose, "design")
+    assert design == ctx.space.as_dict(strategy.answers[0])
+    assert ctx.store.get(read_output(propose, "trial")).design == design
+    assert ctx.pending_ask is None
+
+
+def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
+    ctx, strategy = gated
+    ctx.trials_planned = 1
+    trial = ctx.store.propose(GOOD_DESIGN)
+    ctx.store.begin_attempt(trial)
+    ctx.store.mark_measured(trial, 1.0, {})
+    ctx.store.complete(trial)
+    node = bind(AskNextDesign("think_ahead", ctx))
+    assert tick_until_done(node, ctx) == Status.SUCCESS
+    assert node.feedback_message == "no trial left to think about"
+    assert ctx.pending_ask is None and strategy.threads == []
 
 
 def test_propose_design_reuses_the_trial_left_in_progress(sim):

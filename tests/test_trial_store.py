@@ -1,5 +1,9 @@
 """The trial store: state changes, their order, and what survives a reopen."""
 
+import signal
+import subprocess
+import sys
+
 import pytest
 
 from optimizer.store import StoreError, TrialStore
@@ -49,15 +53,73 @@ def test_counts_best_and_consecutive_failures(store):
     assert store.consecutive_failures() == 2
 
 
-def test_everything_committed_survives_reopening(tmp_path):
+# A child process writes through TrialStore and is killed (SIGKILL: no close, no atexit, no checkpoint) either
+# right after a commit or in the middle of a transaction (mark_measured has updated the trial's row and
+# is about to append its event when the kill comes).
+CRASHING_WRITER = r"""
+import os, signal, sys
+from optimizer.store import TrialStore
+
+store = TrialStore(sys.argv[1])
+first = store.propose({"a": 1.0}, {"branch": "random"})
+store.begin_attempt(first)
+store.mark_measured(first, 3.5, {"x_m": 3.5})
+store.complete(first)
+second = store.propose({"a": 2.0})
+store.begin_attempt(second)
+store.set_run_state("running")
+if sys.argv[2] == "mid-transaction":
+    def killed_while_writing_the_event(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    store._event = killed_while_writing_the_event
+    store.mark_measured(second, 9.0, {"x_m": 9.0})
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def crash_a_writer(path, when: str) -> None:
+    child = subprocess.run(
+        [sys.executable, "-c", CRASHING_WRITER, str(path), when], capture_output=True, text=True, timeout=60
+    )
+    assert child.returncode == -signal.SIGKILL, child.stderr  # it died where it was meant to, not of an error
+    wal = path.with_name(path.name + "-wal")
+    assert wal.stat().st_size > 0  # no orderly close: the commits are still in the write-ahead log only
+
+
+def check_what_the_crash_left(path) -> TrialStore:
+    """The committed state changes of the killed writer, all of them; returns the reopened store."""
+    store = TrialStore(path)
+    first = store.get(1)
+    assert (first.state, first.reward, first.attempts) == ("completed", 3.5, 1)
+    assert first.measurement == {"x_m": 3.5} and first.proposal == {"branch": "random"}
+    assert [e["state"] for e in store.events(1)] == ["proposed", "building", "measured", "completed"]
+    second = store.in_progress()
+    assert (second.trial, second.state, second.design, second.attempts) == (2, "building", {"a": 2.0}, 1)
+    assert second.reward is None and second.measurement is None
+    assert [e["state"] for e in store.events(2)] == ["proposed", "building"]
+    assert store.counts() == {"proposed": 0, "building": 1, "measured": 0, "completed": 1, "failed": 0}
+    assert store.run_state() == ("running", None)
+    return store
+
+
+def check_the_store_goes_on(store: TrialStore) -> None:
+    """The dead writer's lock is gone: the next session finishes the trial it left."""
+    store.mark_measured(2, 4.0, {"x_m": 4.0})
+    store.complete(2)
+    assert store.propose({"a": 3.0}) == 3
+    assert [e["state"] for e in store.events(2)] == ["proposed", "building", "measured", "completed"]
+    store.close()
+
+
+def test_everything_committed_survives_a_kill_right_after_a_commit(tmp_path):
     path = tmp_path / "trials.sqlite"
-    s = TrialStore(path)
-    t = s.propose({"a": 1.0})
-    s.begin_attempt(t)
-    s.set_run_state("running")
-    s._db.close()  # no orderly close: as after a crash
-    again = TrialStore(path)
-    assert again.in_progress().trial == t
-    assert again.in_progress().state == "building"
-    assert again.run_state() == ("running", None)
-    again.close()
+    crash_a_writer(path, "after-commit")
+    check_the_store_goes_on(check_what_the_crash_left(path))
+
+
+def test_a_kill_mid_transaction_leaves_none_of_it(tmp_path):
+    path = tmp_path / "trials.sqlite"
+    crash_a_writer(path, "mid-transaction")
+    # the trial's row was updated to measured inside the transaction: neither that nor its event is there
+    check_the_store_goes_on(check_what_the_crash_left(path))
