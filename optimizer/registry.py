@@ -61,6 +61,11 @@ STRATEGIES: dict[str, Callable[..., Optimizer]] = {
         "GaussianProcessBO",
         {"botorch": "botorch", "gpytorch": "botorch", "linear_operator": "botorch"},
     ),
+    "gp_noisy": _lazy(
+        "optimizer.strategies.gp",
+        "NoisyGaussianProcessBO",
+        {"botorch": "botorch", "gpytorch": "botorch", "linear_operator": "botorch"},
+    ),
 }
 
 

@@ -31,8 +31,9 @@ OPTIONS = {
         "n_initial": 3,
     },
     "gp": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3},
+    "gp_noisy": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3},
 }
-NEEDS = {"snes": needs_evotorch, "gp": needs_botorch}
+NEEDS = {"snes": needs_evotorch, "gp": needs_botorch, "gp_noisy": needs_botorch}
 # every optimizer (``fixed`` re-measures a given design and is tested on its own)
 ALL = [
     pytest.param(name, marks=NEEDS[name]) if name in NEEDS else name
@@ -133,7 +134,7 @@ def test_bad_tells_are_refused_and_change_nothing(name):
 
 # Strategies that rely on ask()'s projection for the constraint: their own proposal is only kept in the box
 # (gp: "the acquisition optimum is projected onto the feasible set ... as for every strategy").
-PROJECTED_BY_ASK = {"gp"}
+PROJECTED_BY_ASK = {"gp", "gp_noisy"}
 # paperbot greedy at every ask after the first two, with enough ascent steps to reach the constraint's edge
 # (with OPTIONS' 3 steps and epsilon 0.3 an inverse design that forgot to project would stay inside it)
 CONSTRAINED_OPTIONS = {**OPTIONS, "paperbot": {**OPTIONS["paperbot"], "design_steps": 20, "epsilon": 0.0}}
@@ -285,6 +286,25 @@ def test_gp_improves_on_its_initial_design():
     assert [opt.last_ask_info["branch"]] == ["acquisition"]
     assert max(rewards[4:]) > max(rewards[:4])
     assert max(rewards) > -0.02
+
+
+@needs_botorch
+def test_gp_noisy_asks_by_noisy_expected_improvement_and_finds_the_peak_through_the_noise():
+    space = box(2)
+    opt = make_optimizer("gp_noisy", space, seed=0)
+    rng = np.random.default_rng(5)
+    peak = np.array([0.7, 0.3])  # in the unit square of the space
+
+    def distance(z: np.ndarray) -> np.ndarray:
+        return np.sum((space.to_unit(np.atleast_2d(z)) - peak) ** 2, axis=1)
+
+    for _ in range(16):
+        z = opt.ask()
+        opt.tell(z, -float(distance(z)[0]) + 0.02 * float(rng.standard_normal()))
+    assert opt.last_ask_info["branch"] == "acquisition" and "log_nei" in opt.last_ask_info
+    far = distance(opt.designs)
+    # the model's asks went to the peak through the noise: the last six far closer than the Sobol start
+    assert np.median(far[-6:]) < 0.25 * np.median(far[: opt.n_initial])
 
 
 def test_fixed_asks_for_its_design_every_time_and_refuses_a_bad_one():

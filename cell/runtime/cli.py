@@ -362,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--optimizer",
         default="paperbot",
-        help="strategy: paperbot (default, the paper's method), ensemble, random, grid, snes, gp; fixed re-measures one design",
+        help="strategy: paperbot (default, the paper's method), ensemble, random, grid, snes, gp, gp_noisy; "
+        "fixed re-measures one design",
     )
     run.add_argument(
         "--object-size",

@@ -4,8 +4,10 @@ What: the standard BoTorch loop, refitted before every ask. A ``SingleTaskGP`` (
 default kernel and priors) on the observations, with inputs mapped to the unit cube
 (``space.to_unit``) and outcomes standardised (``Standardize`` outcome transform), fitted by
 maximising the exact marginal likelihood (``fit_gpytorch_mll``); the next design maximises
-``LogExpectedImprovement`` over the unit cube with ``optimize_acqf``. The paper does not use a
-GP; DESIGN.md lists it as an addition, never a replacement for the paper's method.
+``LogExpectedImprovement`` over the unit cube with ``optimize_acqf``. ``gp_noisy``
+(:class:`NoisyGaussianProcessBO`) is the same with ``qLogNoisyExpectedImprovement``, for
+observations with noise. The paper does not use a GP; DESIGN.md lists it as an addition, never a
+replacement for the paper's method.
 
 Settings, and where they come from:
 
@@ -30,7 +32,7 @@ import warnings
 
 import numpy as np
 import torch
-from botorch.acquisition import LogExpectedImprovement
+from botorch.acquisition import LogExpectedImprovement, qLogNoisyExpectedImprovement
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
@@ -54,6 +56,7 @@ class GaussianProcessBO(Optimizer):
     """
 
     name = "gp"
+    acquisition_name = "log_ei"
 
     def __init__(
         self,
@@ -95,7 +98,7 @@ class GaussianProcessBO(Optimizer):
             model = SingleTaskGP(x, y, outcome_transform=Standardize(m=1))
             fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
             fitted = time.perf_counter()
-            acquisition = LogExpectedImprovement(model, best_f=y.max())
+            acquisition = self._acquisition(model, x, y)
             candidate, value = optimize_acqf(
                 acquisition,
                 bounds=bounds,
@@ -109,12 +112,35 @@ class GaussianProcessBO(Optimizer):
         done = time.perf_counter()
         self.last_ask_info = {
             "branch": "acquisition",
-            "log_ei": float(value),
+            self.acquisition_name: float(value),
             "predicted_reward": mean,
             "fit_seconds": fitted - start,
             "think_seconds": done - start,
         }
         return self.space.from_unit(candidate.detach().numpy().reshape(-1))
 
+    def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
+        """LogEI against the best observed reward (a noiseless incumbent)."""
+        return LogExpectedImprovement(model, best_f=y.max())
 
-__all__ = ["NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO"]
+
+class NoisyGaussianProcessBO(GaussianProcessBO):
+    """GP with BoTorch's noisy expected improvement: the incumbent is uncertain, as on a noisy cell.
+
+    The same model, initial design and optimisation as :class:`GaussianProcessBO`; the acquisition
+    is ``qLogNoisyExpectedImprovement`` with the observed designs as ``X_baseline``, which
+    integrates over the GP's belief of which observed design is best instead of trusting the
+    best noisy reward (a lucky throw would otherwise set the bar too high). Its quasi-Monte Carlo
+    samples are drawn under the ask's seeded random state, so the same seed and observations give
+    the same design.
+    """
+
+    name = "gp_noisy"
+    acquisition_name = "log_nei"
+
+    def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
+        """The noisy expected improvement over the observed designs (pruned to those that may be the best)."""
+        return qLogNoisyExpectedImprovement(model, X_baseline=x, prune_baseline=True)
+
+
+__all__ = ["NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO", "NoisyGaussianProcessBO"]
