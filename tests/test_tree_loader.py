@@ -511,3 +511,149 @@ def test_a_tree_nested_too_deep_or_with_a_doctype_is_refused_by_check_and_run_al
     with pytest.raises(TreeCheckError, match=re.escape(message)):
         plan_run(str(path), trials=1, run_dir=tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+# -- one read, one validation: check, load and run ----------------------------------------------
+
+
+def test_load_tree_opens_the_file_once(tmp_path, monkeypatch):
+    import builtins
+
+    path = tmp_path / "valid.xml"
+    path.write_bytes((TREES / "valid.xml").read_bytes())
+    opened: list[object] = []
+    real_open = builtins.open
+
+    def counting_open(file, *args, **kwargs):
+        if str(file) == str(path):
+            opened.append(file)
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", counting_open)
+    root = load_tree(path, REGISTRY)
+    assert root.name == "airplane" and len(opened) == 1
+
+
+def test_a_validated_tree_builds_the_document_it_checked_without_the_file(tmp_path):
+    from trees.loader import validate_tree
+
+    path = tmp_path / "valid.xml"
+    path.write_bytes((TREES / "valid.xml").read_bytes())
+    tree = validate_tree(path, REGISTRY)
+    assert tree.problems == [] and tree.main_tree_id == "Airplane"
+    path.unlink()
+    names = [node.name for node in tree.build().iterate()]
+    assert names == [node.name for node in load_tree(TREES / "valid.xml", REGISTRY).iterate()]
+    assert [node.name for node in tree.build().iterate()] == names  # building leaves the document as it was
+
+
+def test_a_validated_tree_with_problems_raises_the_first_when_built() -> None:
+    from trees.loader import validate_tree
+
+    path = TREES / "unknown_node.xml"
+    tree = validate_tree(path, REGISTRY)
+    assert tree.problems == check_tree(path, REGISTRY)
+    with pytest.raises(TreeError) as raised:
+        tree.build()
+    assert raised.value == tree.problems[0]
+
+
+def test_the_tasks_of_the_shipped_trees() -> None:
+    from trees.loader import tasks_of_tree, validate_tree
+    from trees.registry import TASK_TREES, skill_nodes
+
+    for task, path in TASK_TREES.items():
+        assert tasks_of_tree(path, skill_nodes()) == frozenset({task})
+        assert validate_tree(path, skill_nodes()).tasks == frozenset({task})
+
+
+def _mixed_cells_tree(tmp_path: Path) -> Path:
+    """The airplane tree with a gripper skill (declared) in place of its first HomeArms."""
+    from trees.registry import TASK_TREES
+
+    text = (
+        TASK_TREES["airplane"]
+        .read_text()
+        .replace('<HomeArms name="home_arms_at_start"/>', '<RecoverCutter name="home_arms_at_start"/>', 1)
+        .replace(
+            '<Action ID="ClearRunway"/>', '<Action ID="ClearRunway"/>\n    <Action ID="RecoverCutter"/>', 1
+        )
+    )
+    path = tmp_path / "mixed.xml"
+    path.write_text(text)
+    return path
+
+
+def test_a_tree_mixing_cells_is_refused_by_check_and_run_but_loads(tmp_path):
+    from cell.runtime.session import TreeCheckError, plan_run
+    from trees.loader import tasks_of_tree
+    from trees.registry import skill_nodes
+
+    path = _mixed_cells_tree(tmp_path)
+    discard, cutter = line_of(path, 'name="clear_table_at_start"'), line_of(path, "<RecoverCutter")
+    message = (
+        f"{path}:{discard}: <DiscardSheet> is a skill of the airplane cell, but the tree also uses "
+        f"<RecoverCutter> (line {cutter}), a skill of the gripper cell: no cell runs both"
+    )
+    assert [str(p) for p in check_tree(path, skill_nodes())] == [message]
+    assert tasks_of_tree(path, skill_nodes()) == frozenset()
+    with pytest.raises(TreeCheckError) as raised:
+        plan_run(str(path), trials=1, run_dir=tmp_path / "run")
+    assert str(raised.value) == message and not (tmp_path / "run").exists()
+    assert load_tree(path, skill_nodes()).name == "airplane_run"  # only a run needs one cell
+
+
+def test_a_run_takes_its_task_from_the_file_name_the_space_or_the_skills(tmp_path):
+    from cell.runtime.session import PlanError, plan_run
+    from trees.registry import TASK_TREES
+
+    named_gripper = tmp_path / "gripper.xml"
+    named_gripper.write_bytes(TASK_TREES["airplane"].read_bytes())
+    with pytest.raises(PlanError) as raised:
+        plan_run(str(named_gripper), trials=1, run_dir=tmp_path / "r1")
+    assert str(raised.value) == f"{named_gripper}: its skills need the airplane cell, not the gripper task's"
+    other = tmp_path / "other.xml"
+    other.write_bytes(TASK_TREES["airplane"].read_bytes())
+    with pytest.raises(PlanError) as raised:
+        plan_run(str(other), trials=1, space="gripper4", run_dir=tmp_path / "r2")
+    assert str(raised.value) == (
+        f"{other}: its skills need the airplane cell, not the gripper task's (named by --space)"
+    )
+    other.write_bytes(TASK_TREES["gripper"].read_bytes())
+    assert plan_run(str(other), trials=1, run_dir=tmp_path / "r3").read()["task"] == "gripper"
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()
+
+
+def test_plan_and_execute_each_read_and_check_the_tree_once(tmp_path, monkeypatch):
+    from py_trees.parsers import behaviour_tree_xml
+
+    import trees.loader
+    from cell.runtime.session import execute, plan_run
+
+    reads: list[str] = []
+    real_read = trees.loader.read_tree_document
+
+    def counting_read(path: str):
+        reads.append(path)
+        return real_read(path)
+
+    def no_second_parse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("py_trees' parser read the tree file again")
+
+    monkeypatch.setattr(trees.loader, "read_tree_document", counting_read)
+    monkeypatch.setattr(behaviour_tree_xml, "parse_behaviour_tree_xml", no_second_parse)
+    run = plan_run("airplane", trials=1, optimizer="random", seed=2, run_dir=tmp_path / "run")
+    assert len(reads) == 1
+    outcome = execute(run)
+    assert outcome.state == "completed", outcome.reason
+    assert reads[1:] == [str(run.path / "tree.xml")]
+
+
+def test_an_xml_declaration_with_an_unknown_encoding_is_one_line_naming_the_file(tmp_path):
+    from trees.loader import check_tree
+    from trees.registry import skill_nodes
+
+    path = tmp_path / "odd.xml"
+    path.write_text('<?xml version="1.0" encoding="zz"?>\n<root BTCPP_format="4"/>\n')
+    problems = check_tree(path, skill_nodes())
+    assert problems and str(problems[0]).startswith(f"{path}:1:") and "encoding" in str(problems[0])

@@ -89,7 +89,9 @@ def to_dot(root: OutlineNode) -> str:
     ids = {id(node): f"n{k}" for k, node in enumerate(root.walk())}
     for node in root.walk():
         via = [f"SubTree {node.subtree}"] if node.subtree else []
-        label = "\n".join([node.name, f"[{node.kind}]", *via, *(f"{k}={v}" for k, v in node.attributes.items())])
+        label = "\n".join(
+            [node.name, f"[{node.kind}]", *via, *(f"{k}={v}" for k, v in node.attributes.items())]
+        )
         style = ', style=filled, fillcolor="#e8eef7"' if node.children else ""
         lines.append(f"  {ids[id(node)]} [label={quote(label)}{style}];")
         for child in node.children:

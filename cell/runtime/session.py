@@ -39,7 +39,7 @@ from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from skills.context import SkillContext
-from trees.loader import TreeError, check_tree, load_tree, tasks_of_tree
+from trees.loader import TreeError, ValidatedTree, validate_tree
 from trees.registry import resolve_tree_file, skill_nodes
 
 DEFAULT_SPACE = {"airplane": "airplane5", "gripper": "gripper4"}
@@ -68,12 +68,12 @@ def default_run_dir(task: str) -> Path:
     return Path("runs") / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _task_of(tree_file: Path, space: str | None) -> str:
+def _task_of(tree_file: Path, able: frozenset[str], space: str | None) -> str:
     """The task a tree runs: its file's name (airplane.xml), else its --space's, else its skills'.
 
+    ``able`` is the tasks whose cell can run every skill of the tree (:attr:`ValidatedTree.tasks`).
     Raises PlanError when the tree's skills need another task's cell than the one chosen.
     """
-    able = tasks_of_tree(tree_file, skill_nodes())
     if tree_file.stem in DEFAULT_SPACE:
         task_name = tree_file.stem
     elif space in TASK_OF_SPACE:
@@ -92,11 +92,19 @@ def _task_of(tree_file: Path, space: str | None) -> str:
     return task_name
 
 
-def validate_tree_file(tree_file: Path) -> None:
-    """Raise :class:`TreeCheckError` listing every problem in the tree file (file:line each)."""
-    problems = check_tree(tree_file, skill_nodes())
-    if problems:
-        raise TreeCheckError(problems)
+def validate_tree_file(tree_file: Path) -> ValidatedTree:
+    """Read and check the tree file once: ``paperbot tree check``, and every run before it builds its tree.
+
+    Returns the checked tree, which knows the cells that can run it and builds without reading
+    the file again. Raises :class:`TreeCheckError` listing every problem (file:line each).
+    """
+    try:
+        tree = validate_tree(tree_file, skill_nodes())
+    except TreeError as error:  # unreadable, or not well-formed XML: nothing more to check
+        raise TreeCheckError([error]) from None
+    if tree.problems:
+        raise TreeCheckError(tree.problems)
+    return tree
 
 
 def plan_run(
@@ -125,8 +133,8 @@ def plan_run(
     if max_consecutive_failures < 1:
         raise PlanError(f"--max-failures must be at least 1, got {max_consecutive_failures}")
     tree_file = resolve_tree_file(task).resolve()
-    validate_tree_file(tree_file)
-    task_name = _task_of(tree_file, space)
+    tree = validate_tree_file(tree_file)
+    task_name = _task_of(tree_file, tree.tasks, space)
     cell_config = load_cell_config(cell, task_name)
     if cell_config.task != task_name:
         raise PlanError(f"{cell}: a {cell_config.task} cell cannot run the {task_name} task")
@@ -289,7 +297,7 @@ def _execute_session(
             f"{tree_file}: changed since the run started (sha256 differs): a run keeps its tree; "
             "start a new run for the edited tree"
         )
-    validate_tree_file(tree_file)
+    tree = validate_tree_file(tree_file)
     # everything run.json names is read and checked before the session is recorded: a refusal changes nothing
     cell_config = cell_config_from_record(config["cell"])
     space = get_space(config["space"])
@@ -312,7 +320,7 @@ def _execute_session(
         max_consecutive_failures=int(config.get("max_consecutive_failures", 5)),
         artifacts_dir=run.path / "trials",
     )
-    root = load_tree(tree_file, skill_nodes(), context=context)
+    root = tree.build(context)
     tick_log = TickLog(run.tick_log_file, session)
     start_tick = _last_tick(run)
     tick_log.event(
