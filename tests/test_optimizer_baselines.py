@@ -31,7 +31,7 @@ OPTIONS = {
         "n_initial": 3,
     },
     "gp": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3},
-    "gp_noisy": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3},
+    "gp_noisy": {"num_restarts": 2, "raw_samples": 32, "n_initial": 3, "mc_samples": 16},
 }
 NEEDS = {"snes": needs_evotorch, "gp": needs_botorch, "gp_noisy": needs_botorch}
 # every optimizer (``fixed`` re-measures a given design and is tested on its own)
@@ -291,7 +291,7 @@ def test_gp_improves_on_its_initial_design():
 @needs_botorch
 def test_gp_noisy_asks_by_noisy_expected_improvement_and_finds_the_peak_through_the_noise():
     space = box(2)
-    opt = make_optimizer("gp_noisy", space, seed=0)
+    opt = make_optimizer("gp_noisy", space, seed=0, **OPTIONS["gp_noisy"])
     rng = np.random.default_rng(5)
     peak = np.array([0.7, 0.3])  # in the unit square of the space
 

@@ -37,6 +37,7 @@ from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from botorch.optim import optimize_acqf
+from botorch.sampling import SobolQMCNormalSampler
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from optimizer.base import Optimizer
@@ -45,6 +46,7 @@ from optimizer.space import DesignSpace
 
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
+MC_SAMPLES = 128  #: gp_noisy's quasi-Monte Carlo samples: BoTorch's default for its q-acquisitions
 
 
 class GaussianProcessBO(Optimizer):
@@ -138,9 +140,19 @@ class NoisyGaussianProcessBO(GaussianProcessBO):
     name = "gp_noisy"
     acquisition_name = "log_nei"
 
+    def __init__(
+        self, space: DesignSpace, seed: int = 0, *, mc_samples: int = MC_SAMPLES, **options: int
+    ) -> None:
+        """GP-NEI over ``space``; ``mc_samples`` quasi-Monte Carlo samples estimate the improvement (128)."""
+        super().__init__(space, seed, **options)
+        if mc_samples < 1:
+            raise ValueError("gp_noisy: mc_samples >= 1 is required")
+        self.mc_samples = int(mc_samples)
+
     def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
         """The noisy expected improvement over the observed designs (pruned to those that may be the best)."""
-        return qLogNoisyExpectedImprovement(model, X_baseline=x, prune_baseline=True)
+        sampler = SobolQMCNormalSampler(sample_shape=torch.Size([self.mc_samples]))
+        return qLogNoisyExpectedImprovement(model, X_baseline=x, sampler=sampler, prune_baseline=True)
 
 
-__all__ = ["NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO", "NoisyGaussianProcessBO"]
+__all__ = ["MC_SAMPLES", "NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO", "NoisyGaussianProcessBO"]
