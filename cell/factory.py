@@ -52,7 +52,7 @@ from cell.drivers.opencv_cameras import OpenCVCameras
 from cell.drivers.pattern_cutter import KnifeSettings, PatternCutter
 from cell.drivers.realsense_cameras import RealSenseCameras
 from cell.drivers.xarm_arm import XArmArm, XArmSettings
-from cell.sim.airplane import AirplaneCellConditions
+from cell.sim.airplane_throw import AirplaneCellConditions
 from cell.sim.arm import ArmWorld, SimArm
 from cell.sim.cameras import SimCameras
 from cell.sim.devices import SimFeeder, SimHolderRack

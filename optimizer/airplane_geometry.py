@@ -8,8 +8,8 @@ line that starts on the nose edge (y = 279) ``fold_mm`` in from its own long edg
 towards the tail at ``fold_deg`` to the long edges, swinging outwards (0: parallel to the long
 edge, a strip ``fold_mm`` wide folded over its whole length; larger angles cut a shorter
 triangle off the corner). This is the meaning the simulated physics uses
-(:mod:`cell.sim.airplane`); the classic dart's first fold, corner onto the centre line, is
-``fold_mm = 108, fold_deg = 45``.
+(:mod:`cell.sim.airplane_folding`); the classic dart's first fold, corner onto the centre line,
+is ``fold_mm = 108, fold_deg = 45``.
 
 The robot makes a fold by laying the corner on its mirror image across the crease
 (:func:`corner_target`); the simulated world reads the fold back from where the corner was

@@ -8,18 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from cell.sim.airplane import (
-    AIRPLANE5_NAMES,
-    CM0,
-    SHEET_MASS_KG,
-    AirplaneCellConditions,
-    fly_design,
-    fly_designs,
-    fold_plane,
-    lift_slope,
-    polar,
-    throw_plane,
-)
+from cell.sim.airplane_aero import CM0, polar
+from cell.sim.airplane_batch import fly_designs
+from cell.sim.airplane_folding import SHEET_MASS_KG, fold_plane
+from cell.sim.airplane_throw import AIRPLANE5_NAMES, AirplaneCellConditions, fly_design, throw_plane
+from cell.sim.glider import lift_slope
 
 #: Best airplane5 design found by tests/benchmarks/airplane_calibration.py (noise off).
 BEST5 = {

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cell.sim.airplane import fold_plane
+from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, person_outline, plane_outline
 from cell.vision.landing import (
     MIN_MARKERS,

@@ -15,7 +15,7 @@ from cell.devices.handles import CommandHandle, HandleState
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.opencv_cameras import OpenCVCameras
 from cell.factory import build_airplane_cell
-from cell.sim.airplane import fold_plane
+from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, person_outline, plane_outline
 from cell.vision.runway import standard_layout
 

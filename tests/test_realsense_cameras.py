@@ -14,7 +14,7 @@ from cell.devices.clock import WallClock
 from cell.devices.handles import CommandHandle, HandleState
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.realsense_cameras import RealSenseCameras, load_library
-from cell.sim.airplane import fold_plane
+from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, plane_outline
 from cell.vision.runway import standard_layout
 

@@ -3,7 +3,7 @@
 Two suites (``--suite``):
 
 - ``cell`` (the default), like the paper's Fig. 5 and 6: each (strategy, space, seed) is one run
-  of ``trials`` asks and tells against the simulated throw (:func:`cell.sim.airplane.fly_design`)
+  of ``trials`` asks and tells against the simulated throw (:func:`cell.sim.airplane_throw.fly_design`)
   or pull test on the 5 cm object (:func:`cell.sim.gripper.pull_test`) on ``airplane5``,
   ``airplane3`` or ``gripper4``, with the physics noise drawn from a stream derived from the
   seed and the trial;
@@ -75,7 +75,7 @@ class BenchRun:
 
 
 def _airplane_objective(space_name: str) -> Callable[[np.ndarray, np.random.Generator | None], float]:
-    from cell.sim.airplane import fly_design
+    from cell.sim.airplane_throw import fly_design
     from optimizer.airplane_spaces import airplane_fold_parameters
 
     def reward(z: np.ndarray, rng: np.random.Generator | None) -> float:

@@ -1,8 +1,8 @@
 """Point-mass glider: the flight mechanics under the simulated paper airplane.
 
 Use this module when you need the trajectory of a glider whose aerodynamic coefficients are
-already known (the fold-to-coefficient mapping lives in :mod:`cell.sim.airplane`). It knows
-nothing of folds, cells or runways beyond the stop conditions it is given.
+already known (the fold-to-coefficient mapping lives in :mod:`cell.sim.airplane_folding`). It
+knows nothing of folds, cells or runways beyond the stop conditions it is given.
 
 Model (R. Stengel, *Flight Dynamics*, Princeton University Press, ch. 1 and 3, and its
 supplement "Paper Airplane Simulation", PaperPlane.m). State: airspeed ``V``, flight-path

@@ -7,7 +7,7 @@ homography has something to find; the pipeline never sees the true one). A frame
 - the carpet: a fixed texture per camera (blurred noise for the pile's shading, fine noise for
   its fibres) under a lighting fall-off towards the frame's corners;
 - the ArUco floor markers of :func:`cell.vision.runway.standard_layout`, on white cards;
-- every plane on the runway: its folded planform (:attr:`cell.sim.airplane.FoldedPlane.planform_mm`),
+- every plane on the runway: its folded planform (:attr:`cell.sim.airplane_folding.FoldedPlane.planform_mm`),
   white paper, placed with its area centroid where the physics landed it, turned to the heading
   it came to rest at;
 - sometimes an occluder: a person crossing the runway (dark clothes, head and shoulders);

@@ -10,9 +10,10 @@ world works out what those actions did to the paper, with the geometry of real f
   paper along that line);
 - the presser pressing along a crease (both ends of its stroke within ``PRESS_TOLERANCE_MM`` of
   the line) makes it permanent; a holder does not stick on an unpressed, springy fold;
-- the released plane flies with the physics of :mod:`cell.sim.airplane`, using the fold
-  parameters read back from the creases actually made, with the cell's folding calibration
-  bias and repeatability scatter (:func:`cell.sim.airplane.built_folds`) applied on top.
+- the released plane flies with the physics of :mod:`cell.sim.airplane_folding` and
+  :mod:`cell.sim.airplane_throw`, using the fold parameters read back from the creases actually
+  made, with the cell's folding calibration bias and repeatability scatter
+  (:func:`cell.sim.airplane_throw.built_folds`) applied on top.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from typing import TYPE_CHECKING
 
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import Landing, Pose
-from cell.sim.airplane import AirplaneCellConditions, Flight, built_folds, fold_plane, throw_plane
+from cell.sim.airplane_folding import fold_plane
+from cell.sim.airplane_throw import AirplaneCellConditions, Flight, built_folds, throw_plane
 from cell.sim.faults import FaultInjector
 from cell.sim.random_streams import KeyedStream
 from cell.sim.timing import FailAt

@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 
-from cell.sim.airplane import AirplaneCellConditions, built_folds, fold_plane, throw_plane
+from cell.sim.airplane_folding import fold_plane
+from cell.sim.airplane_throw import AirplaneCellConditions, built_folds, throw_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, person_outline, plane_outline
 from cell.vision.landing import CameraMiss, build_view_model, merge_views
 from cell.vision.runway import standard_layout

@@ -1,9 +1,10 @@
-"""Simulated paper airplane: from two corner folds and a release angle to a landing on the runway.
+"""The folded paper airplane: a letter sheet, two corner folds, and the glider they make.
 
-Use :func:`fly_design` to get the flight of one design (the airplane5 parameter names), or
-:func:`fold_plane` then :func:`throw_plane` when the folds are already made (the simulated
-cell reads them back from its creases). :func:`fly_designs` flies many designs at once for
-benchmarks. Flight mechanics: :mod:`cell.sim.glider`.
+:func:`fold_plane` folds the sheet and returns a :class:`FoldedPlane`: its planform (exact
+polygon clipping), mass properties (the folded flaps reflected across their creases), trim and
+left-right asymmetry. The geometry lives here because every property of the plane follows from
+where the creases run; the lift and drag coefficients it trims on are
+:mod:`cell.sim.airplane_aero`'s, and throwing it is :mod:`cell.sim.airplane_throw`'s.
 
 The plane
 ---------
@@ -32,31 +33,8 @@ What the folds do (each entry: the model, then its source or reason)
 - Mass, CG and pitch inertia: the sheet with each folded corner reflected across its crease
   (exact), plus the holder, plus the apparent inertia of the air a pitching plate carries. The
   mass is unchanged by folding: 4.52 g of paper + 2.5 g of holder.
-- Pitch trim (the loss "trim away from the best L/D"): tailless wing, ``C_m = C_m0 - SM C_L``
-  about the CG, static margin ``SM = (x_np - x_cg) / c_mac`` (Stengel ch. 3); trim
-  ``C_L = C_m0 / SM``. For flat paper wings the centre of pressure moves aft with the angle of
-  attack, and a glider glides steadily only for a centre of mass in a narrow band (Li,
-  Goodwill, Wang & Ristroph, "Centre of mass location, flight modes, stability and dynamic
-  modelling of gliders", J. Fluid Mech. 937, A6, 2022; physics.md cites it as 2023). Linearised
-  about a glide near 10 deg, that aft travel is a fixed neutral point ``NEUTRAL_POINT_MAC`` of
-  the mean chord plus a small positive zero-lift moment ``CM0`` (``x_cp = x_np - C_m0 c / C_L``
-  runs aft towards ``x_np`` as ``C_L`` grows). A good glide (``C_L`` 0.15-0.35) then needs ``SM``
-  of 0.03-0.07, a CG window of about 9 mm: a fold moves the CG and the neutral point, so it
-  moves the trim; too much nose weight trims at a low ``C_L`` and dives.
-- Pitch instability (the loss "negative static margin"): with ``SM <= 0`` there is no stable
-  trim: after its launch attitude diverges the plane pitches up, stalls and drops, modelled
-  as a descent at ``ALPHA_UNSTABLE_DEG`` with separated-flow coefficients. With ``SM`` small but
-  positive the trim lies beyond the stall and the plane mushes there, so the distance falls
-  smoothly to the stalled value as ``SM`` drops to 0.
-- Launch transient: the plane leaves the hand at the cell's launch angle of attack and keeps it
-  for ``PITCH_SETTLE_TIME_CONSTANTS`` pitch time constants ``sqrt(I / (q S c C_L_alpha |SM|))``
-  (the short-period time scale; at most ``PITCH_TIME_MAX_S``), then flies at its trim (or
-  stalls). A nearly neutral plane keeps its launch attitude longer either way.
-- Lift and drag: attached flow ``C_L = C_L_alpha alpha``, ``C_D = C_D0 + K C_L^2`` with the
-  physics.md formulas, blended above ``ALPHA_STALL_DEG`` into flat-plate separated flow
-  ``C_N = CN_SEPARATED sin(alpha)``, ``C_L = C_N cos(alpha)``, ``C_D = C_D0 + C_N sin(alpha)``
-  (Hoerner, *Fluid-Dynamic Drag*, ch. 3). ``C_D0`` and ``e`` are a flat sheet's, lower than
-  Stengel's streamlined dart (see the constants).
+- Pitch trim and instability: from the static margin of the folded planform against its CG,
+  through :func:`cell.sim.airplane_aero.trim_coefficients` (the model is described there).
 - Floppy wing (the loss "a short fold leaves a floppy wing"): a crease braces its half of the
   sheet like a spar; a half whose crease is shorter than ``CREASE_BRACE_MM`` bends and twists
   under load and loses up to ``FLOPPY_AR_LOSS`` of its effective aspect ratio (linearly in the
@@ -72,49 +50,17 @@ What the folds do (each entry: the model, then its source or reason)
   antisymmetric part of the lift distribution costs induced drag (lifting-line theory), so a
   lopsided plane pays even when its roll happens to balance. A bank turns the plane
   (:mod:`cell.sim.glider`); it drops when its drift reaches a curtain.
-
-The cell (:class:`AirplaneCellConditions`)
--------------------------------------------
-The throwing arm swings in the vertical plane of the runway axis, accelerating from its
-wind-up; ``release_deg`` is the swing angle at which the gripper opens. Releasing later gives
-more speed and a flatter path: launch path angle ``launch_level_deg - launch_turn * release``,
-speed ``v_max sqrt((release + windup) / (90 + windup))``, height on the arm's arc (about 2 m).
-The cell has a small systematic asymmetry, as the paper observed ("calibration precision and
-environmental influence (such as small airflow on the paper runway)"): the folding arm lays
-the right fold ``right_fold_bias_mm`` further in than commanded, and a steady cross draught
-blows across the runway. Per-build and per-throw noise scales are listed in the dataclass.
-
-Runway: 9 m x 1.5 m, curtains at ``y = +-0.75 m``. A plane whose drift reaches a curtain drops
-there (its distance: its ``x`` at that moment). A plane that reaches the end wall at 9 m stops
-there and falls: its distance is 9 m (capped). A plane that flies backwards counts 0.
-
-Calibration (``python tests/benchmarks/airplane_calibration.py``): random designs land at a
-median 1.4 m, the best of 100 random at a median 3.3 m, the best design flies 7.4 m without
-noise and slightly asymmetric, the best symmetric one 6.7 m; the release angle is the
-parameter that goes most with distance.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from cell.sim.glider import (
-    CURTAIN,
-    RHO_AIR,
-    TIMEOUT,
-    WALL,
-    GliderParams,
-    GlideState,
-    StopLimits,
-    induced_drag_factor,
-    lift_slope,
-    simulate_glide,
-    simulate_glides,
-)
+from cell.sim.airplane_aero import CD0_SHEET, NEUTRAL_POINT_MAC, OSWALD_E, polar, trim_coefficients
+from cell.sim.glider import RHO_AIR, GliderParams
 
 # -- the sheet ---------------------------------------------------------------------------------
 
@@ -136,27 +82,6 @@ HOLDER_FROM_NOSE_MM = 60.0
 HOLDER_BEHIND_LEADING_EDGE_MM = 15.0
 #: Drag area C_D * A of the holder, m^2 (bluff block of about 1.5 cm^2 frontal area, C_D ~ 1).
 HOLDER_DRAG_AREA_M2 = 1.5e-4
-
-# -- aerodynamics ------------------------------------------------------------------------------
-
-#: Zero-lift drag coefficient of the flat sheet: laminar skin friction of both faces at
-#: Re ~ 5e4 (2 x 1.328 / sqrt(Re) = 0.012) plus the folded flaps' edges and a flexible trailing
-#: edge; Stengel's streamlined dart has 0.02. The holder's drag is added on top. Chosen value.
-CD0_SHEET = 0.03
-#: Span efficiency of the bare, bending sheet (Stengel's dart: 0.9). Chosen value.
-OSWALD_E = 0.8
-#: Neutral point, fraction of the mean aerodynamic chord aft of its leading edge: the
-#: quarter-chord of thin-aerofoil theory plus the aft travel of a flat paper wing's centre of
-#: pressure, linearised about alpha ~ 10 deg (Li et al. 2022).
-NEUTRAL_POINT_MAC = 0.34
-#: Zero-lift pitching moment of the same linearisation (see the module docstring).
-CM0 = 0.010
-ALPHA_STALL_DEG = 15.0  #: centre of the attached-to-separated blend (low-AR flat plates, Re ~ 5e4)
-STALL_BLEND_DEG = 2.5  #: width of that blend (logistic scale)
-CN_SEPARATED = 1.2  #: separated-flow normal-force coefficient at 90 deg (Hoerner, ch. 3)
-#: Angle of attack at which an unstable (SM <= 0) plane comes down: pitched up and stalled.
-ALPHA_UNSTABLE_DEG = 70.0
-
 # -- structure and asymmetry ---------------------------------------------------------------------
 
 #: Crease length that braces a wing half fully; shorter creases leave the half floppy.
@@ -172,18 +97,6 @@ ROLL_GAIN = 8.0
 #: Steady bank saturates smoothly (tanh) at this value, rad: a steeper bank loses so much lift
 #: that the plane sideslips down instead of turning tighter.
 MAX_BANK_RAD = math.radians(20.0)
-
-# -- the runway ----------------------------------------------------------------------------------
-
-RUNWAY_LENGTH_M = 9.0
-RUNWAY_HALF_WIDTH_M = 0.75
-GLIDER_DT_S = 0.01  #: RK4 step of the flights (converged to < 1 mm; see tests/test_glider.py)
-
-
-# ==============================================================================================
-# folding
-# ==============================================================================================
-
 
 Point = tuple[float, float]
 
@@ -360,39 +273,6 @@ class FoldedPlane:
         )
 
 
-def polar(alpha: float, aspect_ratio: float, cd0: float) -> tuple[float, float]:
-    """``C_L`` and ``C_D`` at angle of attack ``alpha`` (rad): attached flow blended into separated flow."""
-    slope = lift_slope(aspect_ratio)
-    k = induced_drag_factor(aspect_ratio, OSWALD_E)
-    cl_att = slope * alpha
-    cd_att = cd0 + k * cl_att * cl_att
-    cn = CN_SEPARATED * math.sin(alpha)
-    cl_sep, cd_sep = cn * math.cos(alpha), cd0 + cn * math.sin(alpha)
-    w = 1.0 / (1.0 + math.exp(-(math.degrees(alpha) - ALPHA_STALL_DEG) / STALL_BLEND_DEG))
-    return (1.0 - w) * cl_att + w * cl_sep, (1.0 - w) * cd_att + w * cd_sep
-
-
-def trim_coefficients(
-    static_margin: float, aspect_ratio: float, cd0: float
-) -> tuple[float, float, float, str]:
-    """Trim angle of attack (rad), ``C_L``, ``C_D`` and flight regime for a static margin.
-
-    ``C_L = CM0 / SM`` on the linear lift curve (through :func:`polar`, so a trim beyond the
-    stall gets separated-flow coefficients); ``SM <= 0`` (no stable trim) comes down at
-    ``ALPHA_UNSTABLE_DEG``.
-    """
-    a_max = math.radians(ALPHA_UNSTABLE_DEG)
-    if static_margin <= 0.0:
-        alpha, regime = a_max, "unstable"
-    else:
-        alpha = min(CM0 / static_margin / lift_slope(aspect_ratio), a_max)
-        regime = "stall" if alpha > math.radians(ALPHA_STALL_DEG) else "glide"
-    cl, cd = polar(alpha, aspect_ratio, cd0)
-    if regime == "glide" and cl < 0.1:
-        regime = "dive"
-    return alpha, cl, cd, regime
-
-
 def fold_plane(
     left_fold_mm: float, left_fold_deg: float, right_fold_mm: float, right_fold_deg: float
 ) -> FoldedPlane:
@@ -561,309 +441,3 @@ def fold_plane(
         planform_mm=tuple((float(q[0]), float(q[1])) for q in plan),
     )
     return FoldedPlane(**{k: float(v) if isinstance(v, np.floating) else v for k, v in values.items()})
-
-
-# ==============================================================================================
-# the cell and the throw
-# ==============================================================================================
-
-
-@dataclass(frozen=True)
-class AirplaneCellConditions:
-    """Every coefficient of the simulated airplane cell: throw kinematics, asymmetry, noise.
-
-    Throw (the xArm 7's swing; joints up to 180 deg/s on a lever of about 0.5 m, plus the
-    wrist): path angle at release ``launch_level_deg - launch_turn * release_deg`` (deg), speed
-    ``v_max sqrt((release + windup) / (90 + windup))`` (constant angular acceleration from the
-    wind-up), height on the arc of radius ``arm_radius_m`` about a pivot ``pivot_height_m`` high
-    (``height = pivot + radius cos(path angle)``: the hand is at the top of its arc when the
-    path is level). The hand holds the plane at ``launch_alpha_deg`` to its path.
-    """
-
-    launch_level_deg: float = 50.0  #: path angle (deg, up) of a release at 0 deg
-    launch_turn: float = 0.65  #: path angle lost per degree of later release
-    launch_speed_max_mps: float = 2.8  #: hand speed at the end of the swing (release 90 deg)
-    launch_windup_deg: float = 15.0  #: swing already covered before release angle 0
-    launch_alpha_deg: float = 3.0  #: the plane's angle of attack as it leaves the hand
-    pivot_height_m: float = 1.65  #: height of the swing's pivot above the runway floor
-    arm_radius_m: float = 0.35  #: pivot to holder; top of the arc at 2.0 m
-    # systematic asymmetry of the cell
-    left_fold_bias_mm: float = 0.0  #: actual minus commanded left fold position
-    right_fold_bias_mm: float = 3.0  #: actual minus commanded right fold position
-    cross_draught_mps: float = 0.10  #: steady air current across the runway, towards +y (right)
-    # per-build noise (the folding arm's repeatability on paper)
-    fold_mm_sd: float = 0.3
-    fold_deg_sd: float = 0.3
-    # per-throw noise
-    launch_speed_rel_sd: float = 0.03  #: relative scatter of the release speed
-    launch_angle_sd_deg: float = 1.0  #: scatter of the release path angle
-    heading_sd_deg: float = 0.7  #: scatter of the throw direction (yaw at release)
-    bank_sd_deg: float = 0.5  #: scatter of the plane's steady bank (the sheet flexes differently)
-    draught_sd_mps: float = 0.02  #: throw-to-throw variation of the cross draught
-    headwind_sd_mps: float = 0.03  #: air current along the runway, zero mean
-    # runway
-    runway_length_m: float = RUNWAY_LENGTH_M
-    runway_half_width_m: float = RUNWAY_HALF_WIDTH_M
-
-    def launch(self, release_deg: float) -> tuple[float, float, float]:
-        """Noiseless launch speed (m/s), path angle (rad) and height (m) for a release angle."""
-        gamma = math.radians(self.launch_level_deg - self.launch_turn * release_deg)
-        frac = max(release_deg + self.launch_windup_deg, 0.0) / (90.0 + self.launch_windup_deg)
-        speed = self.launch_speed_max_mps * math.sqrt(frac)
-        height = self.pivot_height_m + self.arm_radius_m * math.cos(gamma)
-        return speed, gamma, height
-
-
-#: The pitch attitude settles (or, unstable, departs) after this many pitch time constants.
-PITCH_SETTLE_TIME_CONSTANTS = 2.0
-#: Longest time a plane keeps its launch attitude (a nearly neutral plane drifts off it anyway).
-PITCH_TIME_MAX_S = 0.6
-FLIGHT_TIME_MAX_S = 30.0
-
-
-@dataclass(frozen=True)
-class Flight:
-    """Outcome of one throw, as the runway cameras would see it."""
-
-    distance_m: float  #: along the runway from the launch point, where it came to rest (0..9)
-    lateral_m: float  #: across the runway, positive to the right
-    hit_curtain: bool  #: its drift reached a curtain and it dropped there
-    hit_wall: bool  #: it reached the end wall (distance capped at the runway length)
-    flight_time_s: float
-    launch_speed_mps: float
-    launch_angle_deg: float
-    regime: str  #: the folded plane's trim regime (see :class:`FoldedPlane`)
-
-
-@dataclass(frozen=True)
-class _ThrowPlan:
-    """Inputs of one simulated throw: launch state, air, and the two pitch phases."""
-
-    speed: float
-    gamma: float
-    height: float
-    heading: float
-    bank: float
-    wind_x: float
-    wind_y: float
-    launch_time: float  # how long the plane keeps its launch attitude
-    launch_cl: float
-    launch_cd: float
-
-
-def pitch_time_constant(plane: FoldedPlane, speed: float) -> float:
-    """Pitch time constant (s), ``sqrt(I / (q S c C_L_alpha |SM|))``: how fast the attitude settles."""
-    q = 0.5 * RHO_AIR * speed * speed
-    stiffness = q * plane.wing_area_m2 * plane.mean_chord_m * lift_slope(plane.effective_aspect_ratio)
-    return math.sqrt(plane.pitch_inertia_kg_m2 / (stiffness * max(abs(plane.static_margin), 1e-9)))
-
-
-def _plan_throw(
-    plane: FoldedPlane, release_deg: float, rng: np.random.Generator | None, c: AirplaneCellConditions
-) -> _ThrowPlan:
-    """Launch and air for one throw; draws the throw noise in a fixed order."""
-    speed, gamma, height = c.launch(release_deg)
-    heading, bank, wx, wy = 0.0, plane.trim_bank_rad, 0.0, c.cross_draught_mps
-    if rng is not None:
-        e = rng.standard_normal(6)
-        speed *= max(1.0 + c.launch_speed_rel_sd * e[0], 0.1)
-        gamma += math.radians(c.launch_angle_sd_deg) * e[1]
-        heading = math.radians(c.heading_sd_deg) * e[2]
-        bank += math.radians(c.bank_sd_deg) * e[3]
-        wy += c.draught_sd_mps * e[4]
-        wx = c.headwind_sd_mps * e[5]
-    t1 = min(PITCH_SETTLE_TIME_CONSTANTS * pitch_time_constant(plane, max(speed, 0.1)), PITCH_TIME_MAX_S)
-    cl1, cd1 = polar(math.radians(c.launch_alpha_deg), plane.effective_aspect_ratio, plane.cd0)
-    return _ThrowPlan(speed, gamma, height, heading, bank, wx, wy, t1, cl1, cd1)
-
-
-def throw_plane(
-    plane: FoldedPlane,
-    release_deg: float,
-    rng: np.random.Generator | None,
-    conditions: AirplaneCellConditions = AirplaneCellConditions(),
-) -> Flight:
-    """Throw a folded plane with the swing released at ``release_deg``; ``rng=None`` is noiseless.
-
-    Two phases: the plane keeps its launch attitude for :func:`pitch_time_constant` times
-    ``PITCH_SETTLE_TIME_CONSTANTS``, then flies at its trim (or, unstable, stalls and drops).
-    """
-    c = conditions
-    plan = _plan_throw(plane, release_deg, rng, c)
-    glider = plane.glider
-    wind = (plan.wind_x, plan.wind_y)
-    first = simulate_glide(
-        glider,
-        GlideState(plan.speed, plan.gamma, plan.height, heading=plan.heading),
-        plan.launch_cl,
-        plan.launch_cd,
-        bank=plan.bank,
-        wind=wind,
-        limits=StopLimits(c.runway_half_width_m, c.runway_length_m, plan.launch_time),
-        dt=GLIDER_DT_S,
-    )
-    result, elapsed = first, first.time
-    if first.reason == TIMEOUT:
-        result = simulate_glide(
-            glider,
-            first.final,
-            plane.trim_cl,
-            plane.trim_cd,
-            bank=plan.bank,
-            wind=wind,
-            limits=StopLimits(c.runway_half_width_m, c.runway_length_m, FLIGHT_TIME_MAX_S - first.time),
-            dt=GLIDER_DT_S,
-        )
-        elapsed += result.time
-    end = result.final
-    wall = result.reason == WALL
-    return Flight(
-        distance_m=c.runway_length_m if wall else min(max(end.x, 0.0), c.runway_length_m),
-        lateral_m=float(np.clip(end.y, -c.runway_half_width_m, c.runway_half_width_m)),
-        hit_curtain=result.reason == CURTAIN,
-        hit_wall=wall,
-        flight_time_s=elapsed,
-        launch_speed_mps=plan.speed,
-        launch_angle_deg=math.degrees(plan.gamma),
-        regime=plane.regime,
-    )
-
-
-AIRPLANE5_NAMES = ("left_fold_mm", "left_fold_deg", "right_fold_mm", "right_fold_deg", "release_deg")
-
-
-def built_folds(
-    values: Mapping[str, float], rng: np.random.Generator | None, conditions: AirplaneCellConditions
-) -> tuple[float, float, float, float]:
-    """The folds the cell actually makes for commanded ``values``: calibration bias plus scatter.
-
-    The result is kept makeable: angles in [0, 89] deg, positions on the nose edge, and if the
-    scatter would make the creases cross at the nose both positions give way equally.
-    """
-    c = conditions
-    al = float(values["left_fold_mm"]) + c.left_fold_bias_mm
-    ar = float(values["right_fold_mm"]) + c.right_fold_bias_mm
-    tl, tr = float(values["left_fold_deg"]), float(values["right_fold_deg"])
-    if rng is not None:
-        e = rng.standard_normal(4)
-        al += c.fold_mm_sd * e[0]
-        tl += c.fold_deg_sd * e[1]
-        ar += c.fold_mm_sd * e[2]
-        tr += c.fold_deg_sd * e[3]
-    al = min(max(al, 0.0), SHEET_WIDTH_MM - 1.0)
-    ar = min(max(ar, 0.0), SHEET_WIDTH_MM - 1.0)
-    over = al + ar - SHEET_WIDTH_MM
-    if over > 0.0:
-        al, ar = al - over / 2.0, ar - over / 2.0
-    return al, min(max(tl, 0.0), 89.0), ar, min(max(tr, 0.0), 89.0)
-
-
-def fly_design(
-    values: Mapping[str, float],
-    rng: np.random.Generator | None,
-    conditions: AirplaneCellConditions = AirplaneCellConditions(),
-) -> Flight:
-    """Fold and throw one design given by the airplane5 names; ``rng=None`` is noiseless.
-
-    Noise is drawn in a fixed order (folds, then throw), so a seeded generator reproduces a run.
-    """
-    missing = [n for n in AIRPLANE5_NAMES if n not in values]
-    if missing:
-        raise ValueError(f"fly_design: missing {missing}; expected {list(AIRPLANE5_NAMES)}")
-    plane = fold_plane(*built_folds(values, rng, conditions))
-    return throw_plane(plane, float(values["release_deg"]), rng, conditions)
-
-
-@dataclass(frozen=True)
-class FlightBatch:
-    """Outcomes of many throws (arrays of shape ``(n,)``), for benchmarks."""
-
-    distance_m: np.ndarray
-    lateral_m: np.ndarray
-    hit_curtain: np.ndarray
-    hit_wall: np.ndarray
-    flight_time_s: np.ndarray
-
-
-def fly_designs(
-    designs: np.ndarray,
-    rng: np.random.Generator | None,
-    conditions: AirplaneCellConditions = AirplaneCellConditions(),
-) -> FlightBatch:
-    """Fly ``n`` airplane5 designs (rows in :data:`AIRPLANE5_NAMES` order) in one vectorised run.
-
-    Same physics and the same noise draws, design after design, as calling :func:`fly_design`
-    on each row with one generator; only the integration is shared.
-    """
-    z = np.atleast_2d(np.asarray(designs, dtype=float))
-    c = conditions
-    keys = ("m", "s", "cl1", "cd1", "cl2", "cd2", "v", "g", "h", "psi", "phi", "wx", "wy", "t1")
-    cols: dict[str, list[float]] = {k: [] for k in keys}
-    for row in z:
-        plane = fold_plane(*built_folds(dict(zip(AIRPLANE5_NAMES, row, strict=True)), rng, c))
-        p = _plan_throw(plane, float(row[4]), rng, c)
-        vals = (
-            plane.mass_kg,
-            plane.wing_area_m2,
-            p.launch_cl,
-            p.launch_cd,
-            plane.trim_cl,
-            plane.trim_cd,
-            p.speed,
-            p.gamma,
-            p.height,
-            p.heading,
-            p.bank,
-            p.wind_x,
-            p.wind_y,
-            p.launch_time,
-        )
-        for key, val in zip(keys, vals, strict=True):
-            cols[key].append(val)
-    a = {k: np.array(v, dtype=float) for k, v in cols.items()}
-    limits = StopLimits(c.runway_half_width_m, c.runway_length_m, FLIGHT_TIME_MAX_S)
-    first = simulate_glides(
-        a["m"],
-        a["s"],
-        a["cl1"],
-        a["cd1"],
-        a["v"],
-        a["g"],
-        a["h"],
-        bank=a["phi"],
-        heading=a["psi"],
-        wind_x=a["wx"],
-        wind_y=a["wy"],
-        t_stop=a["t1"],
-        limits=limits,
-        dt=GLIDER_DT_S,
-    )
-    go = first.reason == TIMEOUT
-    second = simulate_glides(
-        a["m"],
-        a["s"],
-        a["cl2"],
-        a["cd2"],
-        first.speed,
-        first.gamma,
-        np.where(go, first.height, 0.0),
-        bank=a["phi"],
-        heading=first.heading,
-        wind_x=a["wx"],
-        wind_y=a["wy"],
-        x0=first.x,
-        y0=first.y,
-        t_stop=FLIGHT_TIME_MAX_S - first.time,
-        limits=limits,
-        dt=GLIDER_DT_S,
-    )
-    reason = np.where(go, second.reason, first.reason)
-    x = np.where(go, second.x, first.x)
-    wall = reason == WALL
-    return FlightBatch(
-        distance_m=np.where(wall, c.runway_length_m, np.clip(x, 0.0, c.runway_length_m)),
-        lateral_m=np.clip(np.where(go, second.y, first.y), -c.runway_half_width_m, c.runway_half_width_m),
-        hit_curtain=reason == CURTAIN,
-        hit_wall=wall,
-        flight_time_s=first.time + np.where(go, second.time, 0.0),
-    )
