@@ -98,6 +98,15 @@ class Optimizer(ABC):
         i = int(np.argmax(self._rewards))
         return self._designs[i].copy(), self._rewards[i]
 
+    def answer(self) -> tuple[np.ndarray, float] | None:
+        """The design this strategy would answer with now, and the reward it expects of it (None before any tell).
+
+        The paper's rule, and the default: the best observed design and its observed reward. A
+        model-based strategy may answer instead with the observed design its model predicts
+        best, since on a noisy cell the best observation is partly a lucky one.
+        """
+        return self.best()
+
     # -- for subclasses -------------------------------------------------------------------------
 
     @abstractmethod

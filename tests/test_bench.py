@@ -283,7 +283,14 @@ def test_cell_suite_keeps_its_records_and_outputs(tmp_path):
         "best_design",
         "best_noiseless",
         "think_s",
+        "answer_design",
+        "answer_noiseless",
     }
+    # random search answers with its best observed design: the paper's rule
+    assert (
+        record["answer_design"] == record["best_design"]
+        and record["answer_noiseless"] == record["best_noiseless"]
+    )
     assert record["best_so_far"] == np.maximum.accumulate(record["rewards"]).tolist()
     assert "| airplane3 | random | 1 | " in (tmp_path / "table.md").read_text()
 

@@ -307,6 +307,37 @@ def test_gp_noisy_asks_by_noisy_expected_improvement_and_finds_the_peak_through_
     assert np.median(far[-6:]) < 0.25 * np.median(far[: opt.n_initial])
 
 
+@needs_botorch
+@pytest.mark.parametrize("name", ["gp", "gp_noisy"])
+def test_the_gps_answer_is_the_observed_design_with_the_best_posterior_mean(name):
+    space = box(1)
+    opt = make_optimizer(name, space, seed=0, **OPTIONS[name])
+    assert opt.answer() is None
+    xs = np.linspace(space.low[0], space.high[0], 9)
+    for k, x in enumerate(xs[:3]):  # the initial designs: no model yet, the best observed answers
+        opt.tell(np.array([x]), float(k))
+    assert np.array_equal(opt.answer()[0], opt.best()[0]) and opt.answer()[1] == opt.best()[1]
+    rng = np.random.default_rng(2)
+    for x in xs[3:]:
+        opt.tell(
+            np.array([x]), -float(((x - xs[4]) / (xs[-1] - xs[0])) ** 2) + 0.05 * float(rng.standard_normal())
+        )
+    design, predicted = opt.answer()
+    i = int(np.flatnonzero(np.all(opt.designs == design, axis=1))[0])  # one of the observed designs
+    # its predicted mean is the GP's: near what was observed there, and the answer is repeatable
+    assert abs(predicted - opt.rewards[i]) < 1.0
+    again = opt.answer()
+    assert np.array_equal(again[0], design) and again[1] == predicted
+
+
+def test_the_default_answer_is_the_best_observed_design():
+    opt = make_optimizer("random", box(2), seed=1)
+    for reward in (0.2, 0.9, 0.4):
+        opt.tell(opt.ask(), reward)
+    design, reward = opt.answer()
+    assert reward == 0.9 and np.array_equal(design, opt.best()[0])
+
+
 def test_fixed_asks_for_its_design_every_time_and_refuses_a_bad_one():
     from optimizer import DesignSpace, make_optimizer
     from optimizer.space import DesignError

@@ -39,7 +39,10 @@ may hold both suites' runs):
   last evaluation, the normalised regret, the ratio to gp and the think time per ask.
 
 The answer of a run is its best observed trial (the paper's rule). Because a single noisy throw
-can flatter a design, the cell table also gives the noiseless reward of that chosen design.
+can flatter a design, the cell table also gives the noiseless reward of that chosen design, and
+every record also holds the strategy's own answer at the end of the run
+(:meth:`optimizer.base.Optimizer.answer`: for the GP strategies the observed design with the best
+posterior mean) with its noiseless reward (``answer_noiseless``) or regret (``answer_regret``).
 """
 
 from __future__ import annotations
@@ -157,7 +160,17 @@ def run_one(run: BenchRun) -> dict[str, Any]:
     )
     record = _record(run, space, rewards, designs, think)
     record["best_noiseless"] = objective(np.array(designs[record["best_trial"] - 1]), None)
+    answer = _answer(opt, space)
+    record["answer_design"] = space.as_dict(answer)
+    record["answer_noiseless"] = objective(answer, None)
     return record
+
+
+def _answer(opt: Any, space: Any) -> np.ndarray:
+    """The design the strategy answers with at the end of the run (:meth:`Optimizer.answer`)."""
+    answer = opt.answer()
+    assert answer is not None, "a run of at least one trial has an answer"
+    return np.asarray(answer[0], dtype=float)
 
 
 def _run_function(run: BenchRun) -> dict[str, Any]:
@@ -182,6 +195,7 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
     answer = np.maximum.accumulate(rewards)
     chosen = [int(np.flatnonzero(np.asarray(rewards[: k + 1]) == answer[k])[0]) for k in range(len(rewards))]
     record = _record(run, space, rewards, designs, think)
+    answer = _answer(opt, space)
     return {
         **record,
         "suite": "functions",
@@ -189,6 +203,8 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
         "f_star": function.f_star,
         "regrets": regrets,
         "regret_so_far": [regrets[k] for k in chosen],
+        "answer_design": space.as_dict(answer),
+        "answer_regret": function.regret(answer),
     }
 
 

@@ -97,8 +97,7 @@ class GaussianProcessBO(Optimizer):
             warnings.filterwarnings(
                 "ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)"
             )
-            model = SingleTaskGP(x, y, outcome_transform=Standardize(m=1))
-            fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+            model = _fitted_gp(x, y)
             fitted = time.perf_counter()
             acquisition = self._acquisition(model, x, y)
             candidate, value = optimize_acqf(
@@ -124,6 +123,35 @@ class GaussianProcessBO(Optimizer):
     def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
         """LogEI against the best observed reward (a noiseless incumbent)."""
         return LogExpectedImprovement(model, best_f=y.max())
+
+    def answer(self) -> tuple[np.ndarray, float] | None:
+        """The observed design with the best posterior mean of a GP fitted on every observation, and that mean.
+
+        Before the GP has enough data (the initial designs), the best observed design. The fit
+        is seeded from the strategy's seed and the number of observations, so the answer
+        depends on the observations only.
+        """
+        if self.n_observations <= self.n_initial:
+            return self.best()
+        x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
+        y = torch.tensor(self.rewards, dtype=torch.float64).unsqueeze(-1)
+        with torch.random.fork_rng(), warnings.catch_warnings():
+            torch.manual_seed(self.seed * 100_003 + self.n_observations)
+            warnings.filterwarnings(
+                "ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)"
+            )
+            model = _fitted_gp(x, y)
+            with torch.no_grad():
+                mean = model.posterior(x).mean.reshape(-1).numpy()
+        i = int(np.argmax(mean))
+        return self.designs[i].copy(), float(mean[i])
+
+
+def _fitted_gp(x: torch.Tensor, y: torch.Tensor) -> SingleTaskGP:
+    """A ``SingleTaskGP`` (standardised outcomes) fitted by maximising its exact marginal likelihood."""
+    model = SingleTaskGP(x, y, outcome_transform=Standardize(m=1))
+    fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+    return model
 
 
 class NoisyGaussianProcessBO(GaussianProcessBO):
