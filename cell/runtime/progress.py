@@ -36,6 +36,15 @@ def _faults_text(faults: dict[str, int]) -> str:
     return f"{total} fault{'s' if total != 1 else ''} ({kinds}{', ...' if len(faults) > 3 else ''})"
 
 
+def _live_console(console: Any | None, stream: IO[str]) -> Any | None:
+    """The rich Console to draw a live display on: the one given, else one on ``stream`` if it is a terminal."""
+    if console is None and stream.isatty():
+        from rich.console import Console
+
+        return Console(file=stream)
+    return console
+
+
 class RunProgress:
     """The progress of one session of a run; pass it as ``on_tick`` and ``on_tree`` to ``execute``."""
 
@@ -55,10 +64,7 @@ class RunProgress:
         self._live: Any = None
         if quiet:
             return
-        if console is None and self.stream.isatty():
-            from rich.console import Console
-
-            console = Console(file=self.stream)
+        console = _live_console(console, self.stream)
         if console is not None:
             self._start_live(console)
 
@@ -175,10 +181,7 @@ class BenchProgress:
         self._bar: Any = None
         if quiet:
             return
-        if console is None and self.stream.isatty():
-            from rich.console import Console
-
-            console = Console(file=self.stream)
+        console = _live_console(console, self.stream)
         if console is not None:
             from rich.progress import (
                 BarColumn,
