@@ -226,22 +226,46 @@ def test_set_position_wait_arrives_where_asked(emu, arm):
 
 
 def test_motion_takes_its_time_scaled_and_reads_are_live(emu, arm):
+    """A move lasts its planned time (scaled) and the pose read meanwhile follows the arm.
+
+    Each read is bracketed by the times before and after it, and the move started between
+    sending it and the SDK's return, so every check below holds on a slow or loaded machine
+    too: a read that ended before the earliest possible end must show the arm still moving and
+    short of the target, one that began after the latest possible end must show it done.
+    """
     make_ready(arm)
     start = [300.0, -100.0, 200.0, 180.0, 0.0, 0.0]
     end = [300.0, 100.0, 200.0, 180.0, 0.0, 0.0]
     assert arm.set_position(*start, speed=300, mvacc=3000, wait=True) == 0
     # 200 mm at 100 mm/s with 1000 mm/s^2: 2 s + 0.1 s on the real arm
     expected = (200 / 100 + 100 / 1000) / SCALE
-    t0 = time.monotonic()
+    sent = time.monotonic()
     assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0
-    assert arm.get_state() == (0, 1)
-    time.sleep(expected / 2)
-    _, middle = arm.get_position()
-    assert between(start, end, middle)
+    returned = time.monotonic()
     assert emu.snapshot().moving
-    assert wait_for(lambda: arm.get_state() == (0, 2), timeout=3 * expected, period=0.005)
-    elapsed = time.monotonic() - t0
-    assert expected * 0.9 < elapsed < expected + 0.15, (elapsed, expected)
+    reads = []  # (began, ended, state, y)
+    deadline = returned + 3 * expected
+    while time.monotonic() < deadline:
+        began = time.monotonic()
+        _, state = arm.get_state()
+        _, pose = arm.get_position()
+        reads.append((began, time.monotonic(), state, pose))
+        if state == 2:
+            break
+        time.sleep(0.005)
+    assert reads[-1][2] == 2, "the move never ended"
+    earliest_end, latest_end = sent + expected, returned + expected
+    early = [r for r in reads if r[1] < earliest_end - 0.02]
+    assert early, "no read before the move could have ended"
+    for _, _, state, pose in early:
+        assert state == 1 and pose[1] < end[1] - 1.0, pose  # still moving, not at the target
+    for began, _, state, pose in reads:
+        assert abs(pose[0] - 300.0) < 1.0 and abs(pose[2] - 200.0) < 1.0  # on the straight line
+        if began > latest_end + 0.05:
+            assert state == 2  # done once its time is up: the scaled duration, not the real one
+    ys = [pose[1] for _, _, _, pose in reads]
+    assert ys == sorted(ys)  # the reads follow the arm forward
+    assert any(between(start, end, pose) for _, _, _, pose in reads)  # seen mid-way
     assert pose_close(arm.get_position()[1], end)
 
 
