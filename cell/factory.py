@@ -52,6 +52,7 @@ from cell.drivers.opencv_cameras import OpenCVCameras
 from cell.drivers.pattern_cutter import KnifeSettings, PatternCutter
 from cell.drivers.realsense_cameras import RealSenseCameras
 from cell.drivers.xarm_arm import XArmArm, XArmSettings
+from cell.sheet.gripper_cuts import HALF_DIAGONAL_MM
 from cell.sim.airplane_throw import AirplaneCellConditions
 from cell.sim.arm import ArmWorld, SimArm
 from cell.sim.cameras import SimCameras
@@ -63,7 +64,6 @@ from cell.sim.random_streams import KeyedStream
 from cell.sim.world import AirplaneWorld
 from cell.sim.world_coupling import WorldCoupledArm
 from cell.vision.runway import standard_layout
-from optimizer.gripper_space import HALF_DIAGONAL_MM
 
 ArmConfig = SimArmConfig | XArmConfig
 FeederConfig = SimFeederConfig | IppFeederConfig

@@ -5,7 +5,7 @@ Use :func:`airplane5` or :func:`airplane3` for the space a strategy optimises ov
 space into the five values the cell builds. Numpy only: nothing here knows about the cell.
 
 What the parameters mean (the sheet is 216 x 279 mm, a short edge forward as the nose edge;
-the same meaning as :mod:`optimizer.airplane_geometry` and the simulated physics):
+the same meaning as :mod:`cell.sheet.airplane_folds` and the simulated physics):
 
 ``left_fold_mm`` [20, 150] mm
     Where the left crease starts on the nose edge, measured along that edge from the sheet's

@@ -1,9 +1,9 @@
 """The kirigami gripper's design space, gripper4: four cuts in a 3 x 3 inch diamond, and its feasible set.
 
-Use :func:`gripper4` for the space a strategy optimises over, and :func:`cut_segments` for where
-the cuts of a design lie on the sheet (the cutter, :mod:`cell.devices.cut_pattern`, and the simulated
-physics, :mod:`cell.sim.gripper`, both read the geometry from here). Numpy only: nothing here
-knows about the cell.
+Use :func:`gripper4` for the space a strategy optimises over. This module defines the design
+parameters, the sheet they are defined on and the feasible set; where the cuts of a design lie on
+the sheet (what the cutter, the simulated physics and the report draw) is the sheet's geometry,
+:mod:`cell.sheet.gripper_cuts`. Numpy only: nothing here knows about the cell.
 
 The sheet and its frame
 -----------------------
@@ -57,7 +57,7 @@ KKT conditions (see the method). Feasible designs come back unchanged.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -85,24 +85,6 @@ _CONDITIONS = (
     ((_G, _LC), (0.5, 1.0), "central cuts"),
     ((_D, _LS), (1.0, 0.5), "side cuts"),
 )
-
-
-def cut_segments(design: Mapping[str, float] | Sequence[float]) -> dict[str, tuple[tuple[float, float], ...]]:
-    """Where the four cuts of a design lie: ``{name: ((x0, y0), (x1, y1))}`` in the diamond frame (mm).
-
-    Names: ``central_upper`` (``y > 0``), ``central_lower``, ``side_left`` (``x = -d``),
-    ``side_right`` (``x = +d``); the frame is the module docstring's (``x`` the pulling diagonal).
-    """
-    if isinstance(design, Mapping):
-        d, lc, ls, g = (float(design[n]) for n in GRIPPER4_NAMES)
-    else:
-        d, lc, ls, g = (float(v) for v in np.asarray(design, dtype=float).reshape(-1))
-    return {
-        "central_upper": ((0.0, g / 2.0), (0.0, g / 2.0 + lc)),
-        "central_lower": ((0.0, -g / 2.0 - lc), (0.0, -g / 2.0)),
-        "side_left": ((-d, -ls / 2.0), (-d, ls / 2.0)),
-        "side_right": ((d, -ls / 2.0), (d, ls / 2.0)),
-    }
 
 
 class GripperCutConstraint:

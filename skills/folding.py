@@ -3,13 +3,13 @@
 A fold is made the way the paper's cell makes it: the parallel gripper grasps the sheet's top
 corner, carries it over and lays it down at the point that is its mirror image across the
 desired crease line, then the presser arm runs along the crease. The corner target and the
-crease segment come from the design's fold parameters (:mod:`optimizer.airplane_geometry`).
+crease segment come from the design's fold parameters (:mod:`cell.sheet.airplane_folds`).
 """
 
 from __future__ import annotations
 
 from cell.devices.interfaces import Pose
-from optimizer.airplane_geometry import corner_position, corner_target, crease_segment
+from cell.sheet.airplane_folds import corner_position, corner_target, crease_segment
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
 from skills.design_ports import DESIGN_PORT, SIDE_PORT, build_parameters

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from optimizer.airplane_geometry import HOLDER_SPOT_MM
+from cell.sheet.airplane_folds import HOLDER_SPOT_MM
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from optimizer.airplane_geometry import SHEET_LENGTH_MM, SHEET_WIDTH_MM
+from cell.sheet.airplane_folds import SHEET_LENGTH_MM, SHEET_WIDTH_MM
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
 

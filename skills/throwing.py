@@ -6,7 +6,7 @@ from py_trees.ports import PortInformation
 
 from cell.devices.handles import DeviceFault
 from cell.devices.safety import Swing
-from optimizer.airplane_geometry import HOLDER_SPOT_MM
+from cell.sheet.airplane_folds import HOLDER_SPOT_MM
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
 from skills.design_ports import DESIGN_PORT, build_parameters

@@ -10,7 +10,7 @@ import pytest
 
 import optimizer.airplane_spaces as airplane_spaces_module
 import optimizer.spaces as spaces_module
-from optimizer.airplane_geometry import corner_target
+from cell.sheet.airplane_folds import corner_target
 from optimizer.airplane_spaces import (
     AIRPLANE3_NAMES,
     AIRPLANE5_NAMES,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cell.devices.cut_pattern import cut_paths, pixel_of, render_png, to_gcode, to_sheet_frame, to_svg
-from optimizer.gripper_space import HALF_DIAGONAL_MM, SHEET_SIDE_MM
+from cell.sheet.gripper_cuts import HALF_DIAGONAL_MM, SHEET_SIDE_MM
 from optimizer.space import DesignError
 
 DESIGN = {

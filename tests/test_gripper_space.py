@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 import optimizer.gripper_space as gripper_space_module
+from cell.sheet.gripper_cuts import cut_segments
 from optimizer.gripper_space import (
     CUT_REACH_MM,
     EDGE_MARGIN_MM,
     GRIPPER4_NAMES,
     HALF_DIAGONAL_MM,
-    cut_segments,
     gripper4,
 )
 from optimizer.space import DesignError

@@ -10,8 +10,8 @@ import pytest
 from py_trees.common import Status
 
 from cell.devices.handles import HandleState
+from cell.sheet.airplane_folds import fold_from_crease
 from cell.sim.faults import FaultRates
-from optimizer.airplane_geometry import fold_from_crease
 from optimizer.strategies.random_search import RandomSearch
 from skills import (
     AskNextDesign,

@@ -8,7 +8,7 @@ The pattern is kept as vector paths in mm, so every output records exactly what 
 
 Frame: the square sheet as it lies on the cutter's mat, axis-aligned, in mm: origin at its
 lower-left corner, ``X`` to the right, ``Y`` up, the sheet ``[0, 76.2] x [0, 76.2]``. The
-diamond frame of :mod:`optimizer.gripper_space` (``x`` the pulling diagonal, ``y`` the cross
+diamond frame of :mod:`cell.sheet.gripper_cuts` (``x`` the pulling diagonal, ``y`` the cross
 diagonal, origin at the centre) maps onto it as ``X = 38.1 + (x - y) / sqrt(2)``,
 ``Y = 38.1 + (x + y) / sqrt(2)``: the arms grasp the lower-left and upper-right corners, and the
 cuts run parallel to the diagonal from the lower-right to the upper-left corner.
@@ -25,7 +25,8 @@ from xml.sax.saxutils import quoteattr
 import cv2
 import numpy as np
 
-from optimizer.gripper_space import GRIPPER4_NAMES, SHEET_SIDE_MM, cut_segments, gripper4
+from cell.sheet.gripper_cuts import GRIPPER4_NAMES, SHEET_SIDE_MM, cut_segments
+from optimizer.gripper_space import gripper4
 
 Point = tuple[float, float]
 

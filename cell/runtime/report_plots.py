@@ -32,8 +32,8 @@ from cell.devices.force import (
     median_filter,
     moving_average,
 )
+from cell.sheet import airplane_folds as sheet
 from cell.vision.runway import RunwayLayout
-from optimizer import airplane_geometry as sheet
 
 DPI = 120
 TRIAL_COLOURS = "viridis"
@@ -407,9 +407,9 @@ def flap(
 ) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
     """The part of the flat sheet a wing fold turns over, and where it lies once folded (sheet mm).
 
-    The flap is the sheet on the corner's side of the crease (:func:`optimizer.airplane_geometry.fold_line`);
+    The flap is the sheet on the corner's side of the crease (:func:`cell.sheet.airplane_folds.fold_line`);
     folding mirrors it across the crease, which is how the robot lays the corner
-    (:func:`optimizer.airplane_geometry.corner_target`).
+    (:func:`cell.sheet.airplane_folds.corner_target`).
     """
     (px, py), (dx, dy) = sheet.fold_line(side, fold_mm, fold_deg)
     corner = sheet.corner_position(side)

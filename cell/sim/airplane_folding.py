@@ -76,7 +76,7 @@ _HALF = SHEET_WIDTH_MM / 2.0
 #: clip of about 2 cm^3 weighs this much. It is the nose weight that lets a two-fold sheet trim.
 HOLDER_MASS_KG = 2.5e-3
 #: Holder position on the centre line, mm aft of the nose edge (where one holds a dart to throw
-#: it; ``optimizer.airplane_geometry.HOLDER_SPOT_MM`` is the same spot in the sheet frame) ...
+#: it; ``cell.sheet.airplane_folds.HOLDER_SPOT_MM`` is the same spot in the sheet frame) ...
 HOLDER_FROM_NOSE_MM = 60.0
 #: ... but at least this far behind the folded leading edge where the folds cut the nose back.
 HOLDER_BEHIND_LEADING_EDGE_MM = 15.0

@@ -25,18 +25,18 @@ from typing import TYPE_CHECKING
 
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import Landing, Pose
-from cell.sim.airplane_folding import fold_plane
-from cell.sim.airplane_throw import AirplaneCellConditions, Flight, built_folds, throw_plane
-from cell.sim.faults import FaultInjector
-from cell.sim.random_streams import KeyedStream
-from cell.sim.timing import FailAt
-from optimizer.airplane_geometry import (
+from cell.sheet.airplane_folds import (
     HOLDER_SPOT_MM,
     SHEET_LENGTH_MM,
     SHEET_WIDTH_MM,
     corner_position,
     fold_from_crease,
 )
+from cell.sim.airplane_folding import fold_plane
+from cell.sim.airplane_throw import AirplaneCellConditions, Flight, built_folds, throw_plane
+from cell.sim.faults import FaultInjector
+from cell.sim.random_streams import KeyedStream
+from cell.sim.timing import FailAt
 
 if TYPE_CHECKING:
     from cell.sim.arm import ArmBody
