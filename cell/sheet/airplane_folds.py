@@ -42,12 +42,40 @@ def corner_position(side: str) -> tuple[float, float]:
     return (0.0 if _sign(side) < 0 else SHEET_WIDTH_MM), SHEET_LENGTH_MM
 
 
+def crease_on_nose_edge(side: str, fold_mm: float, fold_deg: float) -> tuple[float, tuple[float, float]]:
+    """The crease in the plane's own terms, the one fold geometry both frames are made from.
+
+    Returns where the crease starts on the nose edge, as a signed distance from the centre line
+    (positive towards the right edge), and its unit direction as (aft, towards the right edge)
+    components. The simulated physics works in this frame (:mod:`cell.sim.airplane_folding`);
+    :func:`fold_line` puts the same crease in the sheet frame.
+    """
+    s = _sign(side)
+    a = math.radians(fold_deg)
+    return s * (CENTRE_X_MM - fold_mm), (math.cos(a), s * math.sin(a))
+
+
+def crease_length(side: str, fold_mm: float, fold_deg: float) -> float:
+    """Length (mm) of the crease on the sheet, from the nose edge to where it leaves the sheet.
+
+    It leaves through the tail edge or through a long edge, whichever it meets first: its own
+    long edge ``fold_mm`` away when it swings outwards, the far one when it swings inwards.
+    """
+    _sign(side)
+    t = math.radians(fold_deg)
+    along, outward = math.cos(t), math.sin(t)  # per unit crease length: aft, towards own edge
+    ends = [SHEET_LENGTH_MM / along] if along > 1e-12 else []
+    if outward > 1e-12:
+        ends.append(fold_mm / outward)
+    elif outward < -1e-12:
+        ends.append((SHEET_WIDTH_MM - fold_mm) / -outward)
+    return min(ends) if ends else 0.0
+
+
 def fold_line(side: str, fold_mm: float, fold_deg: float) -> tuple[tuple[float, float], tuple[float, float]]:
     """The crease as (point on the nose edge, unit direction pointing towards the tail)."""
-    s = _sign(side)
-    point = (CENTRE_X_MM + s * (CENTRE_X_MM - fold_mm), SHEET_LENGTH_MM)
-    a = math.radians(fold_deg)
-    return point, (s * math.sin(a), -math.cos(a))
+    offset, (aft, rightwards) = crease_on_nose_edge(side, fold_mm, fold_deg)
+    return (CENTRE_X_MM + offset, SHEET_LENGTH_MM), (rightwards, -aft)
 
 
 def reflect(
@@ -70,13 +98,7 @@ def crease_segment(
 ) -> tuple[tuple[float, float], tuple[float, float]]:
     """The part of the crease that lies on the sheet: from the nose edge to where it leaves the sheet."""
     (px, py), (dx, dy) = fold_line(side, fold_mm, fold_deg)
-    limits = []
-    if dx:
-        edge_x = 0.0 if dx < 0 else SHEET_WIDTH_MM
-        limits.append((edge_x - px) / dx)
-    if dy:
-        limits.append((0.0 - py) / dy)
-    t = min(t for t in limits if t > 0)
+    t = crease_length(side, fold_mm, fold_deg)
     return (px, py), (px + t * dx, py + t * dy)
 
 

@@ -59,13 +59,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cell.sheet.airplane_folds import SHEET_LENGTH_MM, SHEET_WIDTH_MM, crease_length, crease_on_nose_edge
 from cell.sim.airplane_aero import CD0_SHEET, NEUTRAL_POINT_MAC, OSWALD_E, polar, trim_coefficients
 from cell.sim.glider import RHO_AIR, GliderParams
 
 # -- the sheet ---------------------------------------------------------------------------------
 
-SHEET_WIDTH_MM = 216.0  #: short edge: the nose edge and the span of the unfolded sheet
-SHEET_LENGTH_MM = 279.0  #: long edge: the chord of the unfolded sheet
+# The sheet (cell.sheet.airplane_folds): SHEET_WIDTH_MM, the short edge, is the nose edge and the
+# span of the unfolded sheet; SHEET_LENGTH_MM, the long edge, its chord.
 PAPER_GSM = 75.0  #: paper areal density, g/m^2 (the paper's "75 g/mm^2" is a typo)
 SHEET_MASS_KG = PAPER_GSM * SHEET_WIDTH_MM * SHEET_LENGTH_MM * 1e-6 * 1e-3  # 4.52 g
 _HALF = SHEET_WIDTH_MM / 2.0
@@ -102,11 +103,14 @@ Point = tuple[float, float]
 
 
 def _crease(side: str, fold_mm: float, fold_deg: float) -> tuple[Point, Point]:
-    """Start point on the nose edge and unit normal pointing into the kept (inner) side, (s, y)."""
-    t = math.radians(fold_deg)
-    if side == "left":
-        return (0.0, -_HALF + fold_mm), (math.sin(t), math.cos(t))
-    return (0.0, _HALF - fold_mm), (math.sin(t), -math.cos(t))
+    """Start point on the nose edge and unit normal pointing into the kept (inner) side, (s, y).
+
+    The crease is the sheet's (:func:`cell.sheet.airplane_folds.crease_on_nose_edge`); the kept
+    side is the centre line's, so the normal is the crease's direction turned towards it.
+    """
+    offset, (aft, rightwards) = crease_on_nose_edge(side, fold_mm, fold_deg)
+    inwards = -1.0 if side == "right" else 1.0
+    return (0.0, offset), (-inwards * rightwards, inwards * aft)
 
 
 def _clip(poly: list[Point], p: Point, n: Point) -> list[Point]:
@@ -180,18 +184,6 @@ def _slices(poly: list[Point], ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(ok, lo, 0.0), np.where(ok, hi, 0.0)
 
 
-def _crease_length(side: str, fold_mm: float, fold_deg: float) -> float:
-    """Length (mm) of the crease inside the sheet, from the nose edge to where it leaves."""
-    t = math.radians(fold_deg)
-    along, outward = math.cos(t), math.sin(t)  # per unit crease length: aft, towards own edge
-    ends = [SHEET_LENGTH_MM / along] if along > 1e-12 else []
-    if outward > 1e-12:
-        ends.append(fold_mm / outward)
-    elif outward < -1e-12:
-        ends.append((SHEET_WIDTH_MM - fold_mm) / -outward)
-    return min(ends) if ends else 0.0
-
-
 def creases_cross(
     left_fold_mm: float, left_fold_deg: float, right_fold_mm: float, right_fold_deg: float
 ) -> bool:
@@ -206,8 +198,8 @@ def creases_cross(
         return False
     s_meet = gap0 / -closing
     ends = min(
-        _crease_length("left", left_fold_mm, left_fold_deg) * math.cos(tl),
-        _crease_length("right", right_fold_mm, right_fold_deg) * math.cos(tr),
+        crease_length("left", left_fold_mm, left_fold_deg) * math.cos(tl),
+        crease_length("right", right_fold_mm, right_fold_deg) * math.cos(tr),
     )
     return s_meet < ends - 1e-9
 
@@ -341,8 +333,8 @@ def fold_plane(
     mac_le = float(np.sum(wq * chord * s_le)) / s_int
     span = y_hi - y_lo
 
-    crease_l = _crease_length("left", left_fold_mm, left_fold_deg)
-    crease_r = _crease_length("right", right_fold_mm, right_fold_deg)
+    crease_l = crease_length("left", left_fold_mm, left_fold_deg)
+    crease_r = crease_length("right", right_fold_mm, right_fold_deg)
     brace_l = 1.0 - FLOPPY_AR_LOSS * max(0.0, 1.0 - crease_l / CREASE_BRACE_MM)
     brace_r = 1.0 - FLOPPY_AR_LOSS * max(0.0, 1.0 - crease_r / CREASE_BRACE_MM)
     left = yq < 0.0
