@@ -49,10 +49,22 @@ class _CountingFile:
         self._file.close()
 
 
+def _stamp_wall(_logger: Any, _method: str, event_dict: dict[str, Any]) -> dict[str, Any]:
+    """structlog processor: every line carries ``wall`` (a status line brings its tick's own)."""
+    event_dict.setdefault("wall", time.time())
+    return event_dict
+
+
 def _open_logger(stream: Any) -> Any:
+    """A structlog logger writing one JSON line per event to ``stream``.
+
+    structlog does for the log what it is for: context bound once (the session, then each caller's
+    own) travels with every event, and a processor chain stamps the wall time and renders the
+    line, so a caller logs only what its event is about.
+    """
     return structlog.wrap_logger(
         structlog.WriteLogger(stream),
-        processors=[structlog.processors.JSONRenderer(sort_keys=False)],
+        processors=[_stamp_wall, structlog.processors.JSONRenderer(sort_keys=False)],
         wrapper_class=structlog.BoundLogger,
         cache_logger_on_first_use=True,
     )
@@ -98,7 +110,7 @@ class TickLog:
 
         def write() -> None:
             self._index.before_line(self._file.offset, fields.get("tick"), None)
-            self._log.info(event, wall=time.time(), **fields)
+            self._log.info(event, **fields)
 
         if self._guarded(write):
             self.lines += 1
