@@ -323,6 +323,36 @@ class EnsembleBO(Optimizer):
         i = int(torch.argmax(scores))
         return final[i], float(scores[i])
 
+    def answer(self) -> tuple[np.ndarray, float] | None:
+        """The observed design the ensemble, fitted on every observation, predicts best, and that prediction.
+
+        The candidates are the observed designs whose reward is within two residual spreads of
+        the best one (the fit's residuals, in warped units: the noise and what the networks
+        cannot fit): a design whose reward stands clear of the rest stays the answer, while among
+        designs the fit cannot tell apart the one whose neighbours did well beats a lucky throw.
+        Before the initial designs are in, the best observed design. The fit is seeded from the
+        strategy's seed and the number of observations, so the answer depends on those only.
+        """
+        if self.n_observations <= self.n_initial:
+            return self.best()
+        warped = warp_rewards(self.rewards)
+        generator = torch.Generator().manual_seed(self.seed * 100_003 + self.n_observations)
+        frame, self._frame = self._frame, (np.zeros(self.space.dim), np.ones(self.space.dim))
+        last, region = self.ensemble, self.region
+        try:
+            with fast_cpu_math(1):
+                ensemble = StackedEnsemble(self.space.dim, self.fit_settings, generator)
+                x = self._inputs(self.space.to_unit(self.designs))
+                ensemble.fit(x, torch.as_tensor(warped, dtype=torch.float32))
+                with torch.no_grad():
+                    mean = ensemble(x).mean(0).numpy().astype(float)
+        finally:
+            self._frame, self.ensemble, self.region = frame, last, region
+        noise = float(np.std(warped - mean))
+        candidates = np.flatnonzero(warped >= warped.max() - 2.0 * noise)
+        i = int(candidates[np.argmax(mean[candidates])])
+        return self.designs[i].copy(), _unwarp(float(mean[i]), self.rewards)
+
     # -- inspection ---------------------------------------------------------------------------
 
     def predict(self, designs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
