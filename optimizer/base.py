@@ -77,6 +77,11 @@ class Optimizer(ABC):
         self._asks_since_tell += int(count)
 
     @property
+    def asks_since_tell(self) -> int:
+        """Asks made (and asks skipped) since the last tell: which ask of this round comes next."""
+        return self._asks_since_tell
+
+    @property
     def designs(self) -> np.ndarray:
         """Told designs, shape ``(n, d)``."""
         return np.array(self._designs).reshape(-1, self.space.dim)

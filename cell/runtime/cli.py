@@ -69,6 +69,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         adapt_from=args.adapt_from,
         object_size_cm=args.object_size,
         design_from=args.design_from,
+        confirm=args.confirm,
     )
     print(f"run directory: {run.path}", file=sys.stderr)
     return _execute(run, args.quiet)
@@ -370,6 +371,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="gripper task: the object's size on the load cells, cm (default 5)",
+    )
+    run.add_argument(
+        "--confirm",
+        type=int,
+        default=None,
+        metavar="K",
+        help="spend the last K trials re-measuring the best candidates; the run answers with the best "
+        "mean of repeated measurements (answer.json, status, report)",
     )
     run.add_argument(
         "--design-from", default=None, help="with --optimizer fixed: re-measure the best design of this run"

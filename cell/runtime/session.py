@@ -29,12 +29,14 @@ import py_trees
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
 from cell.factory import build_cell
+from cell.runtime.run_answer import ANSWER_FILE, describe_answer, save_answer
 from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
 from cell.sim.faults import FaultRates
 from optimizer import make_optimizer
 from optimizer.base import Optimizer
+from optimizer.confirmation import ConfirmationPhase
 from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
@@ -122,10 +124,20 @@ def plan_run(
     adapt_from: str | Path | None = None,
     object_size_cm: float | None = None,
     design_from: str | Path | None = None,
+    confirm: int | None = None,
 ) -> RunDirectory:
-    """Validate a run's inputs and create its directory; nothing moves yet."""
+    """Validate a run's inputs and create its directory; nothing moves yet.
+
+    ``confirm`` K spends the last K of the ``trials`` re-measuring the best candidates
+    (:mod:`optimizer.confirmation`); the run then answers with the best mean.
+    """
     if trials < 1:
         raise PlanError(f"--trials must be at least 1, got {trials}")
+    if confirm is not None and not 1 <= confirm < trials:
+        raise PlanError(
+            f"--confirm must be at least 1 and leave a trial to search with: 1 to {trials - 1} "
+            f"for {trials} trials, got {confirm}"
+        )
     if sim_speed is not None and not (math.isfinite(sim_speed) and sim_speed > 0):
         raise PlanError(f"--sim-speed must be a positive number, got {sim_speed}")
     if seed < 0:
@@ -181,6 +193,7 @@ def plan_run(
         "max_consecutive_failures": int(max_consecutive_failures),
         "sim_speed": sim_speed,
         "optimizer_options": options,
+        "confirm": int(confirm) if confirm is not None else None,
         "adapt_from": str(Path(adapt_from).resolve()) if adapt_from is not None else None,
     }
     run = RunDirectory.create(path, config, tree=tree_file)
@@ -222,16 +235,24 @@ def _best_design(run_dir: str | Path, space_name: str) -> dict[str, float]:
 
 
 def rebuild_optimizer(
-    name: str, space: DesignSpace, seed: int, store: TrialStore, options: dict[str, Any] | None = None
-) -> Optimizer:
+    name: str,
+    space: DesignSpace,
+    seed: int,
+    store: TrialStore,
+    options: dict[str, Any] | None = None,
+    confirm: tuple[int, int] | None = None,
+) -> Optimizer | ConfirmationPhase:
     """A fresh strategy told every completed trial, in trial order (its state after those trials).
+
+    ``confirm`` (planned trials, K) wraps it in the run's confirmation phase.
 
     The trials that failed after the last completed one, and the trial a stop caught in progress,
     were asked for too: the rebuilt strategy skips those asks, so its next design (after the
     caught trial, which re-runs its recorded design) is the one an uninterrupted run would have
     asked for.
     """
-    opt = make_optimizer(name, space, seed=seed, **(options or {}))
+    strategy = make_optimizer(name, space, seed=seed, **(options or {}))
+    opt = ConfirmationPhase(strategy, *confirm) if confirm else strategy
     completed = store.trials("completed")
     for record in completed:
         opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
@@ -303,7 +324,10 @@ def _execute_session(
     space = get_space(config["space"])
     seed = int(config["seed"])
     store = _open_store(run)
-    optimizer = rebuild_optimizer(config["optimizer"], space, seed, store, config.get("optimizer_options"))
+    confirm = (int(config["trials_planned"]), int(config["confirm"])) if config.get("confirm") else None
+    optimizer = rebuild_optimizer(
+        config["optimizer"], space, seed, store, config.get("optimizer_options"), confirm
+    )
     session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
     cell = build_cell(cell_config, seed=seed * 1000 + session, run_seed=seed)
     if cell_config.simulated:
@@ -375,6 +399,13 @@ def _execute_session(
             return None
 
     saved = record("saving the surrogate", lambda: _save_weights(context.optimizer, run.path / WEIGHTS_FILE))
+    answered = record(
+        "saving the answer",
+        lambda: save_answer(
+            run.path / ANSWER_FILE,
+            describe_answer(context.optimizer, space, [r.trial for r in store.trials("completed")]),
+        ),
+    )
     if tick_log.write_error is not None and outcome.state != "failed":
         outcome.state, outcome.reason = "failed", f"tick log: {tick_log.write_error}"
     record(
@@ -392,6 +423,7 @@ def _execute_session(
             faults=outcome.faults,
             faults_injected=dict(cell.fault_counts or {}),
             surrogate_weights=saved,
+            answer=answered,
         ),
     )
     record("recording the run state", lambda: store.set_run_state(outcome.state, outcome.reason))

@@ -22,6 +22,7 @@ import time
 from datetime import datetime
 from typing import Any
 
+from cell.runtime.run_answer import format_answer, read_answer
 from cell.runtime.rundir import RunDirectory, lock_holder_alive
 from optimizer.store import TrialStore
 
@@ -68,6 +69,7 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
             if best is not None and best.reward is not None
             else None
         ),
+        "answer": read_answer(run.path),
         "space": config["space"],
         "run_dir": str(run.path),
         "sessions": len(sessions),
@@ -120,6 +122,8 @@ def format_status(status: dict[str, Any]) -> str:
         lines.append(f"best       trial {best['trial']}: {best['reward']:.3f}  ({design})")
     else:
         lines.append("best       none yet")
+    if status.get("answer"):
+        lines.extend(format_answer(status["answer"]))
     lines.append(f"optimizer  cell waited {status['optimizer_wait_s']:.1f} s for designs")
     if status.get("started_at"):
         lines.append(

@@ -50,7 +50,7 @@ class _CountingFile:
 
 
 def _stamp_wall(_logger: Any, _method: str, event_dict: dict[str, Any]) -> dict[str, Any]:
-    """structlog processor: every line carries ``wall`` (a status line brings its tick's own)."""
+    """Structlog processor: every line carries ``wall`` (a status line brings its tick's own)."""
     event_dict.setdefault("wall", time.time())
     return event_dict
 
