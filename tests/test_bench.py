@@ -163,6 +163,8 @@ def test_table_has_regret_at_30_and_the_last_and_the_ratio_to_gp(tmp_path):
         *(_record("random", "shekel4", s, (curve * 10 * (s + 1)).tolist()) for s in range(3)),
         _record("random", "branin", 0, [1.0] * 34 + [0.0]),  # no gp here; a regret of exactly 0
     ]
+    for seed, record in enumerate(records[:3]):
+        record["answer_regret"] = [4e-3, 1e-3, 5e-3][seed]  # the strategy's own answer's, at the end
     rows = summarise_functions(records)
     assert [(r["space"], r["optimizer"]) for r in rows] == [
         ("branin", "random"),
@@ -180,7 +182,9 @@ def test_table_has_regret_at_30_and_the_last_and_the_ratio_to_gp(tmp_path):
     table = format_function_table(rows, "paperbot bench --suite functions")
     assert "regret at 30, median [IQR]" in table and "regret at 35, median [IQR]" in table
     assert "| shekel4 | narrow | random | 3 | " in table and "| 1 | 10 |" in table
-    assert "| branin | multimodal | random | 1 | 1 [1, 1] | 0 [0, 0] | - | - | 0.010 |" in table
+    assert "| branin | multimodal | random | 1 | 1 [1, 1] | 0 [0, 0] | - | - | - | 0.010 |" in table
+    assert gp["answer_regret_median"] == pytest.approx(4e-3) and random["answer_regret_median"] is None
+    assert "| 0.1 | 1 | 0.004 | 0.010 |" in table  # gp's row: normalised, ratio, its answer's regret
     assert "| gp | 35 | 1 | 0.1 | - | - |" in table  # median normalised over the problems with random
     assert [p.name for p in plot_regret(records, tmp_path)] == ["regret.png"]
 
@@ -292,7 +296,10 @@ def test_cell_suite_keeps_its_records_and_outputs(tmp_path):
         and record["answer_noiseless"] == record["best_noiseless"]
     )
     assert record["best_so_far"] == np.maximum.accumulate(record["rewards"]).tolist()
-    assert "| airplane3 | random | 1 | " in (tmp_path / "table.md").read_text()
+    table = (tmp_path / "table.md").read_text()
+    assert "| airplane3 | random | 1 | " in table
+    noiseless = f"{record['best_noiseless']:.2f} m"
+    assert f"| {noiseless} | {record['answer_noiseless']:.2f} ({record['answer_noiseless']:.2f}) m |" in table
 
 
 def test_benchmark_function_is_built_lazily():

@@ -223,6 +223,7 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 continue
             final = np.array([r["best_so_far"][-1] for r in group])
             true = np.array([r["best_noiseless"] for r in group])
+            answered = [r["answer_noiseless"] for r in group if r.get("answer_noiseless") is not None]
             think = np.array([t for r in group for t in r["think_s"]])
             rows.append(
                 {
@@ -234,6 +235,8 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "q25": float(np.percentile(final, 25)),
                     "q75": float(np.percentile(final, 75)),
                     "noiseless_median": float(np.median(true)),
+                    "answer_noiseless_median": float(np.median(answered)) if answered else None,
+                    "answer_noiseless_mean": float(np.mean(answered)) if answered else None,
                     "think_median_s": float(np.median(think)),
                     "unit": "N" if space.startswith("gripper") else "m",
                 }
@@ -246,13 +249,19 @@ def format_table(rows: list[dict[str, Any]], command: str) -> str:
     lines = [
         f"`{command}`",
         "",
-        "| space | strategy | seeds | best at last trial, median [IQR] | noiseless reward of that design, median | think per ask, median (s) |",
-        "|---|---|---|---|---|---|",
+        "| space | strategy | seeds | best at last trial, median [IQR] | noiseless reward of that design, median "
+        "| noiseless reward of the strategy's answer, median (mean) | think per ask, median (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        answer = (
+            f"{r['answer_noiseless_median']:.2f} ({r['answer_noiseless_mean']:.2f}) {r['unit']}"
+            if r.get("answer_noiseless_median") is not None
+            else "-"
+        )
         lines.append(
             f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {r['median']:.2f} [{r['q25']:.2f}, {r['q75']:.2f}] {r['unit']} "
-            f"| {r['noiseless_median']:.2f} {r['unit']} | {r['think_median_s']:.3f} |"
+            f"| {r['noiseless_median']:.2f} {r['unit']} | {answer} | {r['think_median_s']:.3f} |"
         )
     return "\n".join(lines) + "\n"
 

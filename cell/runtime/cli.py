@@ -509,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--spaces",
         default=None,
         help="comma-separated design spaces of the suite (default: cell, airplane5,airplane3; "
-        "functions, all five: branin,rosenbrock4,shekel4,styblinski_tang5,griewank5)",
+        "functions, all 21 of optimizer/benchmark_functions.py)",
     )
     bench.add_argument("--seeds", type=int, default=10, help="seeds per strategy and space (default 10)")
     bench.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")

@@ -75,6 +75,7 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 random = _median_regret(records, function, "random", c)
                 normalised[c] = regret[c]["median"] / random if random else None
             think = np.array([t for r in group for t in r["think_s"]])
+            answered = [r["answer_regret"] for r in group if r.get("answer_regret") is not None]
             rows.append(
                 {
                     "space": function,
@@ -84,6 +85,7 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "trials": trials,
                     "regret": regret,
                     "normalised": normalised,
+                    "answer_regret_median": float(np.median(answered)) if answered else None,
                     "think_median_s": float(np.median(think)),
                 }
             )
@@ -220,8 +222,8 @@ def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
     lines += [
         "",
         f"| function | family | strategy | seeds | {regret_columns} | normalised at {last} | ratio to gp at {last} "
-        "| think per ask, median (s) |",
-        "|---|---|---|---|" + "---|" * len(checkpoints) + "---|---|---|",
+        f"| regret of the strategy's own answer at {last}, median | think per ask, median (s) |",
+        "|---|---|---|---|" + "---|" * len(checkpoints) + "---|---|---|---|",
     ]
     for r in rows:
         cells = " | ".join(
@@ -231,7 +233,8 @@ def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
         )
         lines.append(
             f"| {r['space']} | {r['family']} | {r['optimizer']} | {r['seeds']} | {cells} | "
-            f"{_number(r['normalised'].get(last))} | {_number(r['ratio_to_gp'])} | {r['think_median_s']:.3f} |"
+            f"{_number(r['normalised'].get(last))} | {_number(r['ratio_to_gp'])} | "
+            f"{_number(r.get('answer_regret_median'))} | {r['think_median_s']:.3f} |"
         )
     return "\n".join(lines) + "\n"
 
