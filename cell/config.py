@@ -36,7 +36,7 @@ from pydantic import (
 )
 
 from cell.devices import xarm7_kinematics as kinematics
-from cell.drivers.ipp_feeder import split_printer_uri
+from cell.drivers.ipp_protocol import split_printer_uri
 from cell.sim.faults import FaultRates
 
 Vec3 = tuple[float, float, float]

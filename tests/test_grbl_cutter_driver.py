@@ -9,13 +9,8 @@ import time
 import pytest
 
 from cell.devices.handles import DeviceFault, HandleState
-from cell.drivers.grbl_cutter import (
-    UNLOCK_MESSAGE,
-    GcodeError,
-    GrblCutter,
-    parse_status_report,
-    prepare_gcode,
-)
+from cell.drivers.grbl_cutter import UNLOCK_MESSAGE, GrblCutter, parse_status_report
+from cell.drivers.grbl_gcode import GcodeError, prepare_gcode
 from tests.emulators import wait_for
 from tests.emulators.grbl_firmware import GrblFirmware
 

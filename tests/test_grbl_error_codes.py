@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from cell.drivers.grbl_cutter import GcodeError, GcodeState, check_gcode_line, prepare_gcode
+from cell.drivers.grbl_gcode import GcodeError, GcodeState, check_gcode_line, prepare_gcode
 from tests.emulators.grbl_firmware import GrblFirmware, GrblTerminal
 
 # (lines before, the line, the code GRBL answers it with)

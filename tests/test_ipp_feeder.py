@@ -47,18 +47,9 @@ import pytest
 from cell.config import CellConfigError, load_cell_config
 from cell.devices.handles import CommandHandle, HandleState
 from cell.devices.lifecycle import DeviceOpenError
-from cell.drivers.ipp_feeder import (
-    JOB_CANCELED,
-    PRINTER_TAG,
-    IppFeeder,
-    IppFeederSettings,
-    blank_pdf,
-    blank_pwg_raster,
-    blank_urf,
-    decode_response,
-    encode_request,
-    fault_kind_of_reasons,
-)
+from cell.drivers.blank_page_documents import blank_pdf, blank_pwg_raster, blank_urf
+from cell.drivers.ipp_feeder import IppFeeder, IppFeederSettings, fault_kind_of_reasons
+from cell.drivers.ipp_protocol import JOB_CANCELED, PRINTER_TAG, decode_response, encode_request
 from cell.factory import build_airplane_cell
 
 SBIN = ("/usr/sbin", "/usr/local/sbin", "/sbin")  # ippeveprinter lives in sbin, often not on a user's PATH

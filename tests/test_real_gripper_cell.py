@@ -32,7 +32,7 @@ from cell.config import parse_cell
 from cell.devices.cut_pattern import cut_paths, to_gcode
 from cell.devices.force import grip_force
 from cell.devices.handles import HandleState
-from cell.drivers.grbl_cutter import prepare_gcode
+from cell.drivers.grbl_gcode import prepare_gcode
 from cell.drivers.load_cells import LoadCellCalibration
 from cell.factory import build_gripper_cell
 from cell.runtime.session import CellOpenError, execute, plan_run

@@ -12,7 +12,8 @@ connects (a behaviour's ``setup()``), ``close()`` disconnects.
 Both are tested against firmware emulators on real pseudo-terminals (``tests/emulators``).
 """
 
-from cell.drivers.grbl_cutter import GcodeError, GrblCutter, GrblStatus, prepare_gcode
+from cell.drivers.grbl_cutter import GrblCutter, GrblStatus
+from cell.drivers.grbl_gcode import GcodeError, prepare_gcode
 from cell.drivers.load_cells import LineStats, LoadCellCalibration, Recording, SerialLoadCells
 from cell.drivers.serial_lines import LineAssembler
 

@@ -5,8 +5,15 @@ Use :func:`pull_test` for one trial as the real fixture records it (two traces o
 trial after trial), and :func:`peak_forces` for the noiseless force of many designs (benchmarks
 and searches). The force measurement itself (median filter, moving average, peak, how the two
 cells combine) is :mod:`cell.devices.force`, shared with the real load-cell driver. Geometry of
-the sheet and the cuts: :mod:`optimizer.gripper_space` (``x`` the pulling diagonal, ``y`` the
+the sheet and the cuts: :mod:`cell.sheet.gripper_cuts` (``x`` the pulling diagonal, ``y`` the
 cross diagonal, ``D`` = 53.88 mm the half-diagonal).
+
+One module on purpose, just over 600 lines of which this docstring is a fifth: the model below
+is one chain of reasoning, items 1-6, whose functions cite its items by number. The mechanics
+(:func:`elastica`, :func:`chain_members`), the grip (:func:`side_forces`) and the trials
+(:func:`pull_tests`) are steps of that one model, and :class:`GripperCellConditions` holds the
+coefficients all of them read; split, the model's description would sit apart from the code
+that follows it.
 
 The fixture
 -----------

@@ -1,5 +1,15 @@
 """The emulated xArm 7 controller: its state machine, motion queue, registers and faults.
 
+One module on purpose, over 600 lines: every request handler reads and changes the same
+controller state (state, mode, error and warning codes, motors, the motion queue, the timers),
+and the order of those changes within one request is what the SDK sees; handlers kept apart from
+that state would scatter one state machine. What is not the state machine is already beside it:
+frames and registers in :mod:`cell.emulators.xarm.protocol`, motion planning in
+:mod:`cell.emulators.xarm.motion`, the gripper and tool IO in
+:mod:`cell.emulators.xarm.end_effectors`, fault plans in :mod:`cell.emulators.xarm.faults`. The
+register tables left here (which getters are answered with zeros, how long each reply is) are
+read only by :meth:`XArmController.handle`.
+
 No sockets here: :class:`XArmController` takes decoded request frames and the current time and
 returns reply bytes; the server (:mod:`cell.emulators.xarm.server`) owns the connections and
 calls it under one lock. Behaviour follows what the unmodified SDK (1.18.4) expects:
