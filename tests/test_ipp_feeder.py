@@ -550,11 +550,16 @@ def test_what_the_printer_reports_becomes_the_fault(start_printer, tmp_path, rea
         assert run(handle) is HandleState.FAILED
         fault = handle.fault
         assert (fault.kind, fault.device) == (kind, "feeder")
-        assert words in fault.message and "the mechanism stopped" in fault.message
+        assert words in fault.message
         aborted = f"job {feeder.last_job_id} aborted by the printer" in fault.message
-        # a reason the printer shows while the job still prints may reach the feeder first: it stops the job
+        # a reason the printer shows while the job still prints may reach the feeder first: it stops the
+        # job, and the printer's message is then what it said at that moment (the job still printing)
         stopped = f"job {feeder.last_job_id} stopped (cancelled)" in fault.message
         assert aborted or (stopped and reason is not None), fault.message
+        if aborted:
+            assert "the mechanism stopped" in fault.message  # the printer's own words on the abort
+        else:
+            assert "the printer says 'Job printing.'" in fault.message
         if reason and aborted:
             assert f"printer-state-reasons: {reason}-report" in fault.message  # idle again: a report
         elif reason:
