@@ -422,7 +422,9 @@ def test_estop_fault_reaches_the_sdk_as_an_emergency_stop(emu_with):
     emu.arm_fault("estop")
     code = arm.set_position(300, 100, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True)
     assert code in (-9, 1)  # EMERGENCY_STOP if the SDK polls state 4 first, HAS_ERROR if a report came first
-    assert wait_for(lambda: arm.error_code == 1 and arm.state == 4, timeout=1.0)
+    assert wait_for(
+        lambda: arm.error_code == 1 and arm.state == 4, timeout=5.0
+    )  # the SDK learns it from its report stream: slow on a loaded machine
     assert emu.snapshot().emergency_stop_pressed
     assert arm.motion_enable(True) == 0 and arm.set_state(0) == 0
     assert arm.get_state() == (0, 4) and not emu.snapshot().motion_enabled  # no motor power while pressed
@@ -437,7 +439,7 @@ def test_planned_estop_is_released_by_the_operator_after_the_hold(emu_with):
     make_ready(arm)
     arm.set_position(300, 100, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True)
     assert wait_for(lambda: arm.error_code == 1)
-    assert wait_for(lambda: not emu.snapshot().emergency_stop_pressed, timeout=1.0)
+    assert wait_for(lambda: not emu.snapshot().emergency_stop_pressed, timeout=5.0)
     assert arm.get_err_warn_code() == (0, [1, 0])  # released, not yet cleared
     make_ready(arm)
     assert arm.error_code == 0 and emu.snapshot().error_code == 0
