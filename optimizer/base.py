@@ -9,16 +9,23 @@ sound live here, once, for every strategy:
   clear error, and leaves the optimizer's state unchanged when it refuses;
 - the random draws of the ``k``-th ask after ``n`` observations come from a stream derived from
   ``(seed, n, k)``, so a run resumed from its trial store asks for the same designs as a run
-  that never stopped.
+  that never stopped;
+- ``ask(pending=...)`` takes the designs other cells of the same study have been given and not
+  yet measured, so that several cells do not build the same design. They are checked like told
+  designs before anything changes, and a strategy sees them as :attr:`Optimizer.pending` while
+  it proposes (not as observations; the random stream of the ask does not depend on them). With
+  no pending designs every strategy asks for exactly what it asked for before pending existed.
 """
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from optimizer.space import DesignError, DesignSpace
 
@@ -36,15 +43,29 @@ class Optimizer(ABC):
         self._rewards: list[float] = []
         self._asks_since_tell = 0
         self.last_ask_info: dict[str, Any] = {}
+        self._pending = _read_only(np.empty((0, space.dim)))
 
     # -- public API -----------------------------------------------------------------------------
 
-    def ask(self) -> np.ndarray:
-        """The next design to build, feasible and in the space's units, shape ``(d,)``."""
+    def ask(self, pending: ArrayLike | Sequence[Mapping[str, float]] | None = None) -> np.ndarray:
+        """The next design to build, feasible and in the space's units, shape ``(d,)``.
+
+        ``pending``: designs ``(k, d)`` in the space's units (or a sequence of designs, arrays or
+        ``{name: value}`` mappings) that other cells are building and have not told yet; None or
+        empty for none. Each strategy's docstring says what it does with them (the model-based
+        ones steer away from them; the others ignore them). A bad pending design raises
+        ValueError (:class:`DesignError` for one outside the space) before the ask counts, so a
+        refused ask changes nothing.
+        """
+        designs = self._checked_pending(pending)
         rng = np.random.default_rng([self.seed, len(self._rewards), self._asks_since_tell])
         self._asks_since_tell += 1
         self.last_ask_info = {}
-        raw = np.asarray(self._propose(rng), dtype=float).reshape(self.space.dim)
+        self._pending = designs
+        try:
+            raw = np.asarray(self._propose(rng), dtype=float).reshape(self.space.dim)
+        finally:
+            self._pending = _read_only(np.empty((0, self.space.dim)))
         return self.space.validate(self.space.project(raw))
 
     def tell(self, z: np.ndarray, reward: float) -> None:
@@ -82,6 +103,15 @@ class Optimizer(ABC):
         return self._asks_since_tell
 
     @property
+    def pending(self) -> np.ndarray:
+        """The pending designs of the ask in progress, ``(k, d)``, read-only; empty outside an ask.
+
+        Set by :meth:`ask` for the duration of :meth:`_propose` (whose signature predates it),
+        cleared afterwards, also when the proposal raises, so no ask sees another's pending.
+        """
+        return self._pending
+
+    @property
     def designs(self) -> np.ndarray:
         """Told designs, shape ``(n, d)``."""
         return np.array(self._designs).reshape(-1, self.space.dim)
@@ -112,6 +142,55 @@ class Optimizer(ABC):
         """
         return self.best()
 
+    def _checked_pending(self, pending: ArrayLike | Sequence[Mapping[str, float]] | None) -> np.ndarray:
+        """``pending`` as a read-only float array ``(k, d)`` of valid designs; ValueError naming what is wrong.
+
+        Checked as :meth:`tell` checks a design (shape, then :meth:`DesignSpace.validate`), with
+        the index of the offending design, so a caller can tell which cell's design was bad.
+        """
+        dim = self.space.dim
+        if pending is None:
+            return _read_only(np.empty((0, dim)))
+        if isinstance(pending, (str, bytes, Mapping)):
+            raise ValueError(
+                f"pending must be a sequence of designs, shape (k, {dim}), got a {type(pending).__name__}"
+                + ("; wrap a single design in a list" if isinstance(pending, Mapping) else "")
+            )
+        items: Any = pending
+        if not isinstance(pending, np.ndarray):
+            try:
+                items = list(pending)
+            except TypeError:
+                items = pending  # a number: refused below by its shape
+        if isinstance(items, list) and any(isinstance(item, Mapping) for item in items):
+            rows = []
+            for i, item in enumerate(items):
+                if not isinstance(item, Mapping):
+                    raise ValueError(f"pending design {i}: mix of mappings and arrays; use one kind")
+                try:
+                    rows.append(self.space.from_mapping(item))
+                except DesignError as error:
+                    raise DesignError(f"pending design {i}: {error}") from error
+            array = np.array(rows, dtype=float).reshape(-1, dim)
+        else:
+            try:
+                array = np.array(items, dtype=float)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"pending must be numbers of shape (k, {dim}): {error}") from error
+            if array.size == 0 and array.shape in ((0,), (0, dim)):
+                return _read_only(np.empty((0, dim)))
+            if array.ndim != 2 or array.shape[1] != dim:
+                raise ValueError(
+                    f"pending has shape {array.shape}, expected (k, {dim}) for {list(self.space.names)}"
+                    + ("; wrap a single design in a list" if array.shape == (dim,) else "")
+                )
+        for i, design in enumerate(array):
+            try:
+                self.space.validate(design)
+            except DesignError as error:
+                raise DesignError(f"pending design {i}: {error}") from error
+        return _read_only(array)
+
     # -- for subclasses -------------------------------------------------------------------------
 
     @abstractmethod
@@ -120,6 +199,12 @@ class Optimizer(ABC):
 
     def _observe(self, z: np.ndarray, reward: float) -> None:  # noqa: B027 - optional hook
         """React to a new observation (default: nothing beyond storing it)."""
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """``array`` marked read-only, so that a strategy cannot change the caller's pending designs."""
+    array.setflags(write=False)
+    return array
 
 
 __all__ = ["DesignError", "Optimizer"]

@@ -57,10 +57,13 @@ class ConfirmationPhase:
         """Whether the search is over and the asks re-measure the candidates."""
         return self.candidates is not None
 
-    def ask(self) -> np.ndarray:
-        """The strategy's design while it searches; then the candidates in turn."""
+    def ask(self, pending: Any = None) -> np.ndarray:
+        """The strategy's design while it searches (told ``pending``, other cells' unmeasured designs); then the candidates in turn.
+
+        Confirming re-measures chosen designs on purpose, so ``pending`` does not change them.
+        """
         if self.candidates is None:
-            design = self.inner.ask()
+            design = self.inner.ask(pending=pending)
             self.last_ask_info = dict(self.inner.last_ask_info)
             return design
         index = self.inner.n_observations - self.search_trials + self.inner.asks_since_tell

@@ -35,6 +35,23 @@ What happens at each ask:
    feasible set (after every step in a box, every 10th and the last where a constraint's
    projection is costly); the best final candidate is the design.
 
+Pending designs (``ask(pending=...)``: other cells' designs, not yet measured) are a
+*constant-liar* fantasy (Ginsbourger, Le Riche and Carraro 2010, "Kriging is well-suited to
+parallelize optimization"): each joins the fit's data as if it had been measured, with a made-up
+reward, the lie, so the ensemble's mean and spread there say "known, and not good" and the
+acquisition looks elsewhere. The lie is the worst reward among the observations the fit uses
+(CL-min): for maximisation the minimum lie is the one of Ginsbourger et al.'s that spreads a
+batch most, while the kriging believer (the model's own mean as the lie) and an optimistic lie
+leave more of the pull towards the pending design; spreading is the point here, since the cost
+to avoid is two cells building the same design. The worst reward *of the fitted data* rather than of the whole run
+keeps the lie inside the range the reward warping already spans, so it does not stretch the
+scale the good designs are resolved on. Only pending designs in the data region around the best
+design (within twice the region's half-length, or as far as the farthest fitted observation when
+fewer were near) join the fit, since the search runs there and the others do not bear on it. The
+trust region itself, the starts and the answer use measured observations only. During the Sobol
+start, pending Sobol points are skipped (:func:`~optimizer.initial_design.initial_ask`). Without
+pending designs every ask is what it was before.
+
 Which measurements chose these settings: runs of 60 evaluations on the bench's test functions
 (``paperbot bench --suite functions``), on seeds 100-103 (not the bench's seeds 0-9), medians of
 the simple regret at 60 evaluations. For reference, ``gp`` reached on seeds 0-2: Branin 9.1e-4,
@@ -124,8 +141,9 @@ class EnsembleBO(Optimizer):
 
     After each ask ``last_ask_info`` holds ``branch`` ("initial" or "acquisition") and, for the
     latter, ``acquisition`` (its value), ``predicted_mean`` and ``predicted_spread`` (warped
-    units), ``predicted_reward`` (reward units), ``fit_loss``, ``fit_seconds`` and
-    ``think_seconds``.
+    units), ``predicted_reward`` (reward units), ``fit_loss``, ``fit_observations``,
+    ``region_length``, ``fit_seconds``, ``think_seconds`` and, when the ask had pending designs,
+    ``pending_fitted`` (how many joined the fit with the lie, see the module docstring).
     """
 
     name = "ensemble"
@@ -199,16 +217,21 @@ class EnsembleBO(Optimizer):
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         ask_index = self.n_observations + self._asks_since_tell - 1
-        initial = initial_ask(self.initial_designs, ask_index, self.n_observations, self.space, rng)
+        initial = initial_ask(
+            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
+        )
         if initial is not None:
             design, self.last_ask_info = initial
             return design
         start = time.perf_counter()
         generator = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
         chosen = self._choose_data()
-        warped = warp_rewards(self.rewards[chosen])
+        lied, lies = self._fantasies(chosen)
+        designs = np.vstack([self.designs[chosen], lied])
+        rewards = np.concatenate([self.rewards[chosen], lies])
+        warped = warp_rewards(rewards)
         with fast_cpu_math(1):
-            ensemble, loss = self.fit(self.designs[chosen], warped, generator)
+            ensemble, loss = self.fit(designs, warped, generator)
             fitted = time.perf_counter()
             best = float(warped.max())
             starts = self._starts(ensemble, best, rng)
@@ -222,13 +245,15 @@ class EnsembleBO(Optimizer):
             "acquisition": value,
             "predicted_mean": mean,
             "predicted_spread": spread,
-            "predicted_reward": _unwarp(mean, self.rewards[chosen]),
+            "predicted_reward": _unwarp(mean, rewards),
             "fit_loss": loss,
             "fit_observations": int(chosen.sum()),
             "region_length": self.region.length if self.region is not None else 1.0,
             "fit_seconds": fitted - start,
             "think_seconds": done - start,
         }
+        if len(self.pending):
+            self.last_ask_info["pending_fitted"] = len(lied)
         return self.space.from_unit(u)
 
     def _observe(self, z: np.ndarray, reward: float) -> None:
@@ -250,15 +275,35 @@ class EnsembleBO(Optimizer):
         if self.region is None:
             self._frame = (np.zeros(self.space.dim), np.ones(self.space.dim))
             return np.ones(n, dtype=bool)
-        observed = self.space.to_unit(self.designs)
-        centre = observed[int(np.argmax(self.rewards))]
+        centre = self.space.to_unit(self.designs)[int(np.argmax(self.rewards))]
         self._frame = self.region.bounds(centre)
-        distance = np.max(np.abs(observed - centre), axis=1) / (self.region.length / 2.0)
+        distance = self._region_distance(self.designs)
         chosen = distance <= 2.0
         needed = min(n, 2 * self.space.dim + 2)
         if chosen.sum() < needed:
             chosen[np.argsort(distance, kind="stable")[:needed]] = True
         return chosen
+
+    def _region_distance(self, designs: np.ndarray) -> np.ndarray:
+        """How far designs (physical units) lie from the best one, in the trust region's half-lengths (max norm)."""
+        assert self.region is not None
+        centre = self.space.to_unit(self.designs)[int(np.argmax(self.rewards))]
+        return np.max(np.abs(self.space.to_unit(designs) - centre), axis=1) / (self.region.length / 2.0)
+
+    def _fantasies(self, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pending designs that join the fit, ``(m, d)``, and their lie rewards ``(m,)`` (constant liar).
+
+        The lie is the worst reward of the fitted observations (CL-min, see the module
+        docstring). With a trust region, only pending designs within the fitted data's region
+        join: twice the region's half-length from the best design, or as far as the farthest
+        chosen observation when the nearest ``2 d + 2`` reached farther.
+        """
+        pending = self.pending
+        if len(pending) and self.region is not None:
+            reach = max(2.0, float(self._region_distance(self.designs)[chosen].max()))
+            pending = pending[self._region_distance(pending) <= reach]
+        lie = float(self.rewards[chosen].min())
+        return np.array(pending, dtype=float).reshape(-1, self.space.dim), np.full(len(pending), lie)
 
     def _inputs(self, u: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Network inputs for unit-cube designs: the frame mapped onto [-1, 1]."""

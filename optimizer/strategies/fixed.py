@@ -17,7 +17,11 @@ from optimizer.space import DesignSpace
 
 
 class FixedDesign(Optimizer):
-    """Every ask is ``design`` (validated against the space when the strategy is made)."""
+    """Every ask is ``design`` (validated against the space when the strategy is made).
+
+    Pending designs (``ask(pending=...)``) are accepted and ignored: re-measuring the one design
+    is the point, on every cell.
+    """
 
     name = "fixed"
 

@@ -23,6 +23,16 @@ Settings, and where they come from:
 - each ask runs under ``torch.random.fork_rng`` seeded from the ask's random stream, and the
   acquisition's raw samples take a seed from it too, so the same seed and observations give the
   same design, without touching PyTorch's global random state.
+
+Pending designs (``ask(pending=...)``, other cells' designs not yet measured) go to BoTorch as
+``X_pending`` (unit cube, float64): the acquisition is then the joint improvement of the new
+design together with the pending ones, integrated over the GP's posterior, so a design that
+would only repeat a pending one gains next to nothing. BoTorch's analytic
+``LogExpectedImprovement`` takes no ``X_pending``, so with pending designs ``gp`` uses its Monte
+Carlo form ``qLogExpectedImprovement`` (same incumbent, ``mc_samples`` = 128 quasi-Monte Carlo
+samples from a ``SobolQMCNormalSampler`` seeded from the ask's stream); ``gp_noisy`` adds them to
+its ``qLogNoisyExpectedImprovement``. Without pending designs both ask exactly as before. During
+the Sobol start, pending Sobol points are skipped (:func:`~optimizer.initial_design.initial_ask`).
 """
 
 from __future__ import annotations
@@ -32,7 +42,11 @@ import warnings
 
 import numpy as np
 import torch
-from botorch.acquisition import LogExpectedImprovement, qLogNoisyExpectedImprovement
+from botorch.acquisition import (
+    LogExpectedImprovement,
+    qLogExpectedImprovement,
+    qLogNoisyExpectedImprovement,
+)
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
@@ -46,15 +60,17 @@ from optimizer.space import DesignSpace
 
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
-MC_SAMPLES = 128  #: gp_noisy's quasi-Monte Carlo samples: BoTorch's default for its q-acquisitions
+MC_SAMPLES = 128  #: quasi-Monte Carlo samples of the q-acquisitions: BoTorch's default for them
 
 
 class GaussianProcessBO(Optimizer):
     """GP-EI: Sobol initial designs, then the maximiser of LogEI under a refitted ``SingleTaskGP``.
 
-    Options: ``n_initial`` (2 * d), ``num_restarts`` (10), ``raw_samples`` (512).
+    Options: ``n_initial`` (2 * d), ``num_restarts`` (10), ``raw_samples`` (512),
+    ``mc_samples`` (128, for ``qLogExpectedImprovement`` when an ask has pending designs).
     ``last_ask_info`` holds ``branch`` ("initial" or "acquisition"), and for the latter the
-    acquisition value, the GP's predicted mean, ``fit_seconds`` and ``think_seconds``.
+    acquisition value, the GP's predicted mean, ``fit_seconds``, ``think_seconds`` and, when
+    the ask had pending designs, ``pending`` (how many the acquisition took).
     """
 
     name = "gp"
@@ -68,6 +84,7 @@ class GaussianProcessBO(Optimizer):
         n_initial: int | None = None,
         num_restarts: int = NUM_RESTARTS,
         raw_samples: int = RAW_SAMPLES,
+        mc_samples: int = MC_SAMPLES,
     ) -> None:
         """GP-EI over ``space``; see the module docstring for where each default comes from."""
         super().__init__(space, seed)
@@ -76,13 +93,18 @@ class GaussianProcessBO(Optimizer):
             raise ValueError(
                 "gp: n_initial >= 1, num_restarts >= 1 and raw_samples >= num_restarts are required"
             )
+        if mc_samples < 1:
+            raise ValueError(f"{self.name}: mc_samples >= 1 is required")
         self.num_restarts = int(num_restarts)
         self.raw_samples = int(raw_samples)
+        self.mc_samples = int(mc_samples)
         self.initial_designs = sobol_design(space, self.n_initial, self.seed)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         ask_index = self.n_observations + self._asks_since_tell - 1
-        initial = initial_ask(self.initial_designs, ask_index, self.n_observations, self.space, rng)
+        initial = initial_ask(
+            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
+        )
         if initial is not None:
             design, self.last_ask_info = initial
             return design
@@ -90,6 +112,9 @@ class GaussianProcessBO(Optimizer):
         seed = int(rng.integers(2**31))
         x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
         y = torch.tensor(self.rewards, dtype=torch.float64).unsqueeze(-1)
+        pending = (
+            torch.tensor(self.space.to_unit(self.pending), dtype=torch.float64) if len(self.pending) else None
+        )
         bounds = torch.stack([torch.zeros(self.space.dim), torch.ones(self.space.dim)]).to(torch.float64)
         with torch.random.fork_rng(), warnings.catch_warnings():
             torch.manual_seed(seed)
@@ -99,7 +124,7 @@ class GaussianProcessBO(Optimizer):
             )
             model = _fitted_gp(x, y)
             fitted = time.perf_counter()
-            acquisition = self._acquisition(model, x, y)
+            acquisition = self._acquisition(model, x, y, pending, seed)
             candidate, value = optimize_acqf(
                 acquisition,
                 bounds=bounds,
@@ -118,11 +143,23 @@ class GaussianProcessBO(Optimizer):
             "fit_seconds": fitted - start,
             "think_seconds": done - start,
         }
+        if pending is not None:
+            self.last_ask_info["pending"] = len(pending)
         return self.space.from_unit(candidate.detach().numpy().reshape(-1))
 
-    def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
-        """LogEI against the best observed reward (a noiseless incumbent)."""
-        return LogExpectedImprovement(model, best_f=y.max())
+    def _acquisition(
+        self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor, pending: torch.Tensor | None, seed: int
+    ) -> object:
+        """LogEI against the best observed reward (a noiseless incumbent); its q-form with pending designs.
+
+        The analytic LogEI has no ``X_pending``, so with pending designs (unit cube) the Monte
+        Carlo ``qLogExpectedImprovement`` with the same incumbent takes them, its samples from a
+        ``SobolQMCNormalSampler`` seeded by the ask's ``seed``.
+        """
+        if pending is None:
+            return LogExpectedImprovement(model, best_f=y.max())
+        sampler = SobolQMCNormalSampler(sample_shape=torch.Size([self.mc_samples]), seed=seed)
+        return qLogExpectedImprovement(model, best_f=y.max(), sampler=sampler, X_pending=pending)
 
     def answer(self) -> tuple[np.ndarray, float] | None:
         """The observed design with the best posterior mean of a GP fitted on every observation, and that mean.
@@ -161,26 +198,26 @@ class NoisyGaussianProcessBO(GaussianProcessBO):
     is ``qLogNoisyExpectedImprovement`` with the observed designs as ``X_baseline``, which
     integrates over the GP's belief of which observed design is best instead of trusting the
     best noisy reward (a lucky throw would otherwise set the bar too high). Its quasi-Monte Carlo
-    samples are drawn under the ask's seeded random state, so the same seed and observations give
-    the same design.
+    samples (``mc_samples``, 128) are drawn under the ask's seeded random state, so the same seed
+    and observations give the same design. Pending designs join it as ``X_pending``.
     """
 
     name = "gp_noisy"
     acquisition_name = "log_nei"
 
-    def __init__(
-        self, space: DesignSpace, seed: int = 0, *, mc_samples: int = MC_SAMPLES, **options: int
-    ) -> None:
-        """GP-NEI over ``space``; ``mc_samples`` quasi-Monte Carlo samples estimate the improvement (128)."""
-        super().__init__(space, seed, **options)
-        if mc_samples < 1:
-            raise ValueError("gp_noisy: mc_samples >= 1 is required")
-        self.mc_samples = int(mc_samples)
+    def _acquisition(
+        self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor, pending: torch.Tensor | None, seed: int
+    ) -> object:
+        """The noisy expected improvement over the observed designs (pruned to those that may be the best).
 
-    def _acquisition(self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor) -> object:
-        """The noisy expected improvement over the observed designs (pruned to those that may be the best)."""
+        Pending designs (unit cube) are BoTorch's ``X_pending``: the improvement is incremental
+        over the observed and the pending designs together. The sampler's seed comes from the
+        ask's seeded PyTorch state, as it did before pending designs existed.
+        """
         sampler = SobolQMCNormalSampler(sample_shape=torch.Size([self.mc_samples]))
-        return qLogNoisyExpectedImprovement(model, X_baseline=x, sampler=sampler, prune_baseline=True)
+        return qLogNoisyExpectedImprovement(
+            model, X_baseline=x, sampler=sampler, prune_baseline=True, X_pending=pending
+        )
 
 
 __all__ = ["MC_SAMPLES", "NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO", "NoisyGaussianProcessBO"]

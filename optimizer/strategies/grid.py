@@ -20,6 +20,9 @@ order. What it leaves open, and what this module does:
   and was never told is therefore visited again later; a run rebuilt from its trial store asks
   for the same points.
 - Beyond the grid (every point told): uniform random designs, like the random baseline.
+- Pending designs (``ask(pending=...)``, other cells' unmeasured ones) are accepted and
+  ignored: the grid has its own schedule (the visiting order and which points were told), and a
+  cell's asks since the last tell already step through distinct points.
 - Other numbers of parameters (or ``counts=None`` for them): as equal counts as possible whose
   product stays within ``budget`` (100), e.g. 10-10 for 2 parameters; ``counts=`` overrides.
 """

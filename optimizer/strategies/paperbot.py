@@ -35,6 +35,19 @@ Choices the paper leaves open, and where each setting comes from:
   ``nn.Linear`` one; its generator is seeded from the ask's random stream, so the same seed and
   the same observations give the same design (see :class:`~optimizer.base.Optimizer`).
 
+Pending designs (``ask(pending=...)``, other cells' designs not yet measured; not in the paper,
+which runs one cell) are a *constant-liar* fantasy (Ginsbourger, Le Riche and Carraro 2010,
+"Kriging is well-suited to parallelize optimization"): on the greedy branch each joins the
+surrogate's training data with the worst observed reward as its reward (CL-min), so the fitted
+surrogate is low there and inverse design climbs elsewhere. For maximisation the minimum lie is
+the one Ginsbourger et al. found to spread a batch most; the kriging believer (the model's own
+prediction as the lie) would need a fit first, and a point at the value the network already
+predicts leaves the fit, and so the climb, about where they were. The worst observed
+reward is inside the range the standardisation already spans (the mean and spread are taken over
+the fit's data, lies included). Everything else is the paper's method unchanged: the epsilon
+branch and the uniform draws before two observations ignore pending designs (they are already
+spread), and with no pending designs every ask is what it was before.
+
 Adaptation ("Adaptation of Kirigami Gripper to Different Objects"): ``warm_start`` (a path
 written by :meth:`PaperBot.save_weights`, or a state dict) makes every fit start from those
 weights instead of a fresh initialisation; the 1000 iterations, the optimizer and the data are
@@ -140,7 +153,8 @@ class PaperBot(Optimizer):
 
     After each ask, ``last_ask_info`` holds ``branch`` ("random" or "greedy"), ``reason``,
     ``predicted_reward`` (reward units), ``fit_loss`` (Huber loss on standardised rewards, last
-    tenth of training), ``fit_seconds``, ``design_seconds`` and ``think_seconds``.
+    tenth of training), ``fit_seconds``, ``design_seconds``, ``think_seconds`` and, when the
+    greedy ask had pending designs, ``pending_fitted`` (how many joined the fit with the lie).
     """
 
     name = "paperbot"
@@ -191,6 +205,7 @@ class PaperBot(Optimizer):
             self.surrogate.load_state_dict(state)  # refuses weights of another shape, with the key
             self.warm_start = state
         self._fitted_on: int | None = None  # observations behind the surrogate's current weights
+        self._fitted_with_lies = False  # whether those weights also fitted pending designs' lies
         self._reward_mean = 0.0
         self._reward_scale = 1.0
 
@@ -207,7 +222,7 @@ class PaperBot(Optimizer):
         torch_seed = int(rng.integers(0, 2**63 - 1))
         starts = self.space.sample(rng, self.n_starts)
         with fast_cpu_math(self.num_threads):
-            fit = self._fit(torch_seed)
+            fit = self._fit(torch_seed, self.pending)
             fitted = time.perf_counter()
             result = inverse_design(
                 self.surrogate, self.space, starts, steps=self.design_steps, step_size=self.design_step_size
@@ -224,6 +239,8 @@ class PaperBot(Optimizer):
             "think_seconds": done - start,
             "warm_start": self.warm_start is not None,
         }
+        if len(self.pending):
+            self.last_ask_info["pending_fitted"] = len(self.pending)
         return result.design
 
     def _random_info(self, reason: str, start: float) -> dict[str, Any]:
@@ -235,22 +252,31 @@ class PaperBot(Optimizer):
             "think_seconds": time.perf_counter() - start,
         }
 
-    def _fit(self, torch_seed: int) -> FitResult:
-        """Fit the surrogate to every observation, from the warm start or a fresh initialisation."""
+    def _fit(self, torch_seed: int, pending: np.ndarray | None = None) -> FitResult:
+        """Fit the surrogate to every observation, from the warm start or a fresh initialisation.
+
+        ``pending`` designs join the data with the worst observed reward (the constant liar, see
+        the module docstring); None or empty fits the observations alone, as the paper does.
+        """
         generator = torch.Generator().manual_seed(torch_seed)
         if self.warm_start is not None:
             self.surrogate.load_state_dict(self.warm_start)
         else:
             self.surrogate.reset(generator)
-        rewards = self.rewards
+        designs, rewards = self.designs, self.rewards
+        lied = pending is not None and len(pending) > 0
+        if lied:
+            designs = np.vstack([designs, pending])
+            rewards = np.concatenate([rewards, np.full(len(pending), float(rewards.min()))])
         mean = float(rewards.mean())
         scale = float(rewards.std())
         scale = scale if scale > 0 else 1.0
-        x = torch.from_numpy(self.space.to_unit(self.designs).astype(np.float32))
+        x = torch.from_numpy(self.space.to_unit(designs).astype(np.float32))
         y = torch.from_numpy(((rewards - mean) / scale).astype(np.float32))
         result = self.surrogate.fit(x, y, generator, self.fit_settings)
         self._reward_mean, self._reward_scale = mean, scale
         self._fitted_on = self.n_observations
+        self._fitted_with_lies = lied
         return result
 
     # -- the surrogate, for reports and adaptation ---------------------------------------------
@@ -264,7 +290,11 @@ class PaperBot(Optimizer):
             return self._fit(int(rng.integers(0, 2**63 - 1)))
 
     def predict(self, designs: np.ndarray) -> np.ndarray:
-        """The surrogate's predicted rewards (reward units) for designs ``(n, d)`` or ``(d,)``."""
+        """The last fitted surrogate's predicted rewards (reward units) for designs ``(n, d)`` or ``(d,)``.
+
+        The last fit is the last greedy ask's (pending designs' lies included, if it had any) or
+        :meth:`fit_surrogate`'s.
+        """
         if self._fitted_on is None:
             raise RuntimeError("paperbot: no surrogate has been fitted yet (call fit_surrogate)")
         z = np.asarray(designs, dtype=float)
@@ -274,8 +304,12 @@ class PaperBot(Optimizer):
         return pred if z.ndim == 2 else pred.reshape(())
 
     def save_weights(self, path: str | os.PathLike[str]) -> None:
-        """Write the surrogate fitted to all observations (fitting it first if needed) for ``warm_start``."""
-        if self._fitted_on != self.n_observations:
+        """Write the surrogate fitted to all observations (fitting it first if needed) for ``warm_start``.
+
+        Weights an ask fitted with pending designs' lies are refitted first: the saved surrogate
+        has seen measurements only.
+        """
+        if self._fitted_on != self.n_observations or self._fitted_with_lies:
             self.fit_surrogate()
         self.surrogate.save(path)
 

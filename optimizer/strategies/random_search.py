@@ -8,7 +8,11 @@ from optimizer.base import Optimizer
 
 
 class RandomSearch(Optimizer):
-    """Each ask is a uniform draw from the feasible set, independent of what was told."""
+    """Each ask is a uniform draw from the feasible set, independent of what was told.
+
+    Pending designs (``ask(pending=...)``) are accepted and ignored: independent uniform draws
+    are already spread, and two of them coincide with probability 0.
+    """
 
     name = "random"
 

@@ -24,6 +24,9 @@ Settings, and where they come from:
 - the k-th population is drawn from a generator seeded by (seed, k); with the rewards told so
   far that fixes every design, so the same seed and observations give the same asks, and a run
   rebuilt from its trial store continues the same search.
+- pending designs (``ask(pending=...)``, other cells' unmeasured ones) are accepted and
+  ignored: a generation's population is the schedule, handed out member by member, and steering
+  away from pending designs would bias the distribution's gradient estimate.
 - a told design is matched to the first not-yet-told member of the current population whose
   built design it equals; a told design that matches none (one this strategy did not propose)
   joins the generation as a sample at its own position.
