@@ -402,6 +402,45 @@ def _execute(todo: Sequence[BenchRun], workers: int) -> Iterator[dict[str, Any]]
             yield future.result()
 
 
+RAY_LOCAL = "local"  #: ``--ray`` without an address: a Ray instance started here with ``workers`` CPUs
+
+
+def _execute_on_ray(todo: Sequence[BenchRun], address: str, workers: int) -> Iterator[dict[str, Any]]:
+    """The records of ``todo`` as Ray tasks finish, one CPU each, on ``address`` or a local Ray.
+
+    A run is :func:`run_one` as in a pool worker (one torch thread, every draw from its seed), so
+    its record is the same wherever it ran. On a cluster every node needs paperbot installed (the
+    tasks import it); a Ray this call started is shut down afterwards, one already running is kept.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ValueError(
+            "bench --ray needs Ray, which is not installed: pip install 'paperbot[cluster]'"
+        ) from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address == RAY_LOCAL:
+            ray.init(
+                num_cpus=workers, _node_ip_address="127.0.0.1", **options
+            )  # a local Ray stays on loopback
+        else:
+            try:
+                ray.init(address=address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise ValueError(f"bench --ray {address}: cannot connect to the Ray cluster: {exc}") from None
+    try:
+        task = ray.remote(num_cpus=1)(run_one)
+        pending = [task.remote(run) for run in todo]
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(finished[0])
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
 def bench(
     optimizers: Sequence[str],
     spaces: Sequence[str],
@@ -412,11 +451,14 @@ def bench(
     command: str,
     on_done: Callable[[dict[str, Any], int, int], None] | None = None,
     suite: str = "cell",
+    ray_address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every combination, write curves.json, the suite's figures and table.md; returns the summary rows.
 
     ``spaces`` must belong to ``suite`` (cell spaces for ``"cell"``, function names for
-    ``"functions"``); an unknown name raises ValueError listing the suite's.
+    ``"functions"``); an unknown name raises ValueError listing the suite's. The runs go to a
+    pool of ``workers`` processes, or, with ``ray_address``, to Ray tasks (:data:`RAY_LOCAL`
+    for a Ray started here, else a cluster's address): the same records and runs.jsonl either way.
     """
     from optimizer import make_optimizer
 
@@ -452,7 +494,10 @@ def bench(
     ]
     todo = [r for r in runs if (r.optimizer, r.space, r.seed, r.trials) not in finished]
     with done_file.open("a") as log:
-        for record in _execute(todo, workers):
+        executed = (
+            _execute(todo, workers) if ray_address is None else _execute_on_ray(todo, ray_address, workers)
+        )
+        for record in executed:
             records.append(record)
             log.write(json.dumps(records[-1]) + "\n")
             log.flush()

@@ -334,6 +334,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             command,
             progress,
             suite=args.suite,
+            ray_address=args.ray,
         )
     finally:
         progress.close()
@@ -518,6 +519,15 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="trials per run (default 100: the functions suite reports 30, 60 and 100)",
+    )
+    bench.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run each (strategy, space, seed) as a Ray task: on a local Ray with --workers CPUs, or on "
+        "the cluster at ADDRESS (e.g. auto, ray://head:10001; every node needs paperbot installed)",
     )
     bench.add_argument(
         "--workers", type=int, default=2, help="parallel processes (default 2; 1 runs in this process)"
