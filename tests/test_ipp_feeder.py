@@ -1,5 +1,8 @@
 """The IPP paper feeder against a real IPP printer: CUPS's ``ippeveprinter`` (package cups-ipp-utils).
 
+One file on purpose (over 600 lines): every test shares the printer fixtures (the private D-Bus,
+the print commands that make a page jam or the tray run empty), and splitting would copy them.
+
 Each test starts its own printer on a free port and stops it (and the print commands it ran, one
 process group) by its PID. ``ippeveprinter`` needs a D-Bus to start (its DNS-SD client connects
 to the system bus even with ``-r off``); a private ``dbus-daemon`` on a socket in a temporary

@@ -1,4 +1,8 @@
-"""Tests of the validating tree loader: every error kind at its exact FILE:LINE, and valid trees build."""
+"""Tests of the validating tree loader: every error kind at its exact FILE:LINE, and valid trees build.
+
+One file on purpose (over 600 lines): it is the catalogue of the loader's refusals, one test per
+kind of mistake, all through the public face (trees.loader) whatever module checks it.
+"""
 
 import re
 import xml.etree.ElementTree as ET

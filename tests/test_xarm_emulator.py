@@ -1,6 +1,9 @@
 """The xArm 7 emulator against the unmodified vendor SDK (xarm-python-sdk), over loopback.
 
 Each test binds its own 127.0.0.N (N in 40..79) so tests never share a controller.
+
+One file on purpose (over 600 lines): it is the emulator's contract with the SDK, read top to
+bottom in the order a session meets it (connect, enable, move, tools, faults), one test per rule.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from cell.runtime import cli_parser
 from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.status import format_status, run_status
 from optimizer.store import StoreError
@@ -343,239 +344,29 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-# -- parser -----------------------------------------------------------------------------------------
+# -- entry point ------------------------------------------------------------------------------------
+
+COMMANDS = {
+    name: globals()[name]
+    for name in (
+        "cmd_run",
+        "cmd_resume",
+        "cmd_status",
+        "cmd_log",
+        "cmd_report",
+        "cmd_bench",
+        "cmd_tree_check",
+        "cmd_tree_show",
+        "cmd_cell_check",
+        "cmd_emulate_xarm",
+    )
+}
+"""Every command's handler by name, for :func:`cell.runtime.cli_parser.build_parser`."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every command."""
-    parser = argparse.ArgumentParser(
-        prog="paperbot", description="Design paper tools by trial and error on a robot cell."
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    run = sub.add_parser(
-        "run",
-        help="start a run of a task tree",
-        description="Start a run: validate everything, then tick the tree until the planned trials are complete.",
-    )
-    run.add_argument("tree", help="task name (airplane, gripper) or path of a BT.CPP v4 tree file")
-    run.add_argument("--cell", default="sim", help="'sim' (default) or a cell YAML file")
-    run.add_argument("--trials", type=int, default=100, help="trials to complete (default 100)")
-    run.add_argument(
-        "--optimizer",
-        default="paperbot",
-        help="strategy: paperbot (default, the paper's method), ensemble, random, grid, snes, gp, gp_noisy; "
-        "fixed re-measures one design",
-    )
-    run.add_argument(
-        "--object-size",
-        type=float,
-        default=None,
-        help="gripper task: the object's size on the load cells, cm (default 5)",
-    )
-    run.add_argument(
-        "--confirm",
-        type=int,
-        default=None,
-        metavar="K",
-        help="spend the last K trials re-measuring the best candidates; the run answers with the best "
-        "mean of repeated measurements (answer.json, status, report)",
-    )
-    run.add_argument(
-        "--design-from", default=None, help="with --optimizer fixed: re-measure the best design of this run"
-    )
-    run.add_argument(
-        "--adapt-from",
-        default=None,
-        help="start the paperbot surrogate from the weights a previous run saved",
-    )
-    run.add_argument(
-        "--seed", type=int, default=0, help="seed of the optimizer and the simulated cell (default 0)"
-    )
-    run.add_argument(
-        "--space", default=None, help="design space: airplane5 (default) or airplane3 (symmetric); gripper4"
-    )
-    run.add_argument("--faults", default=None, help="simulated fault rates: RATE for all, or KIND=RATE,...")
-    run.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-DATE-TIME)")
-    run.add_argument(
-        "--max-failures", type=int, default=5, help="failed trials in a row that abort the run (default 5)"
-    )
-    run.add_argument(
-        "--sim-speed",
-        type=float,
-        default=None,
-        help="simulated cell: at most this many times real time (default: flat out)",
-    )
-    run.add_argument("--quiet", action="store_true", help="no progress output")
-    run.set_defaults(func=cmd_run)
-
-    resume = sub.add_parser(
-        "resume",
-        help="continue a stopped run",
-        description="Continue a paused, aborted or killed run from its trial store.",
-    )
-    resume.add_argument("run_dir")
-    resume.add_argument("--quiet", action="store_true")
-    resume.set_defaults(func=cmd_resume)
-
-    status = sub.add_parser(
-        "status", help="state of a run", description="State, counts and best trial of a run."
-    )
-    status.add_argument("run_dir")
-    status.add_argument("--json", action="store_true", help="one JSON object (the interface of DESIGN.md)")
-    status.set_defaults(func=cmd_status)
-
-    log = sub.add_parser(
-        "log", help="the tick log of a run", description="Behaviour status changes, filtered."
-    )
-    log.add_argument("run_dir")
-    log.add_argument(
-        "--trial", type=int, default=None, help="only this trial (with --tree: the tree when it ended)"
-    )
-    log.add_argument(
-        "--node",
-        default=None,
-        help="only nodes whose name or path matches the glob NODE (or whose path contains it)",
-    )
-    log.add_argument("--tick", type=int, default=None, help="only this tick (with --tree: the tree at it)")
-    log.add_argument(
-        "--status",
-        default=None,
-        help="only changes to these statuses: RUNNING, SUCCESS, FAILURE, INVALID (comma list)",
-    )
-    log.add_argument("--failures", dest="only_failures", action="store_true", help="only changes to FAILURE")
-    log.add_argument(
-        "--session", type=int, default=None, help="only this session (0 the first run, 1 the first resume...)"
-    )
-    log.add_argument(
-        "--since",
-        default=None,
-        help="from this time: simulated seconds, HH:MM[:SS] or a date and time (2026-12-17T02:30)",
-    )
-    log.add_argument("--until", default=None, help="up to this time (as --since)")
-    log.add_argument(
-        "--at-tick",
-        type=int,
-        default=None,
-        metavar="N",
-        help="the whole tree at tick N: each node's status and feedback",
-    )
-    log.add_argument("--tree", action="store_true", help="show the tree at --tick N or when --trial N ended")
-    log.add_argument("--follow", action="store_true", help="keep printing new lines while the run is running")
-    log.add_argument(
-        "--export", default=None, metavar="FILE", help="write the run as a Groot2 replay file (FILE.btlog)"
-    )
-    log.add_argument("--json", action="store_true", help="raw JSON lines (with --tree: the tree as JSON)")
-    log.set_defaults(func=cmd_log)
-
-    report = sub.add_parser(
-        "report",
-        help="a run's trials, plots and Markdown summary",
-        description="Status and one line per trial; then PNG plots (reward, landings or force traces, "
-        "failures, time per trial, the best design) and report.md, drawn headless.",
-    )
-    report.add_argument("run_dir")
-    report.add_argument(
-        "--out", default=None, help="folder for the plots and report.md (default RUN_DIR/report)"
-    )
-    report.add_argument(
-        "--text", dest="text_only", action="store_true", help="only the status and the trial lines"
-    )
-    report.set_defaults(func=cmd_report)
-
-    bench = sub.add_parser(
-        "bench",
-        help="compare strategies on the simulated physics or on test functions",
-        description="Strategies x seeds x design spaces. --suite cell (default): the simulated throw "
-        "and pull test, writes curves.json, fig5.png, fig6.png and table.md. --suite functions: "
-        "21 of BoTorch's test functions in seven families (some noisy, one constrained) on boxes "
-        "shifted by -20%% of their range, reward -f(x); writes curves.json, regret.png and table.md "
-        "with the regret f(answer) - f* at 30, 60 and the last evaluation, normalised by random "
-        "search's, and wins/ties/losses against gp, e.g. paperbot bench --suite functions "
-        "--optimizers random,gp --seeds 10. runs.jsonl in --out makes an interrupted bench resume.",
-    )
-    bench.add_argument(
-        "--suite",
-        choices=("cell", "functions"),
-        default="cell",
-        help="cell: simulated physics spaces (default); functions: synthetic test functions with known optimum",
-    )
-    bench.add_argument(
-        "--optimizers",
-        default=None,
-        help="comma-separated strategies (default: cell suite, every optimizer but fixed; "
-        "functions suite, paperbot,ensemble,gp,snes,random)",
-    )
-    bench.add_argument(
-        "--spaces",
-        default=None,
-        help="comma-separated design spaces of the suite (default: cell, airplane5,airplane3; "
-        "functions, all 21 of optimizer/benchmark_functions.py)",
-    )
-    bench.add_argument("--seeds", type=int, default=10, help="seeds per strategy and space (default 10)")
-    bench.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    bench.add_argument(
-        "--trials",
-        type=int,
-        default=None,
-        help="trials per run (default 100: the functions suite reports 30, 60 and 100)",
-    )
-    bench.add_argument(
-        "--ray",
-        nargs="?",
-        const="local",
-        default=None,
-        metavar="ADDRESS",
-        help="run each (strategy, space, seed) as a Ray task: on a local Ray with --workers CPUs, or on "
-        "the cluster at ADDRESS (e.g. auto, ray://head:10001; every node needs paperbot installed)",
-    )
-    bench.add_argument(
-        "--workers", type=int, default=2, help="parallel processes (default 2; 1 runs in this process)"
-    )
-    bench.add_argument("--out", default="bench", help="output folder (default bench/)")
-    bench.add_argument("--quiet", action="store_true", help="no per-run lines")
-    bench.set_defaults(func=cmd_bench)
-
-    tree = sub.add_parser("tree", help="check or show a tree file").add_subparsers(
-        dest="tree_command", required=True
-    )
-    check = tree.add_parser("check", help="validate a tree file (file:line errors)")
-    check.add_argument("tree")
-    check.set_defaults(func=cmd_tree_check)
-    show = tree.add_parser("show", help="print a tree")
-    show.add_argument("tree")
-    show.add_argument("--png", default=None, help="also draw it to this PNG (needs Graphviz's dot)")
-    show.set_defaults(func=cmd_tree_show)
-
-    cell = sub.add_parser("cell", help="check a cell file").add_subparsers(dest="cell_command", required=True)
-    cell_check = cell.add_parser("check", help="validate a cell YAML file (and connect to its devices)")
-    cell_check.add_argument("cell")
-    cell_check.add_argument(
-        "--connect",
-        action="store_true",
-        help="also connect to each real device and report what it answers (version, state, errors)",
-    )
-    cell_check.set_defaults(func=cmd_cell_check)
-
-    emulate = sub.add_parser(
-        "emulate", help="device emulators for dry runs of a real cell file"
-    ).add_subparsers(dest="emulated", required=True)
-    xarm = emulate.add_parser(
-        "xarm",
-        help="an xArm controller on loopback (ports 502 and 30002) that the xArm SDK drives; runs until Ctrl-C",
-    )
-    xarm.add_argument("--host", required=True, help="the loopback address to serve on, e.g. 127.0.0.21")
-    xarm.add_argument(
-        "--faults",
-        default=None,
-        help="faults to inject: KIND@N (at the N-th motion) or KIND=P (probability per motion), "
-        "comma-separated; kinds collision, stall, drop, estop",
-    )
-    xarm.add_argument(
-        "--time-scale", type=float, default=1.0, help="motions run this many times faster than the real arm"
-    )
-    xarm.set_defaults(func=cmd_emulate_xarm)
-    return parser
+    """The argument parser of every command (:mod:`cell.runtime.cli_parser`)."""
+    return cli_parser.build_parser(COMMANDS)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,5 +1,8 @@
 """The run directory's soundness, tried as a careless night would try it, with figures.
 
+One script on purpose (over 600 lines): the six parts share the run-making and checking helpers,
+and the campaign is run and read as one report.
+
 Six parts, each counting what it tried and what held:
 
 1. kill -9 at random moments: simulated runs with faults, killed after random gaps and resumed

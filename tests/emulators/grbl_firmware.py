@@ -1,5 +1,9 @@
 r"""An emulated GRBL 1.1h cutter on a pty, answering as the stock firmware does.
 
+One module on purpose (over 600 lines): it is one firmware state machine, the line reader, the
+G-code parser, the planner's timing and the alarms all reading and changing the same state, each
+part kept in the order of the grbl source file it ports so that the two read side by side.
+
 Use :class:`GrblFirmware` wherever a test needs the drag-knife cutter. It is a port of the parts
 of grbl 1.1h (gnea/grbl: ``protocol.c``, ``gcode.c``, ``system.c``, ``report.c``,
 ``motion_control.c``, ``limits.c``) that a host sees over the serial line:
