@@ -13,19 +13,42 @@ design recorded for it.
 
 from __future__ import annotations
 
-import json
 import os
 import sqlite3
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-TRIAL_STATES = ("proposed", "building", "measured", "completed", "failed")
-IN_PROGRESS = ("proposed", "building", "measured")
-RUN_STATES = ("running", "paused", "completed", "aborted", "failed")
+from optimizer.store_rules import (
+    COLUMNS,
+    IN_PROGRESS,
+    RUN_STATES,
+    TRIAL_STATES,
+    StoreError,
+    TrialRecord,
+    busy,
+    check_run_state,
+    check_transition,
+    encode,
+    encode_detail,
+    event_from_row,
+    next_attempt,
+    proposed_detail,
+    record_from_row,
+)
+
+# the states, the rules and the record are optimizer.store_rules's, shared with the PostgreSQL store
+__all__ = [
+    "IN_PROGRESS",
+    "RUN_STATES",
+    "TRIAL_STATES",
+    "StoreError",
+    "TrialRecord",
+    "TrialStore",
+    "connect_readonly",
+]
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS trials (
@@ -73,27 +96,6 @@ def connect_readonly(path: Path) -> sqlite3.Connection:
         if "unable to open" not in str(exc) or os.access(path.parent, os.W_OK):
             raise
     return sqlite3.connect(f"file:{path}?mode=ro&immutable=1", **options)  # type: ignore[arg-type]
-
-
-class StoreError(RuntimeError):
-    """A state change that the store refuses (unknown trial, illegal transition)."""
-
-
-@dataclass(frozen=True)
-class TrialRecord:
-    """One row of the trials table."""
-
-    trial: int
-    state: str
-    design: dict[str, float]
-    proposal: dict[str, Any]
-    reward: float | None
-    measurement: dict[str, Any] | None
-    reason: str | None
-    attempts: int
-    created_wall: float
-    updated_wall: float
-    sim_time: float | None
 
 
 class TrialStore:
@@ -153,7 +155,7 @@ class TrialStore:
     ) -> None:
         db.execute(
             "INSERT INTO events (trial, state, wall, sim_time, detail) VALUES (?, ?, ?, ?, ?)",
-            (trial, state, time.time(), sim_time, json.dumps(detail) if detail is not None else None),
+            (trial, state, time.time(), sim_time, encode_detail(detail)),
         )
 
     # -- trial state changes --------------------------------------------------------------------
@@ -164,38 +166,32 @@ class TrialStore:
         """Record a new trial with its design before anything is built; returns its number (1-based)."""
         now = time.time()
         with self._transaction() as db:
-            busy = db.execute(
+            busy_row = db.execute(
                 "SELECT trial FROM trials WHERE state IN ('proposed', 'building', 'measured')"
             ).fetchone()
-            if busy is not None:
-                raise StoreError(
-                    f"trial {busy[0]} is still in progress: finish or fail it before proposing another"
-                )
+            if busy_row is not None:
+                raise busy(busy_row[0])
             (last,) = db.execute("SELECT COALESCE(MAX(trial), 0) FROM trials").fetchone()
             trial = int(last) + 1
             db.execute(
                 "INSERT INTO trials (trial, state, design, proposal, created_wall, updated_wall, sim_time)"
                 " VALUES (?, 'proposed', ?, ?, ?, ?, ?)",
-                (trial, json.dumps(design), json.dumps(proposal or {}), now, now, sim_time),
+                (trial, encode(design), encode(proposal or {}), now, now, sim_time),
             )
-            self._event(db, trial, "proposed", sim_time, {"design": design, **(proposal or {})})
+            self._event(db, trial, "proposed", sim_time, proposed_detail(design, proposal))
         return trial
 
     def _transition(
         self,
         trial: int,
         new_state: str,
-        allowed_from: tuple[str, ...],
         sim_time: float | None,
         detail: Any = None,
         **columns: Any,
     ) -> None:
         with self._transaction() as db:
             row = db.execute("SELECT state FROM trials WHERE trial = ?", (trial,)).fetchone()
-            if row is None:
-                raise StoreError(f"trial {trial} does not exist")
-            if row[0] not in allowed_from:
-                raise StoreError(f"trial {trial} is {row[0]}: cannot become {new_state}")
+            check_transition(trial, row[0] if row is not None else None, new_state)
             sets = ", ".join(f"{name} = ?" for name in columns)
             sql = f"UPDATE trials SET state = ?, updated_wall = ?, sim_time = ?{', ' + sets if sets else ''} WHERE trial = ?"
             db.execute(sql, (new_state, time.time(), sim_time, *columns.values(), trial))
@@ -207,10 +203,8 @@ class TrialStore:
         ``redo``: the attempt a stop interrupted starts over under its own number (the count
         stays), so an interrupted and resumed trial counts its attempts as a run that never stopped.
         """
-        done = self.get(trial).attempts
-        attempts = done if redo and done > 0 else done + 1
-        detail = {"attempt": attempts, **({"redo": True} if attempts == done else {})}
-        self._transition(trial, "building", IN_PROGRESS, sim_time, detail, attempts=attempts)
+        attempts, detail = next_attempt(self.get(trial).attempts, redo)
+        self._transition(trial, "building", sim_time, detail, attempts=attempts)
         return attempts
 
     def mark_measured(
@@ -220,20 +214,19 @@ class TrialStore:
         self._transition(
             trial,
             "measured",
-            ("building", "measured"),
             sim_time,
             measurement,
             reward=float(reward),
-            measurement=json.dumps(measurement),
+            measurement=encode(measurement),
         )
 
     def complete(self, trial: int, sim_time: float | None = None) -> None:
         """The measured trial is recorded for good (and told to the optimizer)."""
-        self._transition(trial, "completed", ("measured",), sim_time)
+        self._transition(trial, "completed", sim_time)
 
     def fail(self, trial: int, reason: str, sim_time: float | None = None) -> None:
         """Retries and recovery are exhausted: the trial ends ``failed`` with ``reason``."""
-        self._transition(trial, "failed", IN_PROGRESS, sim_time, {"reason": reason}, reason=reason)
+        self._transition(trial, "failed", sim_time, {"reason": reason}, reason=reason)
 
     def note(self, trial: int | None, what: str, detail: Any = None, sim_time: float | None = None) -> None:
         """Append an event that is not a state change (a fault, a recovery) for the record."""
@@ -244,8 +237,7 @@ class TrialStore:
 
     def set_run_state(self, state: str, reason: str | None = None) -> None:
         """Append the run's new state."""
-        if state not in RUN_STATES:
-            raise StoreError(f"unknown run state {state!r}")
+        check_run_state(state)
         with self._transaction() as db:
             db.execute(
                 "INSERT INTO run_states (state, reason, wall) VALUES (?, ?, ?)", (state, reason, time.time())
@@ -260,21 +252,9 @@ class TrialStore:
 
     @staticmethod
     def _record(row: tuple) -> TrialRecord:
-        return TrialRecord(
-            trial=row[0],
-            state=row[1],
-            design=json.loads(row[2]),
-            proposal=json.loads(row[3]),
-            reward=row[4],
-            measurement=json.loads(row[5]) if row[5] else None,
-            reason=row[6],
-            attempts=row[7],
-            created_wall=row[8],
-            updated_wall=row[9],
-            sim_time=row[10],
-        )
+        return record_from_row(row)
 
-    _COLUMNS = "trial, state, design, proposal, reward, measurement, reason, attempts, created_wall, updated_wall, sim_time"
+    _COLUMNS = COLUMNS
 
     def get(self, trial: int) -> TrialRecord:
         """One trial; raises StoreError if it does not exist."""
@@ -340,14 +320,4 @@ class TrialStore:
             sql + (" WHERE trial = ?" if trial is not None else "") + " ORDER BY id",
             (trial,) if trial is not None else (),
         ).fetchall()
-        return [
-            {
-                "id": r[0],
-                "trial": r[1],
-                "state": r[2],
-                "wall": r[3],
-                "sim_time": r[4],
-                "detail": json.loads(r[5]) if r[5] else None,
-            }
-            for r in rows
-        ]
+        return [event_from_row(r) for r in rows]

@@ -1,0 +1,561 @@
+"""The trial store of a study in PostgreSQL: several cells, one database, one committed transaction per change.
+
+The same trials, events and run states as the SQLite store of a run directory
+(:mod:`optimizer.store`), with the same transitions and reads (:mod:`optimizer.store_rules` is the
+one definition of both), made ready for several cells sharing one study:
+
+- every trial, event and run state records the ``cell`` whose store wrote it (a name given at open);
+- trial numbers are the study's, allocated by the database from a counter row that each proposal
+  increments inside its own transaction: gap-free and in commit order (trial N is the study's Nth
+  proposal), and no two cells ever get the same number;
+- each cell has at most one trial in progress (a partial unique index says so in the schema), and
+  ``in_progress()``, ``last_finished()``, ``consecutive_failures()`` and ``run_state()`` are the
+  cell's own, so a cell never re-runs, reports or counts another cell's trial; a cell may not change
+  another cell's trial either. ``get``, ``trials``, ``counts``, ``best`` and ``events`` are the study's.
+
+Isolation: READ COMMITTED with row locks, not SERIALIZABLE. Each state change locks what it changes
+(``SELECT ... FOR UPDATE`` on the trial's row; a proposal updates the study's counter row, which
+serializes proposals) before it reads the state it checks, so two connections never make conflicting
+changes: the second waits for the first to commit and then checks against what it committed. No
+transaction can fail for a serialization conflict, so none needs to be retried (a retry loop would
+blur "applied or not" for the caller), and the invariants are also the schema's (CHECK constraints, the
+one-in-progress-per-cell index). Every commit is durable (``synchronous_commit=on`` for the session).
+
+A study is named by a URL, ``postgresql://user@127.0.0.1:5432/study``, or a libpq conninfo. Opening
+one makes its tables in an empty database, and refuses, with one line, a database that holds other
+tables or a study of a newer schema. A lost connection raises :class:`StudyConnectionError` naming
+the study and saying whether the change was applied: a transaction is either committed or not,
+and only a connection lost during the COMMIT itself leaves the caller unsure which (reconnecting is
+not this module's business yet).
+
+psycopg 3 is imported only when a study is opened: ``pip install 'paperbot[study]'``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from optimizer.store_rules import (
+    COLUMNS,
+    FINISHED,
+    IN_PROGRESS,
+    TRIAL_STATES,
+    StoreError,
+    TrialRecord,
+    busy,
+    check_run_state,
+    check_transition,
+    encode,
+    encode_detail,
+    event_from_row,
+    missing_trial,
+    next_attempt,
+    proposed_detail,
+    record_from_row,
+)
+
+if TYPE_CHECKING:
+    import psycopg
+
+SCHEMA_VERSION = 1
+DEFAULT_CELL = "cell"
+INSTALL_HINT = "PostgreSQL studies need psycopg 3: pip install 'paperbot[study]'"
+#: The study's tables: a database holding any other is not a study.
+TABLES = frozenset({"paperbot_study", "trials", "events", "run_states"})
+_SCHEMA_LOCK = 0x7061706572626F74  # the advisory lock ('paperbot') that serializes making the tables
+_SESSION = (
+    "SET synchronous_commit = on",  # every commit is on disk before it returns, whatever the server's default
+    "SET idle_in_transaction_session_timeout = '60s'",  # a client stuck inside a transaction frees its locks
+)
+_STATES_SQL = ", ".join(f"'{s}'" for s in TRIAL_STATES)
+_IN_PROGRESS_SQL = ", ".join(f"'{s}'" for s in IN_PROGRESS)
+_FINISHED_SQL = ", ".join(f"'{s}'" for s in FINISHED)
+
+# JSON columns are TEXT holding json.dumps's text, as in SQLite: the same bytes in both stores, the
+# design's key order kept (jsonb sorts keys), and NaN or an infinity in a measurement accepted (json
+# and jsonb refuse them). A reader can still cast: design::jsonb.
+_SCHEMA = f"""
+CREATE TABLE paperbot_study (
+    only_row boolean PRIMARY KEY DEFAULT true CHECK (only_row),
+    schema_version integer NOT NULL,
+    last_trial bigint NOT NULL DEFAULT 0,
+    created_wall double precision NOT NULL
+);
+CREATE TABLE trials (
+    trial bigint PRIMARY KEY,
+    cell text NOT NULL,
+    state text NOT NULL CHECK (state IN ({_STATES_SQL})),
+    design text NOT NULL,
+    proposal text NOT NULL DEFAULT '{{}}',
+    reward double precision,
+    measurement text,
+    reason text,
+    attempts integer NOT NULL DEFAULT 0,
+    created_wall double precision NOT NULL,
+    updated_wall double precision NOT NULL,
+    sim_time double precision
+);
+CREATE UNIQUE INDEX trials_one_in_progress_per_cell ON trials (cell) WHERE state IN ({_IN_PROGRESS_SQL});
+CREATE INDEX trials_finished_by_cell ON trials (cell, trial) WHERE state IN ({_FINISHED_SQL});
+CREATE TABLE events (
+    id bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
+    trial bigint,
+    cell text NOT NULL,
+    state text NOT NULL,
+    wall double precision NOT NULL,
+    sim_time double precision,
+    detail text
+);
+CREATE INDEX events_by_trial ON events (trial, id);
+CREATE TABLE run_states (
+    id bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
+    cell text NOT NULL,
+    state text NOT NULL CHECK (state IN ('running', 'paused', 'completed', 'aborted', 'failed')),
+    reason text,
+    wall double precision NOT NULL
+);
+CREATE INDEX run_states_by_cell ON run_states (cell, id);
+"""
+
+
+class StudyConnectionError(StoreError):
+    """The study's database cannot be reached, or the connection to it was lost."""
+
+
+class StudyExistsError(StoreError, FileExistsError):
+    """``create`` found a study in the database already (a FileExistsError, as the SQLite store's)."""
+
+
+def _psycopg() -> Any:
+    """The psycopg module, imported on first use so that the product runs without it."""
+    try:
+        import psycopg
+    except ImportError:
+        raise StoreError(INSTALL_HINT) from None
+    return psycopg
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0].strip() if text else type(exc).__name__
+
+
+def _conninfo(study: str) -> dict[str, Any]:
+    try:
+        return dict(_psycopg().conninfo.conninfo_to_dict(study))
+    except _psycopg().ProgrammingError:
+        # not echoed: it may hold a password
+        raise StoreError(
+            "the study's name cannot be read: give postgresql://user@host:port/dbname or a libpq conninfo"
+        ) from None
+
+
+def study_name(study: str) -> str:
+    """The study's name for messages: its URL without a password (``postgresql://user@host:port/dbname``)."""
+    params = _conninfo(study)
+    user = f"{params['user']}@" if params.get("user") else ""
+    port = f":{params['port']}" if params.get("port") else ""
+    return f"postgresql://{user}{params.get('host', '')}{port}/{params.get('dbname', '')}"
+
+
+def _connect(study: str, name: str, application: str, **overrides: Any) -> psycopg.Connection[Any]:
+    """An autocommit connection to the study (each transaction is begun and committed explicitly)."""
+    psycopg = _psycopg()
+    params = _conninfo(study)
+    params.setdefault("connect_timeout", "10")
+    params.setdefault("application_name", application[:63])
+    params.update(overrides)
+    try:
+        return psycopg.connect(**params, autocommit=True)
+    except psycopg.Error as exc:
+        raise StudyConnectionError(f"study {name}: cannot connect: {_first_line(exc)}") from None
+
+
+@dataclass
+class _Change:
+    """One transaction in progress: its cursor, and what it changes (for the message if it is lost)."""
+
+    cursor: Any
+    what: str
+
+
+class PostgresTrialStore:
+    """The trial store of one cell in a study kept in PostgreSQL (the same API as :class:`~optimizer.store.TrialStore`)."""
+
+    def __init__(self, study: str, cell: str = DEFAULT_CELL, readonly: bool = False) -> None:
+        """Open the study ``study`` (a URL or conninfo) for ``cell``, making its tables in an empty database.
+
+        ``readonly`` opens an existing study without writing to it. Raises StoreError (one line)
+        for a database that is not a paperbot study, or a study of a newer schema, and
+        StudyConnectionError when the database cannot be reached.
+        """
+        self._open(study, cell, readonly, must_be_new=False)
+
+    @classmethod
+    def create(cls, study: str) -> None:
+        """Make a new, empty study: the database if it is missing, then its tables, all at once.
+
+        The tables are made in one transaction, so a reader (or a kill) never meets a half-made study.
+
+        Raises:
+            StudyExistsError: the database holds a study already.
+            StoreError: the database holds tables that are not a study's.
+        """
+        store = cls.__new__(cls)
+        try:
+            store._open(study, DEFAULT_CELL, readonly=False, must_be_new=True)
+        except StudyConnectionError:
+            if not _create_database(study, study_name(study)):
+                raise
+            store._open(study, DEFAULT_CELL, readonly=False, must_be_new=True)
+        store.close()
+
+    def _open(self, study: str, cell: str, readonly: bool, must_be_new: bool) -> None:
+        if not isinstance(cell, str) or not cell.strip():
+            raise StoreError(f"a cell needs a name, got {cell!r}")
+        self.study = study_name(study)
+        self.cell = cell
+        self.readonly = readonly
+        self._lock = threading.RLock()  # one transaction or read at a time on the connection
+        self._db = _connect(study, self.study, f"paperbot {cell}")
+        try:
+            self._prepare(create=not readonly, must_be_new=must_be_new)
+        except BaseException:
+            self._db.close()
+            raise
+
+    def close(self) -> None:
+        """Close the connection to the study."""
+        self._db.close()
+
+    # -- the connection and its transactions ----------------------------------------------------
+
+    def _prepare(self, create: bool, must_be_new: bool = False) -> None:
+        """Set the session up, then check (or make) the study's tables under the schema lock."""
+        try:
+            for setting in _SESSION + (("SET default_transaction_read_only = on",) if self.readonly else ()):
+                self._db.execute(setting)
+        except _psycopg().Error as exc:
+            raise self._failure(exc, "opening the study", committing=False) from None
+        with self._transaction("making the study's tables", writing=False) as change:
+            cur = change.cursor
+            if not self.readonly:
+                cur.execute("SELECT pg_advisory_xact_lock(%s)", (_SCHEMA_LOCK,))
+            found = {
+                row[0]
+                for row in cur.execute(
+                    "SELECT n.nspname || '.' || c.relname FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace"
+                    " WHERE c.relkind IN ('r', 'p', 'v', 'm', 'f')"
+                    " AND n.nspname NOT IN ('pg_catalog', 'information_schema') AND n.nspname NOT LIKE 'pg\\_%'"
+                )
+            }
+            if not found:
+                if not create:
+                    raise StoreError(f"study {self.study}: the database holds no paperbot study")
+                cur.execute(_SCHEMA)
+                cur.execute(
+                    "INSERT INTO paperbot_study (schema_version, created_wall) VALUES (%s, %s)",
+                    (SCHEMA_VERSION, time.time()),
+                )
+                return
+            ours = {f"public.{table}" for table in TABLES}
+            if "public.paperbot_study" not in found:
+                raise StoreError(
+                    f"study {self.study}: the database holds tables that are not a paperbot study"
+                    f" ({', '.join(sorted(found)[:5])}{', ...' if len(found) > 5 else ''}): name an empty database"
+                )
+            row = cur.execute("SELECT schema_version FROM paperbot_study").fetchone()
+            version = row[0] if row else None
+            if version is None:
+                raise StoreError(
+                    f"study {self.study}: a damaged paperbot study (its paperbot_study row is gone)"
+                )
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"study {self.study}: its schema version {version} is newer than this paperbot's"
+                    f" ({SCHEMA_VERSION}): use a newer paperbot"
+                )
+            if found != ours:
+                extra, missing = sorted(found - ours), sorted(ours - found)
+                raise StoreError(
+                    f"study {self.study}: not a paperbot study as this paperbot knows it"
+                    + (f"; tables that are not its: {', '.join(extra)}" if extra else "")
+                    + (f"; tables missing: {', '.join(missing)}" if missing else "")
+                )
+            if must_be_new:
+                raise StudyExistsError(f"study {self.study}: a study is there already")
+
+    def _usable(self) -> None:
+        if self._db.broken:
+            raise StudyConnectionError(
+                f"study {self.study}: the connection was lost earlier: open the study again"
+            )
+        if self._db.closed:
+            raise StoreError(f"study {self.study}: the store is closed")
+
+    def _failure(self, exc: BaseException, what: str | None, committing: bool) -> StoreError:
+        """The one-line StoreError for a database error met while ``what`` (None: a read) was under way."""
+        psycopg = _psycopg()
+        sqlstate = getattr(exc, "sqlstate", None) or ""
+        lost = self._db.broken or self._db.closed or sqlstate.startswith(("08", "57P"))
+        if lost and committing:
+            return StudyConnectionError(
+                f"study {self.study}: the connection was lost while committing {what}: it may or may not"
+                f" have been applied; open the study again and look ({_first_line(exc)})"
+            )
+        if lost or (isinstance(exc, psycopg.OperationalError) and not sqlstate):
+            outcome = f"{what} was not applied" if what else "nothing was read"
+            return StudyConnectionError(
+                f"study {self.study}: the connection was lost ({_first_line(exc)}): {outcome}"
+            )
+        return StoreError(f"study {self.study}: the database refused {what or 'a read'}: {_first_line(exc)}")
+
+    @contextmanager
+    def _transaction(self, what: str, writing: bool = True) -> Iterator[_Change]:
+        """One committed transaction; rolled back whole if anything in it raises."""
+        if writing and self.readonly:
+            raise StoreError(f"study {self.study}: opened read-only, cannot record {what}")
+        psycopg = _psycopg()
+        with self._lock:
+            self._usable()
+            change = _Change(self._db.cursor(), what)
+            try:
+                change.cursor.execute("BEGIN ISOLATION LEVEL READ COMMITTED")
+                try:
+                    yield change
+                except BaseException:
+                    if not self._db.broken:
+                        self._db.execute("ROLLBACK")
+                    raise
+            except psycopg.Error as exc:
+                if isinstance(exc, psycopg.errors.UniqueViolation) and "one_in_progress" in str(exc):
+                    in_progress = self.in_progress()
+                    raise busy(in_progress.trial if in_progress else 0) from None
+                raise self._failure(exc, change.what, committing=False) from None
+            try:
+                change.cursor.execute("COMMIT")
+            except psycopg.Error as exc:
+                raise self._failure(exc, change.what, committing=True) from None
+
+    def _rows(self, sql: str, params: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+        """The rows of one read (its own snapshot: the connection commits each statement)."""
+        with self._lock:
+            self._usable()
+            try:
+                return self._db.execute(sql, params).fetchall()
+            except _psycopg().Error as exc:
+                raise self._failure(exc, None, committing=False) from None
+
+    def _event(self, cur: Any, trial: int | None, state: str, sim_time: float | None, detail: Any) -> None:
+        cur.execute(
+            "INSERT INTO events (trial, cell, state, wall, sim_time, detail) VALUES (%s, %s, %s, %s, %s, %s)",
+            (trial, self.cell, state, time.time(), sim_time, encode_detail(detail)),
+        )
+
+    # -- trial state changes --------------------------------------------------------------------
+
+    def propose(
+        self, design: dict[str, float], proposal: dict[str, Any] | None = None, sim_time: float | None = None
+    ) -> int:
+        """Record a new trial of this cell with its design before anything is built; returns its study-wide number."""
+        now = time.time()
+        with self._transaction(f"cell {self.cell}'s proposal") as change:
+            cur = change.cursor
+            # the counter row's lock serializes proposals: the busy check below sees every earlier one
+            (trial,) = cur.execute(
+                "UPDATE paperbot_study SET last_trial = last_trial + 1 RETURNING last_trial"
+            ).fetchone()
+            change.what = f"cell {self.cell}'s proposal of trial {trial}"
+            row = cur.execute(
+                f"SELECT trial FROM trials WHERE cell = %s AND state IN ({_IN_PROGRESS_SQL}) LIMIT 1",
+                (self.cell,),
+            ).fetchone()
+            if row is not None:
+                raise busy(row[0])
+            cur.execute(
+                "INSERT INTO trials (trial, cell, state, design, proposal, created_wall, updated_wall, sim_time)"
+                " VALUES (%s, %s, 'proposed', %s, %s, %s, %s, %s)",
+                (trial, self.cell, encode(design), encode(proposal or {}), now, now, sim_time),
+            )
+            self._event(cur, trial, "proposed", sim_time, proposed_detail(design, proposal))
+        return int(trial)
+
+    def _lock_trial(self, cur: Any, trial: int, new_state: str) -> int:
+        """Lock the trial's row and check that this cell may make it ``new_state``; returns its attempts."""
+        row = cur.execute(
+            "SELECT state, cell, attempts FROM trials WHERE trial = %s FOR UPDATE", (trial,)
+        ).fetchone()
+        if row is not None and row[1] != self.cell:
+            raise StoreError(f"trial {trial} is cell {row[1]}'s: cell {self.cell} cannot make it {new_state}")
+        check_transition(trial, row[0] if row is not None else None, new_state)
+        return int(row[2])
+
+    def _change(
+        self, cur: Any, trial: int, new_state: str, sim_time: float | None, detail: Any, **columns: Any
+    ) -> None:
+        sets = "".join(f", {name} = %s" for name in columns)
+        cur.execute(
+            f"UPDATE trials SET state = %s, updated_wall = %s, sim_time = %s{sets} WHERE trial = %s",
+            (new_state, time.time(), sim_time, *columns.values(), trial),
+        )
+        self._event(cur, trial, new_state, sim_time, detail)
+
+    def _transition(
+        self, trial: int, new_state: str, sim_time: float | None, detail: Any = None, **columns: Any
+    ) -> None:
+        with self._transaction(f"trial {trial} becoming {new_state}") as change:
+            self._lock_trial(change.cursor, trial, new_state)
+            self._change(change.cursor, trial, new_state, sim_time, detail, **columns)
+
+    def begin_attempt(self, trial: int, sim_time: float | None = None, redo: bool = False) -> int:
+        """A build attempt starts: the trial is ``building`` and its attempt count goes up; returns it.
+
+        ``redo``: the attempt a stop interrupted starts over under its own number (the count
+        stays). The count is read under the row's lock, in the same transaction that raises it.
+        """
+        with self._transaction(f"trial {trial} becoming building") as change:
+            attempts, detail = next_attempt(self._lock_trial(change.cursor, trial, "building"), redo)
+            self._change(change.cursor, trial, "building", sim_time, detail, attempts=attempts)
+        return attempts
+
+    def mark_measured(
+        self, trial: int, reward: float, measurement: dict[str, Any], sim_time: float | None = None
+    ) -> None:
+        """The reward was measured (not yet told to the optimizer)."""
+        reward = float(reward)
+        self._transition(
+            trial,
+            "measured",
+            sim_time,
+            measurement,
+            reward=None if reward != reward else reward,  # NaN is NULL, as SQLite stores it
+            measurement=encode(measurement),
+        )
+
+    def complete(self, trial: int, sim_time: float | None = None) -> None:
+        """The measured trial is recorded for good (and told to the optimizer)."""
+        self._transition(trial, "completed", sim_time)
+
+    def fail(self, trial: int, reason: str, sim_time: float | None = None) -> None:
+        """Retries and recovery are exhausted: the trial ends ``failed`` with ``reason``."""
+        self._transition(trial, "failed", sim_time, {"reason": reason}, reason=reason)
+
+    def note(self, trial: int | None, what: str, detail: Any = None, sim_time: float | None = None) -> None:
+        """Append an event that is not a state change (a fault, a recovery) for the record."""
+        with self._transaction(f"the note {what!r}") as change:
+            self._event(change.cursor, trial, what, sim_time, detail)
+
+    # -- run state ------------------------------------------------------------------------------
+
+    def set_run_state(self, state: str, reason: str | None = None) -> None:
+        """Append this cell's run's new state."""
+        check_run_state(state)
+        with self._transaction(f"cell {self.cell}'s run state {state}") as change:
+            change.cursor.execute(
+                "INSERT INTO run_states (cell, state, reason, wall) VALUES (%s, %s, %s, %s)",
+                (self.cell, state, reason, time.time()),
+            )
+
+    def run_state(self) -> tuple[str, str | None] | None:
+        """The latest state of this cell's run and its reason, or None before its run started."""
+        rows = self._rows(
+            "SELECT state, reason FROM run_states WHERE cell = %s ORDER BY id DESC LIMIT 1", (self.cell,)
+        )
+        return (rows[0][0], rows[0][1]) if rows else None
+
+    # -- reading --------------------------------------------------------------------------------
+
+    _SELECT = f"SELECT {COLUMNS}, cell FROM trials"
+
+    @staticmethod
+    def _record(row: tuple[Any, ...]) -> TrialRecord:
+        return record_from_row(row, cell=row[11])
+
+    def get(self, trial: int) -> TrialRecord:
+        """One trial of the study (any cell's); raises StoreError if it does not exist."""
+        rows = self._rows(f"{self._SELECT} WHERE trial = %s", (trial,))
+        if not rows:
+            raise missing_trial(trial)
+        return self._record(rows[0])
+
+    def trials(self, state: str | None = None) -> list[TrialRecord]:
+        """All the study's trials in order, or those in ``state``."""
+        if state is None:
+            rows = self._rows(f"{self._SELECT} ORDER BY trial")
+        else:
+            rows = self._rows(f"{self._SELECT} WHERE state = %s ORDER BY trial", (state,))
+        return [self._record(r) for r in rows]
+
+    def in_progress(self) -> TrialRecord | None:
+        """The trial of this cell that is proposed, building or measured, if any (there is at most one)."""
+        rows = self._rows(
+            f"{self._SELECT} WHERE cell = %s AND state IN ({_IN_PROGRESS_SQL}) ORDER BY trial DESC LIMIT 1",
+            (self.cell,),
+        )
+        return self._record(rows[0]) if rows else None
+
+    def last_finished(self) -> TrialRecord | None:
+        """The latest trial of this cell that ended, completed or failed (the one its progress line reports)."""
+        rows = self._rows(
+            f"{self._SELECT} WHERE cell = %s AND state IN ({_FINISHED_SQL}) ORDER BY trial DESC LIMIT 1",
+            (self.cell,),
+        )
+        return self._record(rows[0]) if rows else None
+
+    def counts(self) -> dict[str, int]:
+        """Number of the study's trials in each state."""
+        counts = dict.fromkeys(TRIAL_STATES, 0)
+        for state, n in self._rows("SELECT state, COUNT(*) FROM trials GROUP BY state"):
+            counts[state] = int(n)
+        return counts
+
+    def best(self) -> TrialRecord | None:
+        """The study's completed trial with the highest reward (the earliest on ties)."""
+        rows = self._rows(
+            f"{self._SELECT} WHERE state = 'completed' ORDER BY reward DESC NULLS LAST, trial ASC LIMIT 1"
+        )
+        return self._record(rows[0]) if rows else None
+
+    def consecutive_failures(self) -> int:
+        """How many of this cell's latest finished trials failed in a row (its failures since its last success)."""
+        ((n,),) = self._rows(
+            "SELECT COUNT(*) FROM trials WHERE cell = %s AND state = 'failed' AND trial >"
+            " COALESCE((SELECT MAX(trial) FROM trials WHERE cell = %s AND state = 'completed'), 0)",
+            (self.cell, self.cell),
+        )
+        return int(n)
+
+    def events(self, trial: int | None = None) -> list[dict[str, Any]]:
+        """The study's event history (all, or of one trial); each event also names its ``cell``."""
+        sql = "SELECT id, trial, state, wall, sim_time, detail, cell FROM events"
+        if trial is None:
+            rows = self._rows(sql + " ORDER BY id")
+        else:
+            rows = self._rows(sql + " WHERE trial = %s ORDER BY id", (trial,))
+        return [{**event_from_row(r), "cell": r[6]} for r in rows]
+
+
+def _create_database(study: str, name: str) -> bool:
+    """Make the study's database through the server's ``postgres`` database; False if it exists already."""
+    psycopg = _psycopg()
+    dbname = _conninfo(study).get("dbname")
+    if not dbname:
+        return False
+    db = _connect(study, name, "paperbot create", dbname="postgres")
+    try:
+        if db.execute("SELECT 1 FROM pg_database WHERE datname = %s", (dbname,)).fetchone():
+            return False
+        try:
+            db.execute(psycopg.sql.SQL("CREATE DATABASE {}").format(psycopg.sql.Identifier(dbname)))
+        except psycopg.errors.DuplicateDatabase:
+            pass  # another cell made it meanwhile
+        except psycopg.Error as exc:
+            raise StoreError(f"study {name}: cannot make its database: {_first_line(exc)}") from None
+        return True
+    finally:
+        db.close()

@@ -1,0 +1,632 @@
+"""The PostgreSQL trial store of a study, against a real PostgreSQL server that this file starts.
+
+One server for the file (a module fixture), listening on this file's own loopback address,
+127.0.0.210, on a free port, with its unix socket and data directory in a temporary directory;
+each test has its own database in it. PostgreSQL refuses to run as root, so as root the server runs
+as the ``postgres`` system user. Without the PostgreSQL binaries, the ``postgres`` user (as root) or
+psycopg, the server's tests skip naming what is missing; with the environment variable CI set they
+fail instead.
+
+The invariants are tests/test_trial_store.py's (states, refused transitions, the event history, run
+states, what a kill leaves), then what several cells on one study need: distinct trial numbers
+from concurrent processes, a trial in progress per cell, and a lost connection that fails cleanly
+and applies nothing by halves.
+
+One file on purpose (over 600 lines): every test shares the one server this file starts, whose
+start and stop cost more than the tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import os
+import pwd
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from optimizer.store import StoreError, TrialStore
+from optimizer.store_postgres import (
+    INSTALL_HINT,
+    PostgresTrialStore,
+    StudyConnectionError,
+    StudyExistsError,
+    study_name,
+)
+
+HOST = "127.0.0.210"  # this file's own loopback address (tests/benchmarks/store_transactions.py has .211)
+START_TIMEOUT_S = 30
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason} (CI is set: the PostgreSQL store tests must run)", pytrace=False)
+    pytest.skip(reason)
+
+
+def postgres_bin_dir() -> Path | None:
+    """The directory of initdb and pg_ctl: on the PATH, or the newest /usr/lib/postgresql/N/bin (Debian's)."""
+    found = shutil.which("initdb")
+    if found:
+        return Path(found).resolve().parent
+    versions = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"), key=lambda p: int(p.parts[-3]))
+    return versions[-1].parent if versions else None
+
+
+def _free_port(host: str) -> int:
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return int(probe.getsockname()[1])
+
+
+@dataclass
+class Server:
+    """A PostgreSQL server of our own: its address, its files, and how to run its tools."""
+
+    host: str
+    port: int
+    root: Path
+    bin_dir: Path
+    as_user: list[str]
+
+    def url(self, dbname: str) -> str:
+        return f"postgresql://paperbot@{self.host}:{self.port}/{dbname}"
+
+    def tool(self, name: str, *args: str, timeout: float = START_TIMEOUT_S) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*self.as_user, str(self.bin_dir / name), *args], capture_output=True, text=True, timeout=timeout
+        )
+
+    def start(self) -> subprocess.CompletedProcess:
+        options = (
+            f"-c listen_addresses={self.host} -p {self.port} -c unix_socket_directories={self.root}"
+            " -c max_connections=40 -c shared_buffers=16MB"
+        )
+        data, log = str(self.root / "data"), str(self.root / "server.log")
+        return self.tool(
+            "pg_ctl", "-D", data, "-l", log, "-w", "-t", str(START_TIMEOUT_S), "-o", options, "start"
+        )
+
+    def stop(self) -> None:
+        """Stop the server, and if pg_ctl cannot, kill the postmaster by its PID.
+
+        Immediate shutdown: the server is thrown away, so it need not write a shutdown checkpoint
+        (which takes half a minute on a loaded machine after a few dozen databases).
+        """
+        stopped = self.tool("pg_ctl", "-D", str(self.root / "data"), "-m", "immediate", "-w", "stop")
+        pid_file = self.root / "data" / "postmaster.pid"
+        if stopped.returncode != 0 and pid_file.exists():
+            try:
+                os.kill(int(pid_file.read_text().split()[0]), signal.SIGKILL)
+            except (ProcessLookupError, ValueError):
+                pass
+
+
+class ServerUnavailableError(Exception):
+    """This machine cannot run a PostgreSQL server for us (the reason says what is missing)."""
+
+
+def start_server(host: str) -> Server:
+    """A new PostgreSQL server on ``host`` and a free port, its files in a new temporary directory.
+
+    Its one role is ``paperbot`` (trust authentication, loopback only). As root it runs as the
+    ``postgres`` system user. Raises ServerUnavailableError when that cannot be, RuntimeError when
+    initdb or the start fails. Stop it with ``stop()``, then remove ``root``.
+    """
+    try:
+        import psycopg  # noqa: F401
+    except ImportError:
+        raise ServerUnavailableError(INSTALL_HINT) from None
+    bin_dir = postgres_bin_dir()
+    if bin_dir is None or not (bin_dir / "pg_ctl").exists():
+        raise ServerUnavailableError(
+            "no PostgreSQL server binaries (initdb, pg_ctl): apt-get install postgresql"
+        )
+    as_user: list[str] = []
+    owner = None
+    if os.geteuid() == 0:  # PostgreSQL refuses to run as root
+        try:
+            owner = pwd.getpwnam("postgres")
+        except KeyError:
+            raise ServerUnavailableError(
+                "running as root and there is no postgres system user to run the server as"
+            ) from None
+        runuser = shutil.which("runuser") or shutil.which("runuser", path="/usr/sbin:/sbin")
+        if runuser is None:
+            raise ServerUnavailableError(
+                "running as root and there is no runuser to run the server as postgres"
+            )
+        as_user = [runuser, "-u", "postgres", "--"]
+    root = Path(tempfile.mkdtemp(prefix="paperbot-pg-"))
+    if owner is not None:
+        os.chown(root, owner.pw_uid, owner.pw_gid)
+    server = Server(host, _free_port(host), root, bin_dir, as_user)
+    try:
+        made = server.tool(
+            "initdb", "-D", str(root / "data"), "-U", "paperbot", "-A", "trust", "-E", "UTF8", "--no-sync"
+        )
+        if made.returncode != 0:
+            raise RuntimeError(f"initdb failed: {made.stderr.strip()[-500:]}")
+        hba = root / "data" / "pg_hba.conf"
+        hba.write_text("local all all trust\nhost all all 127.0.0.0/8 trust\n")
+        if owner is not None:
+            os.chown(hba, owner.pw_uid, owner.pw_gid)
+        for _ in range(3):  # the free port may be taken before the server binds it
+            started = server.start()
+            if started.returncode == 0:
+                return server
+            server.port = _free_port(host)
+        log = (root / "server.log").read_text()[-1000:] if (root / "server.log").exists() else ""
+        raise RuntimeError(f"the PostgreSQL server did not start: {started.stderr.strip()} {log}")
+    except BaseException:
+        server.stop()
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[Server]:
+    try:
+        server = start_server(HOST)
+    except ServerUnavailableError as exc:
+        _unavailable(str(exc))
+    except RuntimeError as exc:
+        pytest.fail(str(exc), pytrace=False)
+    try:
+        yield server
+    finally:
+        server.stop()
+        shutil.rmtree(server.root, ignore_errors=True)
+
+
+_databases = itertools.count()
+
+
+def admin(server: Server, dbname: str = "postgres"):
+    import psycopg
+
+    return psycopg.connect(server.url(dbname), autocommit=True)
+
+
+@pytest.fixture
+def study(server: Server) -> str:
+    """A new, empty database of the test's own: the study's URL."""
+    dbname = f"study_{next(_databases)}"
+    with admin(server) as db:
+        db.execute(f"CREATE DATABASE {dbname}")
+    return server.url(dbname)
+
+
+@pytest.fixture
+def store(study: str) -> Iterator[PostgresTrialStore]:
+    s = PostgresTrialStore(study, cell="a")
+    yield s
+    s.close()
+
+
+def finish(store, reward: float) -> int:
+    trial = store.propose({"a": reward})
+    store.begin_attempt(trial)
+    store.mark_measured(trial, reward, {})
+    store.complete(trial)
+    return trial
+
+
+# -- the same invariants as the SQLite store's -------------------------------------------------
+
+
+def test_a_trial_goes_through_its_states_and_each_is_an_event(store):
+    trial = store.propose({"a": 1.0}, {"branch": "random"}, sim_time=1.0)
+    assert trial == 1
+    assert store.begin_attempt(trial) == 1
+    store.mark_measured(trial, 3.5, {"x_m": 3.5})
+    store.complete(trial)
+    record = store.get(trial)
+    assert (record.state, record.reward, record.attempts, record.cell) == ("completed", 3.5, 1, "a")
+    assert [e["state"] for e in store.events(trial)] == ["proposed", "building", "measured", "completed"]
+    assert {e["cell"] for e in store.events(trial)} == {"a"}
+
+
+def test_only_one_trial_in_progress_and_illegal_transitions_are_refused(store):
+    t = store.propose({"a": 1.0})
+    with pytest.raises(StoreError, match="still in progress"):
+        store.propose({"a": 2.0})
+    with pytest.raises(StoreError, match="cannot become completed"):
+        store.complete(t)  # not measured yet
+    store.fail(t, "arm error")
+    with pytest.raises(StoreError):
+        store.begin_attempt(t)
+    with pytest.raises(StoreError, match="does not exist"):
+        store.mark_measured(99, 1.0, {})
+    assert store.get(t).reason == "arm error"
+    assert store.propose({"a": 2.0}) == 2  # the refused proposal used no number
+    assert [e["state"] for e in store.events(t)] == ["proposed", "failed"]  # the refusals left no event
+
+
+def _scenario(store) -> dict:
+    """The same calls on either store; returns everything its read API says afterwards."""
+    t1 = store.propose({"b": 2.0, "a": 1.0}, {"branch": "random"}, sim_time=1.0)
+    store.begin_attempt(t1, sim_time=2.0)
+    store.note(t1, "fault", {"kind": "misfeed"})
+    store.begin_attempt(t1, redo=True)
+    store.begin_attempt(t1)
+    store.mark_measured(t1, 2.5, {"x_m": 2.5, "odd": math.inf})
+    store.mark_measured(t1, 3.0, {"x_m": 3.0})
+    store.complete(t1, sim_time=9.0)
+    store.fail(store.propose({"a": 0.0}), "arm error")
+    t3 = store.propose({"a": 5.0})
+    store.begin_attempt(t3)
+    store.mark_measured(t3, math.nan, {"x_m": None})  # NaN is stored as NULL in both
+    store.complete(t3)
+    t4 = store.propose({"a": 4.0})
+    store.note(None, "paused by operator")
+    refused = []
+    for call in (
+        lambda: store.complete(t4),
+        lambda: store.propose({"a": 6.0}),
+        lambda: store.begin_attempt(2),
+        lambda: store.get(99),
+        lambda: store.fail(99, "x"),
+        lambda: store.set_run_state("bogus"),
+    ):
+        with pytest.raises(StoreError) as caught:
+            call()
+        refused.append(str(caught.value))
+    store.set_run_state("running")
+    store.set_run_state("paused", "operator")
+    times = {"created_wall": 0.0, "updated_wall": 0.0, "cell": None}
+    return {
+        "trials": [dataclasses.replace(r, **times) for r in store.trials()],
+        "completed": [r.trial for r in store.trials("completed")],
+        "events": [{k: v for k, v in e.items() if k not in ("id", "wall", "cell")} for e in store.events()],
+        "events_of_1": [e["state"] for e in store.events(1)],
+        "refused": refused,
+        "counts": store.counts(),
+        "best": store.best().trial,
+        "failures": store.consecutive_failures(),
+        "in_progress": store.in_progress().trial,
+        "last_finished": store.last_finished().trial,
+        "run_state": store.run_state(),
+    }
+
+
+def test_it_records_and_refuses_exactly_what_the_sqlite_store_does(store, tmp_path):
+    sqlite = TrialStore(tmp_path / "trials.sqlite")
+    try:
+        assert _scenario(store) == _scenario(sqlite)
+    finally:
+        sqlite.close()
+    assert list(store.get(1).design) == ["b", "a"]  # the design's key order is kept (TEXT, not jsonb)
+
+
+def test_counts_and_best_are_the_studys_and_consecutive_failures_the_cells(study):
+    a, b = PostgresTrialStore(study, cell="a"), PostgresTrialStore(study, cell="b")
+    for reward in (1.0, 4.0, 2.0):
+        finish(a, reward)
+    for _ in range(2):
+        a.fail(a.propose({"a": 0.0}), "misfeed")
+    b.fail(b.propose({"a": 0.0}), "misfeed")
+    finish(b, 5.0)  # b's success after a's failures does not end a's run of them
+    assert (
+        a.counts() == b.counts() == {"proposed": 0, "building": 0, "measured": 0, "completed": 4, "failed": 3}
+    )
+    assert a.best().trial == b.best().trial == 7 and a.best().cell == "b"
+    assert (a.consecutive_failures(), b.consecutive_failures()) == (2, 0)
+    assert (a.last_finished().trial, b.last_finished().trial) == (5, 7)
+    a.close()
+    b.close()
+
+
+def test_run_states_are_appended_per_cell(study, server):
+    a, b = PostgresTrialStore(study, cell="a"), PostgresTrialStore(study, cell="b")
+    assert a.run_state() is None
+    a.set_run_state("running")
+    b.set_run_state("running")
+    a.set_run_state("paused", "operator")
+    assert (a.run_state(), b.run_state()) == (("paused", "operator"), ("running", None))
+    with pytest.raises(StoreError, match="unknown run state"):
+        a.set_run_state("asleep")
+    with admin(server, study.rsplit("/", 1)[1]) as db:
+        history = db.execute("SELECT cell, state, reason FROM run_states ORDER BY id").fetchall()
+    assert history == [("a", "running", None), ("b", "running", None), ("a", "paused", "operator")]
+    a.close()
+    b.close()
+
+
+# A child process writes through the store and is killed (SIGKILL: no close, no rollback sent) either right
+# after a commit or in the middle of a transaction (mark_measured has updated the trial's row and is about
+# to append its event when the kill comes): the server rolls the open transaction back.
+CRASHING_WRITER = r"""
+import os, signal, sys
+from optimizer.store_postgres import PostgresTrialStore
+
+store = PostgresTrialStore(sys.argv[1], cell="a")
+first = store.propose({"a": 1.0}, {"branch": "random"})
+store.begin_attempt(first)
+store.mark_measured(first, 3.5, {"x_m": 3.5})
+store.complete(first)
+second = store.propose({"a": 2.0})
+store.begin_attempt(second)
+store.set_run_state("running")
+if sys.argv[2] == "mid-transaction":
+    def killed_while_writing_the_event(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    store._event = killed_while_writing_the_event
+    store.mark_measured(second, 9.0, {"x_m": 9.0})
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+@pytest.mark.parametrize("when", ["after-commit", "mid-transaction"])
+def test_a_kill_loses_nothing_committed_and_leaves_nothing_uncommitted(study, when):
+    child = subprocess.run(
+        [sys.executable, "-c", CRASHING_WRITER, study, when], capture_output=True, text=True, timeout=60
+    )
+    assert child.returncode == -signal.SIGKILL, child.stderr  # it died where it was meant to, not of an error
+    store = PostgresTrialStore(study, cell="a")
+    first = store.get(1)
+    assert (first.state, first.reward, first.attempts) == ("completed", 3.5, 1)
+    assert first.measurement == {"x_m": 3.5} and first.proposal == {"branch": "random"}
+    assert [e["state"] for e in store.events(1)] == ["proposed", "building", "measured", "completed"]
+    second = store.in_progress()
+    assert (second.trial, second.state, second.design, second.attempts) == (2, "building", {"a": 2.0}, 1)
+    assert second.reward is None and second.measurement is None  # the killed transaction's update is gone
+    assert [e["state"] for e in store.events(2)] == ["proposed", "building"]
+    assert store.run_state() == ("running", None)
+    # the dead writer's row lock is gone: the next session finishes the trial it left
+    store.mark_measured(2, 4.0, {"x_m": 4.0})
+    store.complete(2)
+    assert store.propose({"a": 3.0}) == 3
+    store.close()
+
+
+# -- several cells on one study ------------------------------------------------------------------
+
+CELL_PROPOSING = r"""
+import json, sys
+from optimizer.store_postgres import PostgresTrialStore
+
+store = PostgresTrialStore(sys.argv[1], cell=sys.argv[2])
+print("ready", flush=True)
+sys.stdin.readline()
+numbers = []
+for i in range(int(sys.argv[3])):
+    trial = store.propose({"i": float(i)})
+    store.begin_attempt(trial)
+    store.mark_measured(trial, float(i), {})
+    store.complete(trial)
+    numbers.append(trial)
+print(json.dumps(numbers), flush=True)
+"""
+
+
+def test_two_cells_proposing_at_once_from_two_processes_get_distinct_numbers_and_lose_none(study):
+    n = 50
+    cells = {
+        cell: subprocess.Popen(
+            [sys.executable, "-c", CELL_PROPOSING, study, cell, str(n)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for cell in ("a", "b")
+    }
+    for proc in cells.values():
+        assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
+    for proc in cells.values():  # both start together
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+    numbers = {}
+    for cell, proc in cells.items():
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        numbers[cell] = json.loads(out)
+    a, b = numbers["a"], numbers["b"]
+    assert sorted(a + b) == list(range(1, 2 * n + 1))  # distinct, gap-free, none lost
+    assert a == sorted(a) and b == sorted(b)
+    assert min(a) < max(b) and min(b) < max(a)  # they did interleave
+    store = PostgresTrialStore(study, cell="a", readonly=True)
+    assert store.counts()["completed"] == 2 * n
+    assert [r.trial for r in store.trials() if r.cell == "a"] == a
+    assert {e["cell"] for e in store.events(b[0])} == {"b"}
+    store.close()
+
+
+def test_each_cell_has_its_own_trial_in_progress_and_cannot_change_anothers(study):
+    a, b = PostgresTrialStore(study, cell="a"), PostgresTrialStore(study, cell="b")
+    ta = a.propose({"a": 1.0})
+    tb = b.propose({"a": 2.0})  # a's trial in progress does not hold b back
+    a.begin_attempt(ta)
+    assert (a.in_progress().trial, a.in_progress().cell) == (ta, "a")
+    assert (b.in_progress().trial, b.in_progress().state) == (tb, "proposed")
+    with pytest.raises(StoreError, match="is cell a's: cell b cannot make it failed"):
+        b.fail(ta, "not mine")
+    with pytest.raises(StoreError, match="still in progress"):
+        b.propose({"a": 3.0})
+    a.fail(ta, "misfeed")
+    assert a.in_progress() is None and b.in_progress().trial == tb
+    assert a.get(tb).cell == "b"  # reading is the study's
+    a.close()
+    b.close()
+
+
+def test_two_stores_of_one_cell_proposing_at_once_get_one_trial(study):
+    stores = [PostgresTrialStore(study, cell="a") for _ in range(2)]
+    start = threading.Barrier(2)
+    outcomes: list[object] = []
+
+    def propose(store):
+        start.wait()
+        try:
+            outcomes.append(store.propose({"a": 1.0}))
+        except StoreError as exc:
+            outcomes.append(str(exc))
+
+    threads = [threading.Thread(target=propose, args=(s,)) for s in stores]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert sorted(outcomes, key=str) == [
+        1,
+        "trial 1 is still in progress: finish or fail it before proposing another",
+    ]
+    assert stores[0].counts()["proposed"] == 1
+    for s in stores:
+        s.close()
+
+
+# -- a lost connection -----------------------------------------------------------------------------
+
+
+def test_a_connection_terminated_mid_transaction_fails_cleanly_and_applies_nothing(study, server, store):
+    trial = store.propose({"a": 1.0})
+    store.begin_attempt(trial)
+    killer = admin(server)
+    backend = store._db.info.backend_pid
+    write_event = store._event
+
+    def terminated_before_the_event(cur, *args):
+        # the trial's row is updated, inside the transaction: then the server ends the session
+        assert killer.execute("SELECT pg_terminate_backend(%s, 5000)", (backend,)).fetchone()[0]
+        write_event(cur, *args)
+
+    store._event = terminated_before_the_event
+    with pytest.raises(StudyConnectionError) as caught:
+        store.mark_measured(trial, 9.0, {"x_m": 9.0})
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"study {study_name(study)}: the connection was lost")
+    assert message.endswith(f"trial {trial} becoming measured was not applied")
+    assert caught.value.__suppress_context__  # no psycopg traceback chained to it
+    with pytest.raises(StudyConnectionError, match="lost earlier: open the study again"):
+        store.get(trial)
+    killer.close()
+    reopened = PostgresTrialStore(study, cell="a")
+    record = reopened.get(trial)
+    assert (record.state, record.reward, record.measurement) == ("building", None, None)
+    assert [e["state"] for e in reopened.events(trial)] == ["proposed", "building"]
+    reopened.mark_measured(trial, 9.0, {"x_m": 9.0})  # and nothing is left locked
+    reopened.close()
+
+
+def test_a_connection_terminated_while_idle_fails_cleanly_at_the_next_change(study, server, store):
+    trial = store.propose({"a": 1.0})
+    with admin(server) as killer:
+        killer.execute("SELECT pg_terminate_backend(%s, 5000)", (store._db.info.backend_pid,))
+    with pytest.raises(StudyConnectionError, match=f"trial {trial} becoming building was not applied"):
+        store.begin_attempt(trial)
+    reopened = PostgresTrialStore(study, cell="a")
+    assert reopened.get(trial).state == "proposed" and reopened.get(trial).attempts == 0
+    reopened.close()
+
+
+def test_a_connection_lost_during_the_commit_says_it_may_have_been_applied(study, server, store):
+    trial = store.propose({"a": 1.0})
+    killer = admin(server)
+    backend = store._db.info.backend_pid
+    cursor = store._db.cursor
+
+    class CutOffAtCommit:
+        """A cursor whose COMMIT the server never answers: the session is ended just before it."""
+
+        def __init__(self):
+            self.real = cursor()
+
+        def execute(self, query, *args, **kwargs):
+            if query == "COMMIT":
+                killer.execute("SELECT pg_terminate_backend(%s, 5000)", (backend,))
+            return self.real.execute(query, *args, **kwargs)
+
+    store._db.cursor = CutOffAtCommit
+    with pytest.raises(
+        StudyConnectionError, match="lost while committing trial 1 becoming failed: it may or may not"
+    ):
+        store.fail(trial, "misfeed")
+    killer.close()
+
+
+def test_an_unreachable_study_is_one_clean_line(server):
+    closed = _free_port(HOST)
+    with pytest.raises(StudyConnectionError) as caught:
+        PostgresTrialStore(f"postgresql://paperbot@{HOST}:{closed}/nowhere")
+    assert str(caught.value).startswith(
+        f"study postgresql://paperbot@{HOST}:{closed}/nowhere: cannot connect"
+    )
+    assert "\n" not in str(caught.value)
+    with pytest.raises(StudyConnectionError, match='database "missing" does not exist'):
+        PostgresTrialStore(server.url("missing"))
+
+
+# -- the schema --------------------------------------------------------------------------------------
+
+
+def test_create_makes_the_database_and_the_study_and_refuses_to_make_it_twice(server):
+    url = server.url("made_by_create")
+    PostgresTrialStore.create(url)
+    store = PostgresTrialStore(url, cell="a")
+    assert store.propose({"a": 1.0}) == 1
+    store.close()
+    with pytest.raises(StudyExistsError, match="a study is there already"):
+        PostgresTrialStore.create(url)
+    with pytest.raises(FileExistsError):  # as the SQLite store's create
+        PostgresTrialStore.create(url)
+
+
+def test_a_database_that_is_not_a_study_or_a_newer_one_is_refused_in_one_line(server, study):
+    dbname = study.rsplit("/", 1)[1]
+    with pytest.raises(StoreError, match="holds no paperbot study"):
+        PostgresTrialStore(study, readonly=True)  # read-only makes nothing
+    with admin(server, dbname) as db:
+        db.execute("CREATE TABLE inventory (id integer)")
+    with pytest.raises(StoreError) as caught:
+        PostgresTrialStore(study)
+    assert "tables that are not a paperbot study (public.inventory)" in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+    newer = server.url(f"{dbname}_newer")
+    PostgresTrialStore.create(newer)
+    with admin(server, f"{dbname}_newer") as db:
+        db.execute("UPDATE paperbot_study SET schema_version = schema_version + 1")
+    with pytest.raises(StoreError, match=r"its schema version 2 is newer than this paperbot's \(1\)"):
+        PostgresTrialStore(newer)
+
+
+def test_a_readonly_store_reads_and_refuses_to_write(study):
+    writer = PostgresTrialStore(study, cell="a")
+    finish(writer, 2.0)
+    reader = PostgresTrialStore(study, cell="a", readonly=True)
+    assert reader.best().trial == 1 and reader.counts()["completed"] == 1
+    with pytest.raises(StoreError, match="opened read-only"):
+        reader.propose({"a": 1.0})
+    reader.close()
+    writer.close()
+    with pytest.raises(StoreError, match="a cell needs a name"):
+        PostgresTrialStore(study, cell=" ")
+
+
+def test_without_psycopg_the_product_runs_and_opening_a_study_says_what_to_install():
+    script = (
+        "import sys; sys.modules['psycopg'] = None\n"
+        "import optimizer.store_postgres as s\n"
+        "try:\n"
+        "    s.PostgresTrialStore('postgresql://paperbot@127.0.0.210:1/none')\n"
+        "except s.StoreError as exc:\n"
+        "    print(exc)\n"
+    )
+    child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.strip() == INSTALL_HINT
