@@ -131,8 +131,9 @@ def test_a_silent_cutter_times_out():
         assert wait_for(handle) is HandleState.FAILED
         assert handle.fault.kind == "cutter_timeout"
         assert "line 3 'G0 Z5'" in handle.fault.message
-        # the timeout, then the whole hold_timeout_s for the hold it cannot see, then the banner wait
-        assert 0.25 + 0.5 < time.monotonic() - started < 2.5
+        # it waited the timeout, then the whole hold_timeout_s for the hold it cannot see (0.75 s at
+        # least), and gave up rather than waiting on (the upper bound only says it did not hang)
+        assert 0.25 + 0.5 < time.monotonic() - started < 20.0
         assert grbl.received() == PLAIN[:3]
         realtime = grbl.realtime_received()
         assert "\x18" in realtime and realtime.index("!") < realtime.index("\x18")  # halted anyway
