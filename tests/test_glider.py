@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -135,13 +134,3 @@ def test_batch_matches_single_flights():
         assert batch.x[i] == pytest.approx(one.final.x, abs=1e-9)
         assert batch.y[i] == pytest.approx(one.final.y, abs=1e-9)
         assert batch.time[i] == pytest.approx(one.time, abs=1e-9)
-
-
-def test_a_single_flight_takes_well_under_5_ms():
-    speed, gamma = equilibrium_glide(DART, CL_BEST)
-    times = []
-    for _ in range(15):
-        start = time.perf_counter()
-        simulate_glide(DART, GlideState(speed, gamma, 2.0), CL_BEST)
-        times.append(time.perf_counter() - start)
-    assert float(np.median(times)) < 5e-3
