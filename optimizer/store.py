@@ -28,6 +28,7 @@ from optimizer.store_rules import (
     TRIAL_STATES,
     StoreError,
     TrialRecord,
+    TrialTransitions,
     busy,
     check_run_state,
     check_transition,
@@ -98,7 +99,7 @@ def connect_readonly(path: Path) -> sqlite3.Connection:
     return sqlite3.connect(f"file:{path}?mode=ro&immutable=1", **options)  # type: ignore[arg-type]
 
 
-class TrialStore:
+class TrialStore(TrialTransitions):
     """The SQLite trial store of one run directory."""
 
     def __init__(self, path: str | Path, readonly: bool = False) -> None:
@@ -206,27 +207,6 @@ class TrialStore:
         attempts, detail = next_attempt(self.get(trial).attempts, redo)
         self._transition(trial, "building", sim_time, detail, attempts=attempts)
         return attempts
-
-    def mark_measured(
-        self, trial: int, reward: float, measurement: dict[str, Any], sim_time: float | None = None
-    ) -> None:
-        """The reward was measured (not yet told to the optimizer)."""
-        self._transition(
-            trial,
-            "measured",
-            sim_time,
-            measurement,
-            reward=float(reward),
-            measurement=encode(measurement),
-        )
-
-    def complete(self, trial: int, sim_time: float | None = None) -> None:
-        """The measured trial is recorded for good (and told to the optimizer)."""
-        self._transition(trial, "completed", sim_time)
-
-    def fail(self, trial: int, reason: str, sim_time: float | None = None) -> None:
-        """Retries and recovery are exhausted: the trial ends ``failed`` with ``reason``."""
-        self._transition(trial, "failed", sim_time, {"reason": reason}, reason=reason)
 
     def note(self, trial: int | None, what: str, detail: Any = None, sim_time: float | None = None) -> None:
         """Append an event that is not a state change (a fault, a recovery) for the record."""

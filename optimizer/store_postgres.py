@@ -47,6 +47,7 @@ from optimizer.store_rules import (
     TRIAL_STATES,
     StoreError,
     TrialRecord,
+    TrialTransitions,
     busy,
     check_run_state,
     check_transition,
@@ -184,7 +185,7 @@ class _Change:
     what: str
 
 
-class PostgresTrialStore:
+class PostgresTrialStore(TrialTransitions):
     """The trial store of one cell in a study kept in PostgreSQL (the same API as :class:`~optimizer.store.TrialStore`)."""
 
     def __init__(self, study: str, cell: str = DEFAULT_CELL, readonly: bool = False) -> None:
@@ -422,28 +423,6 @@ class PostgresTrialStore:
             attempts, detail = next_attempt(self._lock_trial(change.cursor, trial, "building"), redo)
             self._change(change.cursor, trial, "building", sim_time, detail, attempts=attempts)
         return attempts
-
-    def mark_measured(
-        self, trial: int, reward: float, measurement: dict[str, Any], sim_time: float | None = None
-    ) -> None:
-        """The reward was measured (not yet told to the optimizer)."""
-        reward = float(reward)
-        self._transition(
-            trial,
-            "measured",
-            sim_time,
-            measurement,
-            reward=None if reward != reward else reward,  # NaN is NULL, as SQLite stores it
-            measurement=encode(measurement),
-        )
-
-    def complete(self, trial: int, sim_time: float | None = None) -> None:
-        """The measured trial is recorded for good (and told to the optimizer)."""
-        self._transition(trial, "completed", sim_time)
-
-    def fail(self, trial: int, reason: str, sim_time: float | None = None) -> None:
-        """Retries and recovery are exhausted: the trial ends ``failed`` with ``reason``."""
-        self._transition(trial, "failed", sim_time, {"reason": reason}, reason=reason)
 
     def note(self, trial: int | None, what: str, detail: Any = None, sim_time: float | None = None) -> None:
         """Append an event that is not a state change (a fault, a recovery) for the record."""

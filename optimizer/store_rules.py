@@ -9,6 +9,8 @@ no clock, no I/O.
 from __future__ import annotations
 
 import json
+import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -138,3 +140,40 @@ def check_run_state(state: str) -> None:
     """Refuse (StoreError) a run state that is not one of :data:`RUN_STATES`."""
     if state not in RUN_STATES:
         raise StoreError(f"unknown run state {state!r}")
+
+
+class TrialTransitions(ABC):
+    """The state changes every store offers, in terms of the one transition each store implements.
+
+    A store's :meth:`_transition` checks and applies one change in one committed transaction;
+    these verbs say which change, so the SQLite and PostgreSQL stores record a measurement, a
+    completion and a failure the same way.
+    """
+
+    @abstractmethod
+    def _transition(
+        self, trial: int, new_state: str, sim_time: float | None, detail: Any = None, **columns: Any
+    ) -> None:
+        """Move ``trial`` to ``new_state`` (checked against :data:`ALLOWED_FROM`), setting ``columns``."""
+
+    def mark_measured(
+        self, trial: int, reward: float, measurement: dict[str, Any], sim_time: float | None = None
+    ) -> None:
+        """The reward was measured (not yet told to the optimizer)."""
+        reward = float(reward)
+        self._transition(
+            trial,
+            "measured",
+            sim_time,
+            measurement,
+            reward=None if math.isnan(reward) else reward,  # NaN is NULL (what SQLite stores for it)
+            measurement=encode(measurement),
+        )
+
+    def complete(self, trial: int, sim_time: float | None = None) -> None:
+        """The measured trial is recorded for good (and told to the optimizer)."""
+        self._transition(trial, "completed", sim_time)
+
+    def fail(self, trial: int, reason: str, sim_time: float | None = None) -> None:
+        """Retries and recovery are exhausted: the trial ends ``failed`` with ``reason``."""
+        self._transition(trial, "failed", sim_time, {"reason": reason}, reason=reason)
