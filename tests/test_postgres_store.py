@@ -45,6 +45,7 @@ from optimizer.store_postgres import (
     StudyExistsError,
     study_name,
 )
+from tests.test_trial_store import crashing_writer
 
 HOST = "127.0.0.210"  # this file's own loopback address (tests/benchmarks/store_transactions.py has .211)
 START_TIMEOUT_S = 30
@@ -348,26 +349,9 @@ def test_run_states_are_appended_per_cell(study, server):
 # A child process writes through the store and is killed (SIGKILL: no close, no rollback sent) either right
 # after a commit or in the middle of a transaction (mark_measured has updated the trial's row and is about
 # to append its event when the kill comes): the server rolls the open transaction back.
-CRASHING_WRITER = r"""
-import os, signal, sys
-from optimizer.store_postgres import PostgresTrialStore
-
-store = PostgresTrialStore(sys.argv[1], cell="a")
-first = store.propose({"a": 1.0}, {"branch": "random"})
-store.begin_attempt(first)
-store.mark_measured(first, 3.5, {"x_m": 3.5})
-store.complete(first)
-second = store.propose({"a": 2.0})
-store.begin_attempt(second)
-store.set_run_state("running")
-if sys.argv[2] == "mid-transaction":
-    def killed_while_writing_the_event(*args, **kwargs):
-        os.kill(os.getpid(), signal.SIGKILL)
-
-    store._event = killed_while_writing_the_event
-    store.mark_measured(second, 9.0, {"x_m": 9.0})
-os.kill(os.getpid(), signal.SIGKILL)
-"""
+CRASHING_WRITER = crashing_writer(
+    'from optimizer.store_postgres import PostgresTrialStore\n\nstore = PostgresTrialStore(sys.argv[1], cell="a")'
+)
 
 
 @pytest.mark.parametrize("when", ["after-commit", "mid-transaction"])

@@ -56,12 +56,15 @@ def test_counts_best_and_consecutive_failures(store):
 # A child process writes through TrialStore and is killed (SIGKILL: no close, no atexit, no checkpoint) either
 # right after a commit or in the middle of a transaction (mark_measured has updated the trial's row and
 # is about to append its event when the kill comes).
-CRASHING_WRITER = r"""
-import os, signal, sys
-from optimizer.store import TrialStore
+def crashing_writer(open_store: str) -> str:
+    """The child's script: ``open_store`` (Python lines binding ``store``), then the writes and the kill."""
+    return _WRITER_IMPORTS + open_store + "\n" + _WRITES_THEN_KILL
 
-store = TrialStore(sys.argv[1])
-first = store.propose({"a": 1.0}, {"branch": "random"})
+
+_WRITER_IMPORTS = r"""
+import os, signal, sys
+"""
+_WRITES_THEN_KILL = r"""first = store.propose({"a": 1.0}, {"branch": "random"})
 store.begin_attempt(first)
 store.mark_measured(first, 3.5, {"x_m": 3.5})
 store.complete(first)
@@ -76,6 +79,7 @@ if sys.argv[2] == "mid-transaction":
     store.mark_measured(second, 9.0, {"x_m": 9.0})
 os.kill(os.getpid(), signal.SIGKILL)
 """
+CRASHING_WRITER = crashing_writer("from optimizer.store import TrialStore\n\nstore = TrialStore(sys.argv[1])")
 
 
 def crash_a_writer(path, when: str) -> None:
