@@ -305,9 +305,11 @@ class EnsembleBO(Optimizer):
         lie = float(self.rewards[chosen].min())
         return np.array(pending, dtype=float).reshape(-1, self.space.dim), np.full(len(pending), lie)
 
-    def _inputs(self, u: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """Network inputs for unit-cube designs: the frame mapped onto [-1, 1]."""
-        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in self._frame)
+    def _inputs(
+        self, u: np.ndarray | torch.Tensor, frame: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> torch.Tensor:
+        """Network inputs for unit-cube designs: ``frame`` (default the current one) mapped onto [-1, 1]."""
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in (frame or self._frame))
         return 2 * (torch.as_tensor(u, dtype=torch.float32) - low) / (high - low) - 1
 
     def fit(
@@ -382,17 +384,13 @@ class EnsembleBO(Optimizer):
             return self.best()
         warped = warp_rewards(self.rewards)
         generator = torch.Generator().manual_seed(self.seed * 100_003 + self.n_observations)
-        frame, self._frame = self._frame, (np.zeros(self.space.dim), np.ones(self.space.dim))
-        last, region = self.ensemble, self.region
-        try:
-            with fast_cpu_math(1):
-                ensemble = StackedEnsemble(self.space.dim, self.fit_settings, generator)
-                x = self._inputs(self.space.to_unit(self.designs))
-                ensemble.fit(x, torch.as_tensor(warped, dtype=torch.float32))
-                with torch.no_grad():
-                    mean = ensemble(x).mean(0).numpy().astype(float)
-        finally:
-            self._frame, self.ensemble, self.region = frame, last, region
+        whole_space = (np.zeros(self.space.dim), np.ones(self.space.dim))
+        with fast_cpu_math(1):
+            ensemble = StackedEnsemble(self.space.dim, self.fit_settings, generator)
+            x = self._inputs(self.space.to_unit(self.designs), whole_space)
+            ensemble.fit(x, torch.as_tensor(warped, dtype=torch.float32))
+            with torch.no_grad():
+                mean = ensemble(x).mean(0).numpy().astype(float)
         noise = float(np.std(warped - mean))
         candidates = np.flatnonzero(warped >= warped.max() - 2.0 * noise)
         i = int(candidates[np.argmax(mean[candidates])])
