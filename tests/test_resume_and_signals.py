@@ -215,8 +215,11 @@ def test_a_trial_killed_in_a_later_build_attempt_keeps_its_attempt_count(tmp_pat
 
 def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(tmp_path):
     run_dir = tmp_path / "run"
-    proc = start(["run", "airplane", "--trials", "6", "--seed", "2", "--run-dir", str(run_dir)], tmp_path)
-    wait_for_trials(run_dir, 1)
+    # the signal comes while trial 2's paper is loading (20 simulated s, 1 s of wall time at 20x real
+    # time): flat out, it could land between two skills, where there is nothing to finish
+    args = ["run", "airplane", "--trials", "3", "--seed", "2", "--run-dir", str(run_dir), "--sim-speed", "20"]
+    proc = start(args, tmp_path)
+    wait_for_tick_log_line(run_dir, proc, timeout=90, trial=2, behaviour="LoadPaper", to="RUNNING")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -239,7 +242,7 @@ def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(
     )
     assert resumed.returncode == 0, resumed.stderr
     status = run_status(RunDirectory.open(run_dir))
-    assert status["state"] == "completed" and status["trials_completed"] == 6
+    assert status["state"] == "completed" and status["trials_completed"] == 3
 
 
 def test_second_sigint_halts_at_once(tmp_path):
