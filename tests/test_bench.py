@@ -109,9 +109,16 @@ def test_shift_keeps_the_optimum_inside_and_off_the_centre(name):
     assert len(inside) >= 1
     if f.ball:
         inside = inside[np.linalg.norm(inside, axis=1) <= 1.0]
-    # nothing in the shifted box lies below f* (a function can fall lower outside its default box)
+    # nothing in the shifted box lies below f* (a function can fall lower outside its default box):
+    # the 4096 points in one batch of the problem f.value evaluates (one at a time, clipped to the box,
+    # where these lie), and f.value itself at the lowest of them
+    import torch
+
     x = low + np.random.default_rng(2).random((4096, f.dim)) * (high - low)
-    values = np.array([f.value(z) for z in x[f.space().is_feasible(x)]])
+    x = x[f.space().is_feasible(x)]
+    values = f.problem.evaluate_true(torch.as_tensor(x, dtype=torch.float64)).numpy()
+    lowest = int(np.argmin(values))
+    assert f.value(x[lowest]) == pytest.approx(values[lowest], rel=1e-12, abs=1e-12)
     assert values.min() >= f.f_star - 1e-9 * max(1.0, abs(f.f_star))
     np.testing.assert_array_equal(inside, f.optimizers)
     unit = (inside - low) / (high - low)

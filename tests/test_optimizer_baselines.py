@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import sys
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -87,17 +88,19 @@ def run(opt, n: int, f=sphere) -> list[float]:
 
 @pytest.mark.parametrize("name", ALL)
 def test_same_seed_and_observations_give_the_same_asks(name):
-    def sequence(seed: int) -> list[np.ndarray]:
+    def sequence(seed: int) -> Iterator[np.ndarray]:
+        """The asks, made as they are drawn (another seed's run stops at its first differing ask)."""
         opt = make_optimizer(name, box(3), seed=seed, **OPTIONS.get(name, {}))
-        out = []
         for i in range(8):
-            out.append(opt.ask())
+            z = opt.ask()
             if i % 3 == 2:
-                out.append(opt.ask())  # a second ask before the tell (e.g. a failed trial)
-            opt.tell(out[-1], sphere(opt.space, out[-1]))
-        return out
+                yield z
+                z = opt.ask()  # a second ask before the tell (e.g. a failed trial)
+            yield z
+            opt.tell(z, sphere(opt.space, z))
 
-    a, b = sequence(7), sequence(7)
+    a, b = list(sequence(7)), list(sequence(7))
+    assert len(a) == 10
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert any(not np.array_equal(x, y) for x, y in zip(a, sequence(8), strict=True))

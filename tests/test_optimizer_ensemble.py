@@ -177,17 +177,18 @@ def test_a_run_resumed_from_its_store_asks_for_the_same_designs(tmp_path):
     run = plan_run(
         "airplane", trials=13, seed=3, optimizer="ensemble", space="airplane3", run_dir=tmp_path / "r"
     )
+    run.update(optimizer_options=SMALL)  # read when the session builds its optimizer
     assert execute(run).state == "completed"
     store = TrialStore(run.store_file)
     completed = store.trials("completed")
     assert len(completed) == 13
     space = make_optimizer("ensemble", _space("airplane3")).space
     for k in (7, 10, 12):  # before and after the fits begin (2 d = 6 initial designs)
-        opt = make_optimizer("ensemble", space, seed=3)
+        opt = make_optimizer("ensemble", space, seed=3, **SMALL)
         for record in completed[:k]:
             opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
         assert space.as_dict(opt.ask()) == pytest.approx(completed[k].design, abs=1e-9)
-    rebuilt = rebuild_optimizer("ensemble", space, 3, store)
+    rebuilt = rebuild_optimizer("ensemble", space, 3, store, run.read()["optimizer_options"])
     assert rebuilt.n_observations == 13
     store.close()
 

@@ -119,10 +119,14 @@ def test_input_gradient_matches_autograd():
 
 
 def test_fast_cpu_math_restores_thread_count():
-    before = torch.get_num_threads()
-    with fast_cpu_math(1):
-        assert torch.get_num_threads() == 1
-    assert torch.get_num_threads() == before
+    outer = torch.get_num_threads()
+    torch.set_num_threads(2)  # a count other than fast_cpu_math's (tests/conftest.py runs torch on one)
+    try:
+        with fast_cpu_math(1):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(outer)
 
 
 def test_bad_weights_are_refused(tmp_path):

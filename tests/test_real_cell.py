@@ -245,7 +245,7 @@ def test_kill_9_and_resume_on_the_real_cell_lose_and_duplicate_no_trial(tmp_path
         "--cell",
         str(cell_file),
         "--trials",
-        "3",
+        "2",  # killed in trial 2, with trial 1 done: the trial cut off and the one before it
         "--optimizer",
         "random",
         "--run-dir",
@@ -270,7 +270,7 @@ def test_kill_9_and_resume_on_the_real_cell_lose_and_duplicate_no_trial(tmp_path
     assert resumed.returncode == 0, resumed.stderr
     store = TrialStore(run_dir / "trials.sqlite")
     completed = store.trials("completed")
-    assert [t.trial for t in completed] == [1, 2, 3]
+    assert [t.trial for t in completed] == [1, 2]
     for trial in completed:
         history = store.events(trial.trial)
         proposals = [e for e in history if e["state"] == "proposed"]

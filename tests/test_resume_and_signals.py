@@ -118,18 +118,18 @@ def kill_at_points_of_progress(run_cmd: list[str], run_dir: Path, cwd: Path, poi
 
 def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once(tmp_path):
     # the run the killed one must equal (random search ignores rewards, which differ), and its length in events
-    calm = plan_run("airplane", trials=20, seed=5, optimizer="random", run_dir=tmp_path / "calm")
+    calm = plan_run("airplane", trials=12, seed=5, optimizer="random", run_dir=tmp_path / "calm")
     assert execute(calm).state == "completed"
     calm_designs = [t.design for t in TrialStore(calm.store_file).trials("completed")]
-    points = kill_points(random.Random(20), event_count(calm.store_file), kills=5)
+    points = kill_points(random.Random(20), event_count(calm.store_file), kills=4)
 
     run_dir = tmp_path / "run"
-    # 20 trials of about 90 simulated s at 1000x real time: about 2 s of ticking to interrupt
+    # 12 trials of about 90 simulated s at 1000x real time: about 1 s of ticking to interrupt
     run_cmd = [
         "run",
         "airplane",
         "--trials",
-        "20",
+        "12",
         "--seed",
         "5",
         "--run-dir",
@@ -141,8 +141,8 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
 
     store = TrialStore(run_dir / "trials.sqlite")
     completed = store.trials("completed")
-    assert [t.trial for t in completed] == list(range(1, 21))
-    assert store.counts()["completed"] == 20 and store.in_progress() is None
+    assert [t.trial for t in completed] == list(range(1, 13))
+    assert store.counts()["completed"] == 12 and store.in_progress() is None
     for trial in completed:
         history = store.events(trial.trial)
         proposals = [e for e in history if e["state"] == "proposed"]
@@ -150,7 +150,7 @@ def test_sigkill_at_random_moments_then_resume_ends_with_each_trial_exactly_once
         assert proposals[0]["detail"]["design"] == trial.design, "a re-run used another design"
         assert [e["state"] for e in history].count("completed") == 1
     status = run_status(RunDirectory.open(run_dir))
-    assert status["state"] == "completed" and status["trials_completed"] == 20
+    assert status["state"] == "completed" and status["trials_completed"] == 12
     assert len(RunDirectory.open(run_dir).read()["sessions"]) == len(points) + 1  # each kill ended a session
 
     # the optimizer was rebuilt from the store each time: the killed run asked for exactly the

@@ -165,6 +165,16 @@ def exactly_once(store_file: Path, planned: int) -> list[str]:
 # -- 1. kill -9 at random moments ----------------------------------------------------------------
 
 
+def _session_began(proc: subprocess.Popen, tick_log: Path, size: int, timeout_s: float = 120.0) -> bool:
+    """Wait until the session ``proc`` logged past ``size`` bytes of the tick log (False if it ended first)."""
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        if tick_log.exists() and tick_log.stat().st_size > size:
+            return True
+        time.sleep(0.005)
+    return proc.poll() is None
+
+
 def kill_campaign(part: Part, root: Path, runs: int, rng: random.Random) -> None:
     kills = 0
     trials_checked = 0
@@ -176,16 +186,23 @@ def kill_campaign(part: Part, root: Path, runs: int, rng: random.Random) -> None
         run_cmd = ["run", "airplane", "--trials", str(trials), "--seed", str(seed), "--faults", faults]
         run_cmd += ["--optimizer", "random", "--run-dir", str(run_dir), "--sim-speed", "1000", "--quiet"]
         run_cmd += ["--max-failures", "20"]
+        tick_log = run_dir / "ticks.jsonl"
+        logged = 0
         proc = start(run_cmd, root)
         for _ in range(40):
+            # a random moment of the session's own progress, counted from its first tick log line:
+            # an interpreter's start takes 0.5 s on a quiet machine and several on a loaded one, where
+            # a gap counted from the start would kill most sessions before they opened the run
+            began = _session_began(proc, tick_log, logged)
             try:
-                proc.wait(timeout=rng.uniform(0.5, 2.5))  # an interpreter starts in about 0.5 s
+                proc.wait(timeout=rng.uniform(0.0, 2.0) if began else None)
                 break
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
                 kills += 1
                 resume = ["resume", str(run_dir), "--quiet"]
+                logged = tick_log.stat().st_size if tick_log.exists() else 0
                 proc = start(resume if (run_dir / "run.json").exists() else run_cmd, root)
         _, err = proc.communicate(timeout=300)
         part.tried += 1
