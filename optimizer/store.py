@@ -28,7 +28,8 @@ from optimizer.store_rules import (
     TRIAL_STATES,
     StoreError,
     TrialRecord,
-    TrialTransitions,
+    TrialStoreBase,
+    all_started,
     busy,
     check_run_state,
     check_transition,
@@ -99,7 +100,7 @@ def connect_readonly(path: Path) -> sqlite3.Connection:
     return sqlite3.connect(f"file:{path}?mode=ro&immutable=1", **options)  # type: ignore[arg-type]
 
 
-class TrialStore(TrialTransitions):
+class TrialStore(TrialStoreBase):
     """The SQLite trial store of one run directory."""
 
     def __init__(self, path: str | Path, readonly: bool = False) -> None:
@@ -141,6 +142,11 @@ class TrialStore(TrialTransitions):
         """Close the database."""
         self._db.close()
 
+    def reconnect(self) -> None:
+        """Open the file again (a store that was closed; a local file never loses its connection)."""
+        self._db.close()
+        self.__init__(self.path, readonly=self.readonly)  # type: ignore[misc]
+
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
         self._db.execute("BEGIN IMMEDIATE")
@@ -162,9 +168,16 @@ class TrialStore(TrialTransitions):
     # -- trial state changes --------------------------------------------------------------------
 
     def propose(
-        self, design: dict[str, float], proposal: dict[str, Any] | None = None, sim_time: float | None = None
+        self,
+        design: dict[str, float],
+        proposal: dict[str, Any] | None = None,
+        sim_time: float | None = None,
+        trial_limit: int | None = None,
     ) -> int:
-        """Record a new trial with its design before anything is built; returns its number (1-based)."""
+        """Record a new trial with its design before anything is built; returns its number (1-based).
+
+        ``trial_limit``: refuse (AllTrialsStartedError) once that many trials are completed.
+        """
         now = time.time()
         with self._transaction() as db:
             busy_row = db.execute(
@@ -172,6 +185,10 @@ class TrialStore(TrialTransitions):
             ).fetchone()
             if busy_row is not None:
                 raise busy(busy_row[0])
+            if trial_limit is not None:
+                (completed,) = db.execute("SELECT COUNT(*) FROM trials WHERE state = 'completed'").fetchone()
+                if completed >= trial_limit:
+                    raise all_started(trial_limit, int(completed), 0)
             (last,) = db.execute("SELECT COALESCE(MAX(trial), 0) FROM trials").fetchone()
             trial = int(last) + 1
             db.execute(

@@ -33,6 +33,7 @@ psycopg 3 is imported only when a study is opened: ``pip install 'paperbot[study
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Iterator
@@ -47,10 +48,12 @@ from optimizer.store_rules import (
     TRIAL_STATES,
     StoreError,
     TrialRecord,
-    TrialTransitions,
+    TrialStoreBase,
+    all_started,
     busy,
     check_run_state,
     check_transition,
+    decode,
     encode,
     encode_detail,
     event_from_row,
@@ -63,11 +66,16 @@ from optimizer.store_rules import (
 if TYPE_CHECKING:
     import psycopg
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_CELL = "cell"
 INSTALL_HINT = "PostgreSQL studies need psycopg 3: pip install 'paperbot[study]'"
 #: The study's tables: a database holding any other is not a study.
-TABLES = frozenset({"paperbot_study", "trials", "events", "run_states"})
+TABLES = frozenset({"paperbot_study", "trials", "events", "run_states", "cells"})
+#: Schema 1 (before cells joined by name) had no cells table and no settings; opening it for
+#: writing upgrades it in place (under the schema lock), read-only reads it as it is.
+TABLES_V1 = TABLES - {"cells"}
+#: The settings every cell of a study must share: its trials are one search's.
+STUDY_SETTINGS = ("task", "space", "trials_planned")
 _SCHEMA_LOCK = 0x7061706572626F74  # the advisory lock ('paperbot') that serializes making the tables
 _SESSION = (
     "SET synchronous_commit = on",  # every commit is on disk before it returns, whatever the server's default
@@ -80,12 +88,23 @@ _FINISHED_SQL = ", ".join(f"'{s}'" for s in FINISHED)
 # JSON columns are TEXT holding json.dumps's text, as in SQLite: the same bytes in both stores, the
 # design's key order kept (jsonb sorts keys), and NaN or an infinity in a measurement accepted (json
 # and jsonb refuse them). A reader can still cast: design::jsonb.
+#: The cells that joined the study, by name: each name is one run directory's (schema 2).
+_CELLS = """
+CREATE TABLE cells (
+    cell text PRIMARY KEY,
+    number integer NOT NULL UNIQUE,
+    run_dir text NOT NULL,
+    host text NOT NULL,
+    joined_wall double precision NOT NULL
+);
+"""
 _SCHEMA = f"""
 CREATE TABLE paperbot_study (
     only_row boolean PRIMARY KEY DEFAULT true CHECK (only_row),
     schema_version integer NOT NULL,
     last_trial bigint NOT NULL DEFAULT 0,
-    created_wall double precision NOT NULL
+    created_wall double precision NOT NULL,
+    settings text
 );
 CREATE TABLE trials (
     trial bigint PRIMARY KEY,
@@ -121,6 +140,11 @@ CREATE TABLE run_states (
     wall double precision NOT NULL
 );
 CREATE INDEX run_states_by_cell ON run_states (cell, id);
+{_CELLS}"""
+_UPGRADE_FROM_V1 = f"""
+ALTER TABLE paperbot_study ADD COLUMN settings text;
+{_CELLS}
+UPDATE paperbot_study SET schema_version = 2;
 """
 
 
@@ -169,6 +193,11 @@ def _connect(study: str, name: str, application: str, **overrides: Any) -> psyco
     psycopg = _psycopg()
     params = _conninfo(study)
     params.setdefault("connect_timeout", "10")
+    # a link that goes silent (no reset: a pulled cable) is noticed in about 30 s, not TCP's hours
+    for key, value in (("keepalives", "1"), ("keepalives_idle", "10"), ("keepalives_interval", "5")):
+        params.setdefault(key, value)
+    params.setdefault("keepalives_count", "3")
+    params.setdefault("tcp_user_timeout", "30000")
     params.setdefault("application_name", application[:63])
     params.update(overrides)
     try:
@@ -185,7 +214,7 @@ class _Change:
     what: str
 
 
-class PostgresTrialStore(TrialTransitions):
+class PostgresTrialStore(TrialStoreBase):
     """The trial store of one cell in a study kept in PostgreSQL (the same API as :class:`~optimizer.store.TrialStore`)."""
 
     def __init__(self, study: str, cell: str = DEFAULT_CELL, readonly: bool = False) -> None:
@@ -220,6 +249,7 @@ class PostgresTrialStore(TrialTransitions):
         if not isinstance(cell, str) or not cell.strip():
             raise StoreError(f"a cell needs a name, got {cell!r}")
         self.study = study_name(study)
+        self._url = study  # kept for reconnect(); never shown (it may hold a password)
         self.cell = cell
         self.readonly = readonly
         self._lock = threading.RLock()  # one transaction or read at a time on the connection
@@ -259,6 +289,7 @@ class PostgresTrialStore(TrialTransitions):
                 if not create:
                     raise StoreError(f"study {self.study}: the database holds no paperbot study")
                 cur.execute(_SCHEMA)
+                self._schema = SCHEMA_VERSION
                 cur.execute(
                     "INSERT INTO paperbot_study (schema_version, created_wall) VALUES (%s, %s)",
                     (SCHEMA_VERSION, time.time()),
@@ -281,6 +312,12 @@ class PostgresTrialStore(TrialTransitions):
                     f"study {self.study}: its schema version {version} is newer than this paperbot's"
                     f" ({SCHEMA_VERSION}): use a newer paperbot"
                 )
+            self._schema = version
+            if version == 1 and found == {f"public.{table}" for table in TABLES_V1}:
+                if self.readonly:
+                    return  # read as it is: no cells table, no settings
+                cur.execute(_UPGRADE_FROM_V1)
+                found, self._schema = ours, SCHEMA_VERSION
             if found != ours:
                 extra, missing = sorted(found - ours), sorted(ours - found)
                 raise StoreError(
@@ -358,12 +395,123 @@ class PostgresTrialStore(TrialTransitions):
             (trial, self.cell, state, time.time(), sim_time, encode_detail(detail)),
         )
 
+    def reconnect(self) -> None:
+        """Open a new connection to the study after the old one was lost (StudyConnectionError if it still cannot).
+
+        Nothing is replayed: a change whose connection was lost was either committed or not, and
+        the caller reads the study to learn which (the session does so by resuming from it).
+        """
+        with self._lock:
+            with contextlib.suppress(Exception):
+                self._db.close()
+            self._db = _connect(self._url, self.study, f"paperbot {self.cell}")
+            try:
+                self._prepare(create=False)
+            except BaseException:
+                self._db.close()
+                raise
+
+    # -- the cells of the study -----------------------------------------------------------------
+
+    def join(self, settings: dict[str, Any], run_dir: str, host: str, dry_run: bool = False) -> int:
+        """Claim this store's cell name for the run in ``run_dir`` on ``host``; returns the cell's number.
+
+        The first cell to join sets the study's :data:`STUDY_SETTINGS` (task, design space, trials
+        planned in all); every later cell must bring the same, or it is refused naming the field.
+        A name is one run directory's: a second run directory claiming it is refused (two runs
+        under one name would share a trial in progress), the same run directory joining again is
+        not. Cells are numbered 0, 1, 2... in the order they joined. ``dry_run`` checks all of it
+        and records nothing (the number is then the one the cell would get).
+        """
+        wanted = {key: settings[key] for key in STUDY_SETTINGS}
+        with self._transaction(f"cell {self.cell} joining the study") as change:
+            cur = change.cursor
+            (stored,) = cur.execute("SELECT settings FROM paperbot_study FOR UPDATE").fetchone()
+            if stored is None:
+                if not dry_run:
+                    cur.execute("UPDATE paperbot_study SET settings = %s", (encode(wanted),))
+            else:
+                study_settings = decode(stored)
+                for key in STUDY_SETTINGS:
+                    if study_settings.get(key) != wanted[key]:
+                        raise StoreError(
+                            f"study {self.study}: its {key} is {study_settings.get(key)!r}, this run's"
+                            f" {wanted[key]!r}: every cell of a study runs the same search"
+                        )
+            row = cur.execute(
+                "SELECT number, run_dir, host FROM cells WHERE cell = %s", (self.cell,)
+            ).fetchone()
+            if row is not None:
+                if (row[1], row[2]) != (run_dir, host):
+                    raise StoreError(
+                        f"study {self.study}: cell {self.cell!r} is the run in {row[1]} on {row[2]}:"
+                        " give this run another --cell-name (or resume that one)"
+                    )
+                return int(row[0])
+            (number,) = cur.execute("SELECT COUNT(*) FROM cells").fetchone()
+            if dry_run:
+                return int(number)
+            cur.execute(
+                "INSERT INTO cells (cell, number, run_dir, host, joined_wall) VALUES (%s, %s, %s, %s, %s)",
+                (self.cell, number, run_dir, host, time.time()),
+            )
+            self._event(cur, None, "cell_joined", None, {"cell": self.cell, "run_dir": run_dir, "host": host})
+        return int(number)
+
+    def settings(self) -> dict[str, Any] | None:
+        """The study's shared settings (None before a cell joined)."""
+        if self._schema < 2:
+            return None
+        rows = self._rows("SELECT settings FROM paperbot_study")
+        return decode(rows[0][0]) if rows and rows[0][0] is not None else None
+
+    def cells(self) -> list[dict[str, Any]]:
+        """The study's cells in the order they joined: name, number, run directory, host, and their counts."""
+        if self._schema < 2:
+            return []
+        rows = self._rows(
+            "SELECT c.cell, c.number, c.run_dir, c.host, c.joined_wall,"
+            " COUNT(t.trial) FILTER (WHERE t.state = 'completed'),"
+            " COUNT(t.trial) FILTER (WHERE t.state = 'failed'),"
+            f" MIN(t.trial) FILTER (WHERE t.state IN ({_IN_PROGRESS_SQL}))"
+            " FROM cells c LEFT JOIN trials t ON t.cell = c.cell GROUP BY c.cell ORDER BY c.number"
+        )
+        return [
+            {
+                "cell": r[0],
+                "number": int(r[1]),
+                "run_dir": r[2],
+                "host": r[3],
+                "joined_wall": float(r[4]),
+                "completed": int(r[5]),
+                "failed": int(r[6]),
+                "trial_in_progress": int(r[7]) if r[7] is not None else None,
+            }
+            for r in rows
+        ]
+
+    def others_in_progress(self) -> list[TrialRecord]:
+        """The trials the study's other cells are building (proposed, building, measured), in order."""
+        rows = self._rows(
+            f"{self._SELECT} WHERE cell <> %s AND state IN ({_IN_PROGRESS_SQL}) ORDER BY trial", (self.cell,)
+        )
+        return [self._record(r) for r in rows]
+
     # -- trial state changes --------------------------------------------------------------------
 
     def propose(
-        self, design: dict[str, float], proposal: dict[str, Any] | None = None, sim_time: float | None = None
+        self,
+        design: dict[str, float],
+        proposal: dict[str, Any] | None = None,
+        sim_time: float | None = None,
+        trial_limit: int | None = None,
     ) -> int:
-        """Record a new trial of this cell with its design before anything is built; returns its study-wide number."""
+        """Record a new trial of this cell with its design before anything is built; returns its study-wide number.
+
+        ``trial_limit``: refuse (AllTrialsStartedError) when that many of the study's trials are
+        completed or in progress, counted under the counter row's lock, so cells proposing at once
+        never start more than the limit between them.
+        """
         now = time.time()
         with self._transaction(f"cell {self.cell}'s proposal") as change:
             cur = change.cursor
@@ -378,6 +526,13 @@ class PostgresTrialStore(TrialTransitions):
             ).fetchone()
             if row is not None:
                 raise busy(row[0])
+            if trial_limit is not None:
+                completed, running = cur.execute(
+                    "SELECT COUNT(*) FILTER (WHERE state = 'completed'),"
+                    f" COUNT(*) FILTER (WHERE state IN ({_IN_PROGRESS_SQL})) FROM trials"
+                ).fetchone()
+                if completed + running >= trial_limit:
+                    raise all_started(trial_limit, int(completed), int(running))
             cur.execute(
                 "INSERT INTO trials (trial, cell, state, design, proposal, created_wall, updated_wall, sim_time)"
                 " VALUES (%s, %s, 'proposed', %s, %s, %s, %s, %s)",
@@ -531,8 +686,8 @@ def _create_database(study: str, name: str) -> bool:
             return False
         try:
             db.execute(psycopg.sql.SQL("CREATE DATABASE {}").format(psycopg.sql.Identifier(dbname)))
-        except psycopg.errors.DuplicateDatabase:
-            pass  # another cell made it meanwhile
+        except (psycopg.errors.DuplicateDatabase, psycopg.errors.UniqueViolation):
+            pass  # another cell made it meanwhile (the catalog's unique index may say so first)
         except psycopg.Error as exc:
             raise StoreError(f"study {name}: cannot make its database: {_first_line(exc)}") from None
         return True

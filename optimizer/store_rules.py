@@ -36,6 +36,18 @@ class StoreError(RuntimeError):
     """A state change that the store refuses (unknown trial, illegal transition)."""
 
 
+class AllTrialsStartedError(StoreError):
+    """A proposal refused because the planned trials are all completed or in progress (a full study)."""
+
+
+def all_started(trial_limit: int, completed: int, in_progress: int) -> AllTrialsStartedError:
+    """The refusal of a proposal past ``trial_limit``."""
+    return AllTrialsStartedError(
+        f"all {trial_limit} planned trials are completed ({completed}) or in progress ({in_progress}): "
+        "no trial to propose"
+    )
+
+
 @dataclass(frozen=True)
 class TrialRecord:
     """One row of the trials table.
@@ -142,19 +154,112 @@ def check_run_state(state: str) -> None:
         raise StoreError(f"unknown run state {state!r}")
 
 
-class TrialTransitions(ABC):
-    """The state changes every store offers, in terms of the one transition each store implements.
+class TrialStoreBase(ABC):
+    """What every trial store offers: the one type the session, the skills and the readers use.
 
     A store's :meth:`_transition` checks and applies one change in one committed transaction;
-    these verbs say which change, so the SQLite and PostgreSQL stores record a measurement, a
-    completion and a failure the same way.
+    the verbs below say which change, so the SQLite and PostgreSQL stores record a measurement, a
+    completion and a failure the same way. The reads each store implements are declared here too.
+
+    ``cell`` names the cell whose trials this store changes: None for a run directory's SQLite
+    store (one cell, unnamed), the cell's name in a study that several cells share.
     """
+
+    cell: str | None = None
 
     @abstractmethod
     def _transition(
         self, trial: int, new_state: str, sim_time: float | None, detail: Any = None, **columns: Any
     ) -> None:
         """Move ``trial`` to ``new_state`` (checked against :data:`ALLOWED_FROM`), setting ``columns``."""
+
+    # -- what each store implements (docstrings in optimizer.store, the reference) ------------------
+
+    @abstractmethod
+    def propose(
+        self,
+        design: dict[str, float],
+        proposal: dict[str, Any] | None = None,
+        sim_time: float | None = None,
+        trial_limit: int | None = None,
+    ) -> int:
+        """Record a new trial with its design before anything is built; returns its number.
+
+        ``trial_limit``: refuse (:class:`AllTrialsStartedError`), in the same transaction, when
+        that many trials are completed or in progress already (several cells filling one study).
+        """
+
+    @abstractmethod
+    def begin_attempt(self, trial: int, sim_time: float | None = None, redo: bool = False) -> int:
+        """A build attempt starts; returns its number."""
+
+    @abstractmethod
+    def note(self, trial: int | None, what: str, detail: Any = None, sim_time: float | None = None) -> None:
+        """Append an event that is not a state change."""
+
+    @abstractmethod
+    def set_run_state(self, state: str, reason: str | None = None) -> None:
+        """Append the run's new state."""
+
+    @abstractmethod
+    def run_state(self) -> tuple[str, str | None] | None:
+        """The run's latest state and its reason, or None before it started."""
+
+    @abstractmethod
+    def get(self, trial: int) -> TrialRecord:
+        """One trial; StoreError if there is none."""
+
+    @abstractmethod
+    def trials(self, state: str | None = None) -> list[TrialRecord]:
+        """All trials in order, or those in ``state``."""
+
+    @abstractmethod
+    def in_progress(self) -> TrialRecord | None:
+        """The trial in progress of this store's cell, if any."""
+
+    @abstractmethod
+    def last_finished(self) -> TrialRecord | None:
+        """The latest finished trial of this store's cell."""
+
+    @abstractmethod
+    def counts(self) -> dict[str, int]:
+        """Number of trials in each state."""
+
+    @abstractmethod
+    def best(self) -> TrialRecord | None:
+        """The completed trial with the highest reward."""
+
+    @abstractmethod
+    def consecutive_failures(self) -> int:
+        """The failures of this store's cell since its last success."""
+
+    @abstractmethod
+    def events(self, trial: int | None = None) -> list[dict[str, Any]]:
+        """The event history (all, or of one trial)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close the store."""
+
+    def __enter__(self) -> TrialStoreBase:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    # -- what several cells on one store need; one cell needs none of it --------------------------
+
+    def others_in_progress(self) -> list[TrialRecord]:
+        """The trials other cells are building (proposed, building, measured): none with one cell."""
+        return []
+
+    def own(self, records: list[TrialRecord]) -> list[TrialRecord]:
+        """Those of ``records`` that this cell ran (all of them in a one-cell store)."""
+        return [r for r in records if r.cell is None or r.cell == self.cell]
+
+    @abstractmethod
+    def reconnect(self) -> None:
+        """Open the store's connection again after it was lost."""
 
     def mark_measured(
         self, trial: int, reward: float, measurement: dict[str, Any], sim_time: float | None = None

@@ -19,21 +19,13 @@ start and stop cost more than the tests.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import math
-import os
-import pwd
-import shutil
 import signal
-import socket
 import subprocess
 import sys
-import tempfile
 import threading
 from collections.abc import Iterator
-from dataclasses import dataclass
-from pathlib import Path
 
 import pytest
 
@@ -45,169 +37,13 @@ from optimizer.store_postgres import (
     StudyExistsError,
     study_name,
 )
+from tests.postgres_server import admin, free_port, server_fixtures
 from tests.test_trial_store import crashing_writer
 
 HOST = "127.0.0.210"  # this file's own loopback address (tests/benchmarks/store_transactions.py has .211)
-START_TIMEOUT_S = 30
 
 
-def _unavailable(reason: str) -> None:
-    if os.environ.get("CI"):
-        pytest.fail(f"{reason} (CI is set: the PostgreSQL store tests must run)", pytrace=False)
-    pytest.skip(reason)
-
-
-def postgres_bin_dir() -> Path | None:
-    """The directory of initdb and pg_ctl: on the PATH, or the newest /usr/lib/postgresql/N/bin (Debian's)."""
-    found = shutil.which("initdb")
-    if found:
-        return Path(found).resolve().parent
-    versions = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"), key=lambda p: int(p.parts[-3]))
-    return versions[-1].parent if versions else None
-
-
-def _free_port(host: str) -> int:
-    with socket.socket() as probe:
-        probe.bind((host, 0))
-        return int(probe.getsockname()[1])
-
-
-@dataclass
-class Server:
-    """A PostgreSQL server of our own: its address, its files, and how to run its tools."""
-
-    host: str
-    port: int
-    root: Path
-    bin_dir: Path
-    as_user: list[str]
-
-    def url(self, dbname: str) -> str:
-        return f"postgresql://paperbot@{self.host}:{self.port}/{dbname}"
-
-    def tool(self, name: str, *args: str, timeout: float = START_TIMEOUT_S) -> subprocess.CompletedProcess:
-        return subprocess.run(
-            [*self.as_user, str(self.bin_dir / name), *args], capture_output=True, text=True, timeout=timeout
-        )
-
-    def start(self) -> subprocess.CompletedProcess:
-        options = (
-            f"-c listen_addresses={self.host} -p {self.port} -c unix_socket_directories={self.root}"
-            " -c max_connections=40 -c shared_buffers=16MB"
-        )
-        data, log = str(self.root / "data"), str(self.root / "server.log")
-        return self.tool(
-            "pg_ctl", "-D", data, "-l", log, "-w", "-t", str(START_TIMEOUT_S), "-o", options, "start"
-        )
-
-    def stop(self) -> None:
-        """Stop the server, and if pg_ctl cannot, kill the postmaster by its PID.
-
-        Immediate shutdown: the server is thrown away, so it need not write a shutdown checkpoint
-        (which takes half a minute on a loaded machine after a few dozen databases).
-        """
-        stopped = self.tool("pg_ctl", "-D", str(self.root / "data"), "-m", "immediate", "-w", "stop")
-        pid_file = self.root / "data" / "postmaster.pid"
-        if stopped.returncode != 0 and pid_file.exists():
-            try:
-                os.kill(int(pid_file.read_text().split()[0]), signal.SIGKILL)
-            except (ProcessLookupError, ValueError):
-                pass
-
-
-class ServerUnavailableError(Exception):
-    """This machine cannot run a PostgreSQL server for us (the reason says what is missing)."""
-
-
-def start_server(host: str) -> Server:
-    """A new PostgreSQL server on ``host`` and a free port, its files in a new temporary directory.
-
-    Its one role is ``paperbot`` (trust authentication, loopback only). As root it runs as the
-    ``postgres`` system user. Raises ServerUnavailableError when that cannot be, RuntimeError when
-    initdb or the start fails. Stop it with ``stop()``, then remove ``root``.
-    """
-    try:
-        import psycopg  # noqa: F401
-    except ImportError:
-        raise ServerUnavailableError(INSTALL_HINT) from None
-    bin_dir = postgres_bin_dir()
-    if bin_dir is None or not (bin_dir / "pg_ctl").exists():
-        raise ServerUnavailableError(
-            "no PostgreSQL server binaries (initdb, pg_ctl): apt-get install postgresql"
-        )
-    as_user: list[str] = []
-    owner = None
-    if os.geteuid() == 0:  # PostgreSQL refuses to run as root
-        try:
-            owner = pwd.getpwnam("postgres")
-        except KeyError:
-            raise ServerUnavailableError(
-                "running as root and there is no postgres system user to run the server as"
-            ) from None
-        runuser = shutil.which("runuser") or shutil.which("runuser", path="/usr/sbin:/sbin")
-        if runuser is None:
-            raise ServerUnavailableError(
-                "running as root and there is no runuser to run the server as postgres"
-            )
-        as_user = [runuser, "-u", "postgres", "--"]
-    root = Path(tempfile.mkdtemp(prefix="paperbot-pg-"))
-    if owner is not None:
-        os.chown(root, owner.pw_uid, owner.pw_gid)
-    server = Server(host, _free_port(host), root, bin_dir, as_user)
-    try:
-        made = server.tool(
-            "initdb", "-D", str(root / "data"), "-U", "paperbot", "-A", "trust", "-E", "UTF8", "--no-sync"
-        )
-        if made.returncode != 0:
-            raise RuntimeError(f"initdb failed: {made.stderr.strip()[-500:]}")
-        hba = root / "data" / "pg_hba.conf"
-        hba.write_text("local all all trust\nhost all all 127.0.0.0/8 trust\n")
-        if owner is not None:
-            os.chown(hba, owner.pw_uid, owner.pw_gid)
-        for _ in range(3):  # the free port may be taken before the server binds it
-            started = server.start()
-            if started.returncode == 0:
-                return server
-            server.port = _free_port(host)
-        log = (root / "server.log").read_text()[-1000:] if (root / "server.log").exists() else ""
-        raise RuntimeError(f"the PostgreSQL server did not start: {started.stderr.strip()} {log}")
-    except BaseException:
-        server.stop()
-        shutil.rmtree(root, ignore_errors=True)
-        raise
-
-
-@pytest.fixture(scope="module")
-def server() -> Iterator[Server]:
-    try:
-        server = start_server(HOST)
-    except ServerUnavailableError as exc:
-        _unavailable(str(exc))
-    except RuntimeError as exc:
-        pytest.fail(str(exc), pytrace=False)
-    try:
-        yield server
-    finally:
-        server.stop()
-        shutil.rmtree(server.root, ignore_errors=True)
-
-
-_databases = itertools.count()
-
-
-def admin(server: Server, dbname: str = "postgres"):
-    import psycopg
-
-    return psycopg.connect(server.url(dbname), autocommit=True)
-
-
-@pytest.fixture
-def study(server: Server) -> str:
-    """A new, empty database of the test's own: the study's URL."""
-    dbname = f"study_{next(_databases)}"
-    with admin(server) as db:
-        db.execute(f"CREATE DATABASE {dbname}")
-    return server.url(dbname)
+server, study = server_fixtures(HOST)
 
 
 @pytest.fixture
@@ -544,7 +380,7 @@ def test_a_connection_lost_during_the_commit_says_it_may_have_been_applied(study
 
 
 def test_an_unreachable_study_is_one_clean_line(server):
-    closed = _free_port(HOST)
+    closed = free_port(HOST)
     with pytest.raises(StudyConnectionError) as caught:
         PostgresTrialStore(f"postgresql://paperbot@{HOST}:{closed}/nowhere")
     assert str(caught.value).startswith(
@@ -585,8 +421,62 @@ def test_a_database_that_is_not_a_study_or_a_newer_one_is_refused_in_one_line(se
     PostgresTrialStore.create(newer)
     with admin(server, f"{dbname}_newer") as db:
         db.execute("UPDATE paperbot_study SET schema_version = schema_version + 1")
-    with pytest.raises(StoreError, match=r"its schema version 2 is newer than this paperbot's \(1\)"):
+    with pytest.raises(StoreError, match=r"its schema version 3 is newer than this paperbot's \(2\)"):
         PostgresTrialStore(newer)
+
+
+SETTINGS = {"task": "airplane", "space": "airplane5", "trials_planned": 100}
+
+
+def test_a_schema_1_study_is_read_as_it_is_and_upgraded_when_opened_for_writing(server, study):
+    with PostgresTrialStore(study) as made:  # schema 2, taken back to schema 1's tables below
+        trial = finish(made, 1.5)
+    dbname = study.rsplit("/", 1)[1]
+    with admin(server, dbname) as db:
+        db.execute("DROP TABLE cells")
+        db.execute("ALTER TABLE paperbot_study DROP COLUMN settings")
+        db.execute("UPDATE paperbot_study SET schema_version = 1")
+    reader = PostgresTrialStore(study, readonly=True)
+    assert reader.get(trial).reward == 1.5 and reader.cells() == [] and reader.settings() is None
+    reader.close()
+    with PostgresTrialStore(study, cell="a") as writer:
+        assert writer.join(SETTINGS, "/runs/a", "host1") == 0
+        assert writer.get(trial).reward == 1.5
+    with admin(server, dbname) as db:
+        assert db.execute("SELECT schema_version FROM paperbot_study").fetchone()[0] == 2
+
+
+def test_cells_join_by_name_with_the_studys_settings_and_one_run_directory_each(study):
+    a, b = PostgresTrialStore(study, cell="a"), PostgresTrialStore(study, cell="b")
+    assert a.settings() is None
+    assert a.join(SETTINGS, "/runs/a", "host1") == 0
+    assert b.join(SETTINGS, "/runs/b", "host2") == 1
+    assert a.join(SETTINGS, "/runs/a", "host1") == 0  # the same run again (a resume)
+    assert a.settings() == SETTINGS
+    with pytest.raises(StoreError, match="its space is 'airplane5', this run's 'airplane3'"):
+        PostgresTrialStore(study, cell="c").join({**SETTINGS, "space": "airplane3"}, "/runs/c", "h")
+    impostor = PostgresTrialStore(study, cell="a")
+    with pytest.raises(StoreError, match=r"cell 'a' is the run in /runs/a on host1: give this run another"):
+        impostor.join(SETTINGS, "/elsewhere", "host3")
+    trial = a.propose({"x": 1.0})
+    assert [r.trial for r in b.others_in_progress()] == [trial] and a.others_in_progress() == []
+    finish(b, 2.0)
+    cells = {c["cell"]: c for c in a.cells()}
+    assert cells["a"]["trial_in_progress"] == trial and cells["a"]["completed"] == 0
+    assert cells["b"]["completed"] == 1 and cells["b"]["run_dir"] == "/runs/b" and "c" not in cells
+    assert [e["state"] for e in a.events() if e["trial"] is None].count("cell_joined") == 2
+    for store in (a, b, impostor):
+        store.close()
+
+
+def test_a_store_whose_connection_was_lost_reconnects_and_goes_on(study, server, store):
+    trial = store.propose({"x": 1.0})
+    with admin(server) as killer:
+        killer.execute("SELECT pg_terminate_backend(%s, 5000)", (store._db.info.backend_pid,))
+    with pytest.raises(StudyConnectionError):
+        store.begin_attempt(trial)
+    store.reconnect()
+    assert store.begin_attempt(trial) == 1 and store.in_progress().state == "building"
 
 
 def test_a_readonly_store_reads_and_refuses_to_write(study):

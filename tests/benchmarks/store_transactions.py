@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.study:
             study, cell = args.study, f"bench-{os.getpid()}"
         else:
-            from tests.test_postgres_store import start_server
+            from tests.postgres_server import start_server
 
             server = start_server(HOST)
             import psycopg
