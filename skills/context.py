@@ -12,12 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cell.devices.clock import Clock
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import AirplaneCell
 from optimizer.base import Optimizer
 from optimizer.space import DesignSpace
-from optimizer.store import TrialStore
+from optimizer.store_rules import TrialStoreBase
 
 STOP_THE_RUN = {
     "emergency_stop": "release it",
@@ -37,7 +39,7 @@ class SkillContext:
     optimizer: Optimizer
     space: DesignSpace
     space_name: str
-    store: TrialStore
+    store: TrialStoreBase
     trials_planned: int
     max_consecutive_failures: int = 5
     thinker: ThreadPoolExecutor = field(
@@ -47,6 +49,8 @@ class SkillContext:
     pending_ask: Future | None = None
     ask_started_at: float = 0.0
     ask_done_at: float = 0.0
+    ask_pending: list[int] = field(default_factory=list)  # other cells' trials in progress when the ask began
+    ask_observations: int = 0  # the trials the optimizer had been told when the ask began
     artifacts_dir: Path | None = None  # where skills save what a trial made (RUN_DIR/trials)
     last_fault: DeviceFault | None = None
     abort_reason: str | None = None
@@ -56,6 +60,57 @@ class SkillContext:
     session_ending: bool = False  # the runner is halting the tree to end the session (retry counts are kept)
     carried_failures: dict[str, int] = field(default_factory=dict)  # retry counts of the resumed trial
     stats: dict[str, Any] = field(default_factory=lambda: {"optimizer_wait_s": 0.0, "faults": {}})
+    told: set[int] = field(default_factory=set)  # the completed trials the optimizer has been told
+    proposal_refused: str | None = None  # why the store refused the last proposal (a full study), else None
+
+    # -- the optimizer and the store agree (several cells may write one study) ------------------
+
+    def tell(self, trial: int, design: dict[str, float], reward: float) -> None:
+        """Tell the optimizer a completed trial's reward, once (the trial's number is remembered)."""
+        if trial in self.told:
+            return
+        self.optimizer.tell(np.asarray(self.space.from_mapping(design)), float(reward))
+        self.told.add(trial)
+
+    def catch_up(self) -> int:
+        """Tell the optimizer the completed trials it has not been told, in trial order; returns how many.
+
+        With one cell the tree has told every completed trial itself and this finds none. In a
+        study several cells share, it tells this cell's optimizer what the other cells measured
+        since its last ask (and a trial whose tell a lost connection interrupted).
+        """
+        fresh = [r for r in self.store.trials("completed") if r.trial not in self.told]
+        for record in fresh:
+            self.tell(record.trial, record.design, float(record.reward))  # type: ignore[arg-type]
+        return len(fresh)
+
+    def all_trials_started(self) -> tuple[bool, str]:
+        """(no more trials to start, what the count is): the trial loop's test.
+
+        Done when the completed trials reach the plan, or, in a study, when the completed ones and
+        those other cells are building reach it and this cell has none of its own in progress (a
+        trial it must finish after a stop). One cell: completed against planned, as always.
+        """
+        done = self.store.counts()["completed"]
+        others = len(self.store.others_in_progress())
+        said = f"{done}/{self.trials_planned} trials completed" + (
+            f", {others} in progress on other cells" if others else ""
+        )
+        if done >= self.trials_planned:
+            return True, said
+        return done + others >= self.trials_planned and self.store.in_progress() is None, said
+
+    def keep_measured_trial(self) -> int | None:
+        """A trial a stop caught ``measured`` keeps its measurement: complete it and tell it (what RecordTrial does).
+
+        Returns its number, or None when this cell's trial in progress (if any) is not measured.
+        """
+        caught = self.store.in_progress()
+        if caught is None or caught.state != "measured" or caught.reward is None:
+            return None
+        self.store.complete(caught.trial, sim_time=self.sim_time)
+        self.tell(caught.trial, caught.design, float(caught.reward))
+        return caught.trial
 
     @property
     def clock(self) -> Clock:

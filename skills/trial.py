@@ -13,6 +13,7 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
+from optimizer.store_rules import AllTrialsStartedError
 from skills.base import Skill
 from skills.context import SkillContext
 
@@ -25,6 +26,10 @@ class ProposeDesign(Skill):
     While the strategy thinks (a surrogate fit may take seconds) the node returns RUNNING. When
     the store holds a trial still in progress (a resumed run), that trial and its recorded
     design are used instead, without asking.
+
+    FAILURE, with no trial, when the store refuses the proposal because the planned trials are
+    all completed or in progress: in a study several cells share, the others took the last ones
+    while this cell was thinking (:class:`RecordFailedTrial` then records nothing).
     """
 
     INPUT_PORTS: dict = {}
@@ -38,6 +43,7 @@ class ProposeDesign(Skill):
     def initialise(self) -> None:
         """Start thinking (or pick up a pending ask or an unfinished trial)."""
         ctx = self.ctx
+        ctx.proposal_refused = None
         self._since = ctx.clock.now()
         self._resumed = ctx.store.in_progress()
         if self._resumed is None and ctx.pending_ask is None:
@@ -67,7 +73,14 @@ class ProposeDesign(Skill):
                 "thought_s": round(thought, 3),
                 "cell_waited_s": round(waited, 3),
             }
-            trial = ctx.store.propose(design, info, sim_time=ctx.sim_time)
+            if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
+                info["observations"] = ctx.ask_observations
+                info["pending_trials"] = list(ctx.ask_pending)
+            try:
+                trial = ctx.store.propose(design, info, sim_time=ctx.sim_time, trial_limit=ctx.trials_planned)
+            except AllTrialsStartedError as full:  # other cells of the study took the last trials meanwhile
+                self.feedback_message = ctx.proposal_refused = str(full)
+                return Status.FAILURE
             self.feedback_message = (
                 f"trial {trial}: thought {thought:.1f} s, cell waited {waited:.1f} s: "
                 + ", ".join(f"{k}={v:.1f}" for k, v in design.items())
@@ -81,9 +94,22 @@ class ProposeDesign(Skill):
 
 
 def start_thinking(ctx: SkillContext) -> None:
-    """Submit the next ``ask`` to the optimizer's worker thread (the fit runs off the tick)."""
+    """Submit the next ``ask`` to the optimizer's worker thread (the fit runs off the tick).
+
+    First, on the tick thread (the store's one user): the optimizer is told what other cells of
+    a shared study completed since, and asked with the designs they are building as pending, so
+    it does not propose one of them again. With one cell there are neither.
+    """
+    ctx.catch_up()
+    others = ctx.store.others_in_progress()
+    ctx.ask_pending = [record.trial for record in others]
+    ctx.ask_observations = ctx.optimizer.n_observations
+    pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float) if others else None
     ctx.ask_started_at = ctx.ask_done_at = ctx.clock.now()
-    ctx.pending_ask = ctx.thinker.submit(ctx.optimizer.ask)
+    if pending is None:  # one cell: ask() exactly as before pending designs existed
+        ctx.pending_ask = ctx.thinker.submit(ctx.optimizer.ask)
+    else:
+        ctx.pending_ask = ctx.thinker.submit(ctx.optimizer.ask, pending=pending)
 
     def finished(_future: object) -> None:
         ctx.ask_done_at = ctx.clock.now()  # the runner keeps simulated time in step with wall time meanwhile
@@ -107,7 +133,7 @@ class AskNextDesign(Skill):
         ctx = self.ctx
         if ctx.pending_ask is not None:
             self.feedback_message = "already thinking"
-        elif ctx.store.counts()["completed"] >= ctx.trials_planned:
+        elif ctx.all_trials_started()[0]:
             self.feedback_message = "no trial left to think about"
         else:
             start_thinking(ctx)
@@ -151,7 +177,7 @@ class RecordTrial(Skill):
             self.feedback_message = f"trial {record.trial} is {record.state}, not measured: nothing to record"
             return Status.FAILURE
         ctx.store.complete(record.trial, sim_time=ctx.sim_time)
-        ctx.optimizer.tell(np.asarray(ctx.space.from_mapping(record.design)), float(record.reward))
+        ctx.tell(record.trial, record.design, float(record.reward))
         ctx.trials_recorded += 1
         self._set_output("reward", float(record.reward))
         self.feedback_message = f"trial {record.trial}: reward {record.reward:.3f}"
@@ -172,6 +198,9 @@ class RecordFailedTrial(Skill):
     def update(self) -> Status:
         """Commit the failure and decide whether the run can go on."""
         ctx = self.ctx
+        if ctx.proposal_refused is not None:  # no trial was proposed: the study is full
+            self.feedback_message = f"no trial to record: {ctx.proposal_refused}"
+            return Status.FAILURE
         record = ctx.store.get(self.get_input("trial"))
         if record.state in ("completed", "failed"):
             self.feedback_message = f"trial {record.trial} already {record.state}"
@@ -197,14 +226,16 @@ class _TrialCount(Skill):
     OUTPUT_PORTS: dict = {}
 
     def _all_done(self) -> bool:
-        ctx = self.ctx
-        done = ctx.store.counts()["completed"]
-        self.feedback_message = f"{done}/{ctx.trials_planned} trials completed"
-        return done >= ctx.trials_planned
+        done, self.feedback_message = self.ctx.all_trials_started()
+        return done
 
 
 class TrialsRemaining(_TrialCount):
-    """SUCCESS while fewer trials are completed than planned (the trial loop's condition)."""
+    """SUCCESS while fewer trials are completed than planned (the trial loop's condition).
+
+    In a study several cells share, the trials other cells are building count as started
+    (:meth:`SkillContext.all_trials_started`): the study ends at its planned total, not past it.
+    """
 
     def update(self) -> Status:
         """Compare the store's completed count with the plan."""

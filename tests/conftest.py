@@ -133,6 +133,7 @@ DEVICE_FILES = (
 #: Then the files that take longest, longest first; the many short files even out the end.
 SLOWEST_FILES = (
     "test_resume_and_signals.py",
+    "test_study_cells.py",
     "test_bench_ray.py",
     "test_soundness_campaign.py",
     "test_run_directory.py",

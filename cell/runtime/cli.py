@@ -16,7 +16,7 @@ from typing import Any
 from cell.runtime import cli_parser
 from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.status import format_status, run_status
-from optimizer.store import StoreError
+from optimizer.store_rules import StoreError, TrialStoreBase
 from trees.errors import TreeError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED, EXIT_CELL, EXIT_PAUSED = 0, 1, 2, 3, 4, 130
@@ -71,6 +71,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         object_size_cm=args.object_size,
         design_from=args.design_from,
         confirm=args.confirm,
+        study=args.study,
+        cell_name=args.cell_name,
     )
     print(f"run directory: {run.path}", file=sys.stderr)
     return _execute(run, args.quiet)
@@ -182,13 +184,13 @@ def _show_tree_at(run: RunDirectory, args: argparse.Namespace, statuses: frozens
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``paperbot report``: the status and every trial, one line each; with --out, the plots and report.md."""
-    from optimizer.store import TrialStore
+    from cell.runtime.run_store import open_run_store, study_entry
 
     run = RunDirectory.open(args.run_dir)
     print(format_status(run_status(run)))
     print()
-    if run.store_file.exists():
-        _print_trials(TrialStore(run.store_file, readonly=True))
+    if run.store_file.exists() or study_entry(run.read()):
+        _print_trials(open_run_store(run, readonly=True))
     if args.out is None:  # a report only reads the run: a run directory may be read-only, or in use
         return EXIT_OK
     from cell.runtime.report import write_report
@@ -204,15 +206,19 @@ def cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _print_trials(store: Any) -> None:
-    """One line per trial: state, attempts, reward, design, reason."""
+def _print_trials(store: TrialStoreBase) -> None:
+    """One line per trial: state, attempts, reward, design, reason (and the cell that ran it, in a study)."""
     try:
-        print(f"{'trial':>5}  {'state':<10} {'tries':>5} {'reward':>8}  design / reason")
-        for t in store.trials():
+        trials = store.trials()
+        width = max((max(len(t.cell), 4) for t in trials if t.cell), default=0)
+        cell_head = f"{'cell':<{width}}  " if width else ""
+        print(f"{'trial':>5}  {cell_head}{'state':<10} {'tries':>5} {'reward':>8}  design / reason")
+        for t in trials:
             design = ", ".join(f"{k}={v:.1f}" for k, v in t.design.items())
             reward = f"{t.reward:8.3f}" if t.reward is not None else f"{'-':>8}"
+            cell = f"{t.cell or '':<{width}}  " if width else ""
             print(
-                f"{t.trial:>5}  {t.state:<10} {t.attempts:>5} {reward}  {design}"
+                f"{t.trial:>5}  {cell}{t.state:<10} {t.attempts:>5} {reward}  {design}"
                 + (f"  [{t.reason}]" if t.reason else "")
             )
     finally:

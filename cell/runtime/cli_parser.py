@@ -65,6 +65,19 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     run.add_argument("--faults", default=None, help="simulated fault rates: RATE for all, or KIND=RATE,...")
     run.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-DATE-TIME)")
     run.add_argument(
+        "--study",
+        default=None,
+        metavar="URL",
+        help="keep the trials in a study on PostgreSQL that several cells share "
+        "(postgresql://user@host:port/dbname; --trials is then the study's total)",
+    )
+    run.add_argument(
+        "--cell-name",
+        default=None,
+        metavar="NAME",
+        help="with --study: this cell's name in the study (default: the run directory's name)",
+    )
+    run.add_argument(
         "--max-failures", type=int, default=5, help="failed trials in a row that abort the run (default 5)"
     )
     run.add_argument(

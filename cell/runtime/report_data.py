@@ -20,11 +20,12 @@ import cv2
 import numpy as np
 
 from cell.runtime import report_plots as plots
+from cell.runtime.run_store import open_run_store
 from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.status import run_status
 from cell.vision.landing import PLANE_AREA_M2, CameraMiss, build_view_model, find_blobs
 from cell.vision.runway import RunwayLayout, standard_layout
-from optimizer.store import TrialRecord, TrialStore
+from optimizer.store_rules import StoreError, TrialRecord
 
 FAULT_FEEDBACK = re.compile(r"^([a-z][a-z0-9_]*): [^:]+: ")
 """A skill's FAILURE feedback that names its fault: ``kind: device: message`` (``Skill.fail_with``)."""
@@ -68,12 +69,12 @@ def read_run(run: RunDirectory) -> RunData:
         status = run_status(run)
         if run.check_store():  # not born yet: nothing recorded
             return RunData(run, config, status, None, [], [])
-        store = TrialStore(run.store_file, readonly=True)
+        store = open_run_store(run, readonly=True)
         try:
             return RunData(run, config, status, None, store.trials(), store.events())
         finally:
             store.close()
-    except (RunDirError, sqlite3.Error, OSError) as exc:
+    except (RunDirError, StoreError, sqlite3.Error, OSError) as exc:
         return RunData(run, config, None, str(exc), [], [])
 
 

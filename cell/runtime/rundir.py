@@ -336,11 +336,16 @@ class RunDirectory:
     def check_store(self, clear_unborn: bool = False) -> bool:
         """Refuse (RunDirError, one line) a run whose trial store is missing, empty or damaged.
 
+        A run that keeps its trials in a shared study has no store file; the study is checked
+        when it is opened.
+
         A store that is not yet born (see :meth:`_store_state`) is accepted, and True is returned for
         it; with ``clear_unborn`` (a session about to start, under the run's lock) its half-made
         file is removed so that the session creates it. Read-only callers (``status``) leave it as
         it is.
         """
+        if isinstance(self.read().get("study"), dict):
+            return False  # a study on PostgreSQL (cell.runtime.run_store): opening it checks it
         unborn, sessions, problem = self._store_state()
         if unborn:
             if clear_unborn:

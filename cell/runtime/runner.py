@@ -10,6 +10,10 @@ halts the tree, parks the arms and marks the run ``paused``; a second one halts 
 the arms at once. Either way ``paperbot resume RUN_DIR`` continues from the trial store. An
 emergency stop reported by an arm pauses the run at once without parking (nothing may move until
 a person releases it).
+
+A study shared by several cells that stops answering (a dropped network, a restarted server) is
+not a failure: the runner halts the tree, parks the arms and tries the study again, with a
+growing delay, until it answers; then the tree starts over from what the study holds.
 """
 
 from __future__ import annotations
@@ -28,10 +32,14 @@ from py_trees.common import Status
 
 from cell.devices.handles import HandleState
 from cell.runtime.ticklog import TickLog
+from optimizer.store_postgres import StudyConnectionError
 from skills.base import Skill
 from skills.context import SkillContext
 
 PARK_TIMEOUT_S = 120.0
+STORE_RETRY_FIRST_S = 1.0
+STORE_RETRY_MAX_S = 30.0
+"""A study that cannot be reached is tried again after 1 s, then twice as long each time, at most 30 s."""
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """A closed terminal or SSH session (SIGHUP) stops a run as SIGTERM does: finish the skill, park, pause."""
 
@@ -148,12 +156,19 @@ class Runner:
             while True:
                 started = time.monotonic()
                 self.tick += 1
-                self.tick_log.tick(self.tick, self.root, ctx.sim_time)
-                overhead += time.monotonic() - started
-                if self.on_tick is not None:
-                    self.on_tick(self.tick)
+                try:
+                    self.tick_log.tick(self.tick, self.root, ctx.sim_time)
+                    overhead += time.monotonic() - started
+                    if self.on_tick is not None:
+                        self.on_tick(self.tick)
+                except StudyConnectionError as lost:  # the shared study: park, wait for it, go on
+                    stopped = self._park_until_the_study_answers(lost)
+                    if stopped is not None:
+                        outcome_state, reason = "paused", stopped
+                        break
+                    continue
                 if self.root.status == Status.SUCCESS:
-                    outcome_state, reason = "completed", "all planned trials completed"
+                    outcome_state, reason = "completed", self._completion_reason()
                     break
                 if self.root.status == Status.FAILURE:
                     outcome_state = "aborted"
@@ -221,6 +236,53 @@ class Runner:
             faults=dict(ctx.stats["faults"]),
         )
         return outcome
+
+    def _completion_reason(self) -> str:
+        """Why the tree succeeded: every planned trial completed, or (a study) the rest are other cells'."""
+        ctx = self.context
+        try:
+            done = ctx.store.counts()["completed"]
+        except StudyConnectionError:
+            return "all planned trials completed or in progress on other cells"
+        if done >= ctx.trials_planned:
+            return "all planned trials completed"
+        return f"the study's other trials are in progress on other cells ({done}/{ctx.trials_planned} completed)"
+
+    def _park_until_the_study_answers(self, lost: StudyConnectionError) -> str | None:
+        """The study's server cannot be reached: halt the tree, park, and wait until it answers again.
+
+        Nothing is lost or counted twice: every change the store made was committed or not, and
+        when the connection is back the session goes on from what the study holds, as a resume
+        does (the trial in progress re-runs its recorded design; a measured one is kept; what the
+        other cells completed meanwhile is told). Returns None once reconnected, or the reason
+        the wait ended with the run paused (a stop signal, or an emergency stop of the cell).
+        """
+        ctx = self.context
+        self.tick_log.event("store_lost", tick=self.tick, error=str(lost))
+        self._halt_tree()
+        parked = self.park_arms()
+        self.tick_log.event("store_wait", tick=self.tick, parked=parked)
+        delay, tries = STORE_RETRY_FIRST_S, 0
+        while True:
+            waited_until = time.monotonic() + delay
+            while time.monotonic() < waited_until:
+                if self.stop.count:
+                    return f"stopped by {self.stop.signal_name} while the study could not be reached; {parked}"
+                time.sleep(0.05)
+            tries += 1
+            try:
+                ctx.store.reconnect()
+                kept = ctx.keep_measured_trial()
+                told = ctx.catch_up()
+            except StudyConnectionError as again:
+                if tries == 1 or tries % 10 == 0:
+                    self.tick_log.event("store_still_lost", tick=self.tick, tries=tries, error=str(again))
+                delay = min(delay * 2, STORE_RETRY_MAX_S)
+                continue
+            self.tick_log.event("store_back", tick=self.tick, tries=tries, kept_measured_trial=kept, told=told)
+            ctx.session_ending = False  # the tree starts over from the study, its retry counts kept
+            ctx.current_trial = None
+            return None
 
     def _halt_tree(self) -> None:
         """Halt every running node because the session ends (retry nodes keep their counts for resume)."""

@@ -30,6 +30,12 @@ from cell.config import GripperCellConfig, cell_config_from_record, load_cell_co
 from cell.devices.lifecycle import DeviceOpenError
 from cell.factory import build_cell
 from cell.runtime.run_answer import ANSWER_FILE, describe_answer, save_answer
+from cell.runtime.run_store import (
+    join_study,
+    open_run_store,
+    strategy_seed,
+    study_entry,
+)
 from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
@@ -40,6 +46,7 @@ from optimizer.confirmation import ConfirmationPhase
 from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
+from optimizer.store_rules import StoreError, TrialStoreBase
 from skills.context import SkillContext
 from trees.loader import TreeError, ValidatedTree, validate_tree
 from trees.registry import resolve_tree_file, skill_nodes
@@ -125,11 +132,18 @@ def plan_run(
     object_size_cm: float | None = None,
     design_from: str | Path | None = None,
     confirm: int | None = None,
+    study: str | None = None,
+    cell_name: str | None = None,
 ) -> RunDirectory:
     """Validate a run's inputs and create its directory; nothing moves yet.
 
     ``confirm`` K spends the last K of the ``trials`` re-measuring the best candidates
     (:mod:`optimizer.confirmation`); the run then answers with the best mean.
+
+    ``study`` (a PostgreSQL URL) keeps the trials in a study that several cells share
+    (:mod:`cell.runtime.run_store`) instead of the run directory's own SQLite file; the run
+    joins it as ``cell_name`` (default: the run directory's name), and ``trials`` is the
+    study's total. The study must have the run's task, space and total if other cells joined it.
     """
     if trials < 1:
         raise PlanError(f"--trials must be at least 1, got {trials}")
@@ -180,6 +194,19 @@ def plan_run(
         )
     make_optimizer(optimizer, design_space, seed=seed, **options)  # refuses a bad strategy now, not mid-run
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name)
+    if study is None and cell_name is not None:
+        raise PlanError("--cell-name names this cell in a shared study: give --study too")
+    study_record = None
+    if study is not None:
+        if confirm is not None:
+            raise PlanError("--confirm re-measures one cell's answer: not with --study (the cells share one)")
+        cell_name = cell_name if cell_name is not None else path.resolve().name
+        settings = {"task": task_name, "space": space_name, "trials_planned": int(trials)}
+        try:  # may this run join the study? checked before anything is made
+            name, number = join_study(study, cell_name, settings, str(path.resolve()), dry_run=True)
+        except StoreError as exc:
+            raise PlanError(str(exc)) from None
+        study_record = {"url": study, "name": name, "cell": cell_name, "number": number}
     config = {
         "task": task_name,
         "tree_file": str(tree_file),
@@ -196,8 +223,12 @@ def plan_run(
         "confirm": int(confirm) if confirm is not None else None,
         "adapt_from": str(Path(adapt_from).resolve()) if adapt_from is not None else None,
     }
+    if study_record is not None:
+        config["study"] = study_record
     run = RunDirectory.create(path, config, tree=tree_file)
-    TrialStore.create(run.store_file)
+    if study_record is None:
+        TrialStore.create(run.store_file)
+    # a study is joined when the run's first session opens it (cell.runtime.run_store.open_run_store)
     return run
 
 
@@ -238,42 +269,35 @@ def rebuild_optimizer(
     name: str,
     space: DesignSpace,
     seed: int,
-    store: TrialStore,
+    store: TrialStoreBase,
     options: dict[str, Any] | None = None,
     confirm: tuple[int, int] | None = None,
+    told: set[int] | None = None,
 ) -> Optimizer | ConfirmationPhase:
     """A fresh strategy told every completed trial, in trial order (its state after those trials).
 
-    ``confirm`` (planned trials, K) wraps it in the run's confirmation phase.
+    ``confirm`` (planned trials, K) wraps it in the run's confirmation phase; ``told``, if given,
+    receives the numbers of the trials it was told (what the session's context starts from).
 
     The trials that failed after the last completed one, and the trial a stop caught in progress,
     were asked for too: the rebuilt strategy skips those asks, so its next design (after the
     caught trial, which re-runs its recorded design) is the one an uninterrupted run would have
-    asked for.
+    asked for. In a study several cells share, it is told every cell's completed trials, and
+    skips the asks of this store's cell only.
     """
     strategy = make_optimizer(name, space, seed=seed, **(options or {}))
     opt = ConfirmationPhase(strategy, *confirm) if confirm else strategy
     completed = store.trials("completed")
     for record in completed:
         opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
-    last = completed[-1].trial if completed else 0
+    if told is not None:
+        told.update(record.trial for record in completed)
+    own_completed = store.own(completed)
+    last = own_completed[-1].trial if own_completed else 0
     caught = store.in_progress()
-    asked_since = sum(1 for record in store.trials("failed") if record.trial > last)
+    asked_since = sum(1 for record in store.own(store.trials("failed")) if record.trial > last)
     opt.skip_asks(asked_since + (1 if caught is not None and caught.trial > last else 0))
     return opt
-
-
-def complete_measured_trial(store: TrialStore, optimizer: Optimizer, space: DesignSpace) -> int | None:
-    """A trial a stop caught ``measured`` keeps its measurement: complete it and tell it (what RecordTrial does).
-
-    Returns its number, or None when no trial was caught measured.
-    """
-    caught = store.in_progress()
-    if caught is None or caught.state != "measured" or caught.reward is None:
-        return None
-    store.complete(caught.trial)
-    optimizer.tell(np.asarray(space.from_mapping(caught.design)), float(caught.reward))
-    return caught.trial
 
 
 def execute(
@@ -324,16 +348,24 @@ def _execute_session(
     space = get_space(config["space"])
     seed = int(config["seed"])
     store = _open_store(run)
+    config = run.read()  # joining a study may have given the cell its number
     confirm = (int(config["trials_planned"]), int(config["confirm"])) if config.get("confirm") else None
+    told: set[int] = set()
     optimizer = rebuild_optimizer(
-        config["optimizer"], space, seed, store, config.get("optimizer_options"), confirm
+        config["optimizer"],
+        space,
+        strategy_seed(config),
+        store,
+        config.get("optimizer_options"),
+        confirm,
+        told=told,
     )
     session = run.start_session(kind, str(tree_file), file_sha256(tree_file))
     cell = build_cell(cell_config, seed=seed * 1000 + session, run_seed=seed)
     if cell_config.simulated:
-        last_sim = max((e["sim_time"] or 0.0 for e in store.events()), default=0.0)
+        own_events = [e for e in store.events() if e.get("cell") in (None, store.cell)]
+        last_sim = max((e["sim_time"] or 0.0 for e in own_events), default=0.0)
         cell.clock.advance(last_sim)  # type: ignore[attr-defined]  # simulated time goes on across sessions
-    kept = complete_measured_trial(store, optimizer, space)
     context = SkillContext(
         cell=cell,
         optimizer=optimizer,
@@ -343,7 +375,9 @@ def _execute_session(
         trials_planned=int(config["trials_planned"]),
         max_consecutive_failures=int(config.get("max_consecutive_failures", 5)),
         artifacts_dir=run.path / "trials",
+        told=told,
     )
+    kept = context.keep_measured_trial()
     root = tree.build(context)
     tick_log = TickLog(run.tick_log_file, session)
     start_tick = _last_tick(run)
@@ -394,7 +428,7 @@ def _execute_session(
     def record(what: str, step: Callable[[], Any]) -> Any:
         try:
             return step()
-        except (OSError, sqlite3.Error) as exc:
+        except (OSError, sqlite3.Error, StoreError) as exc:
             problems.append(f"{what}: {exc}")
             return None
 
@@ -434,8 +468,14 @@ def _execute_session(
     return outcome
 
 
-def _open_store(run: RunDirectory) -> TrialStore:
-    """The run's store, opened for writing; a disk that will not have it (full, read-only) is one line."""
+def _open_store(run: RunDirectory) -> TrialStoreBase:
+    """The run's store, opened for writing; a disk that will not have it (full, read-only) is one line.
+
+    A study (one line if it cannot be reached or joined) is joined again by the same cell, which
+    checks the name is still this run's and records the cell's number in run.json.
+    """
+    if study_entry(run.read()) is not None:
+        return open_run_store(run)
     try:
         return TrialStore(run.store_file)
     except sqlite3.OperationalError as exc:

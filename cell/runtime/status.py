@@ -11,6 +11,10 @@ The JSON form is an interface other tools rely on (DESIGN.md)::
 ``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall time its sessions took.
 Status only reads: it opens the store read-only and never takes the run's lock.
 
+A run in a study that several cells share (``paperbot run --study``) counts the study's trials
+and best; its state and trial in progress are its cell's own, and ``study`` names the study,
+this run's cell and every cell's counts (null for a run with its own store).
+
 A run whose process died without recording an end (``kill -9``, power loss) still says
 ``running`` in its store; ``stale`` is then true: the process that held its lock is gone (or,
 where that cannot be told, nothing has ticked for a minute).
@@ -23,19 +27,23 @@ from datetime import datetime
 from typing import Any
 
 from cell.runtime.run_answer import format_answer, read_answer
+from cell.runtime.run_store import open_run_store, study_entry
 from cell.runtime.rundir import RunDirectory, lock_holder_alive
-from optimizer.store import TrialStore
 
 STALE_AFTER_S = 60.0
 
 
-def _store_readings(run: RunDirectory, unborn: bool) -> tuple[dict[str, int], Any, Any, Any]:
-    """(counts, best, run state, trial in progress) from the store, read-only; nothing if it was never created."""
+def _store_readings(run: RunDirectory, unborn: bool) -> tuple[dict[str, int], Any, Any, Any, Any]:
+    """(counts, best, run state, trial in progress, the study's cells) from the store, read-only.
+
+    Nothing if it was never created; the cells only for a run in a shared study (else None).
+    """
     if unborn:  # killed between run.json and the store's tables: nothing recorded yet
-        return {"completed": 0, "failed": 0}, None, None, None
-    store = TrialStore(run.store_file, readonly=True)
+        return {"completed": 0, "failed": 0}, None, None, None, None
+    store = open_run_store(run, readonly=True)
     try:
-        return store.counts(), store.best(), store.run_state(), store.in_progress()
+        cells = store.cells() if study_entry(run.read()) else None  # type: ignore[attr-defined]
+        return store.counts(), store.best(), store.run_state(), store.in_progress(), cells
     finally:
         store.close()
 
@@ -44,7 +52,8 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
     """The status object of ``run``."""
     config = run.read()
     unborn = run.check_store()
-    counts, best, state, current = _store_readings(run, unborn)
+    counts, best, state, current, cells = _store_readings(run, unborn)
+    entry = study_entry(config)
     sessions = config.get("sessions", [])
     last = sessions[-1] if sessions else {}
     first = sessions[0] if sessions else {}
@@ -80,6 +89,9 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         "last_tick_at": _iso(last_tick_wall),
         "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
         "stale": bool(state and state[0] == "running" and _gone(run, log_age)),
+        "study": (
+            {"name": entry["name"], "cell": entry["cell"], "cells": cells} if entry is not None else None
+        ),
     }
 
 
@@ -113,6 +125,16 @@ def format_status(status: dict[str, Any]) -> str:
         f"trials     {status['trials_completed']}/{status['trials_planned']} completed, "
         f"{status['trials_failed']} failed",
     ]
+    study = status.get("study")
+    if study:
+        lines.append(f"study      {study['name']}, as cell {study['cell']} (trials are the study's)")
+        for cell in study["cells"] or []:
+            running = cell["trial_in_progress"]
+            lines.append(
+                f"  cell     {cell['cell']}: {cell['completed']} completed, {cell['failed']} failed"
+                + (f", trial {running} in progress" if running else "")
+                + f"  ({cell['host']}:{cell['run_dir']})"
+            )
     if status["trial_in_progress"]:
         t = status["trial_in_progress"]
         lines.append(f"in progress trial {t['trial']} ({t['state']}, {t['attempts']} attempts)")

@@ -1,0 +1,219 @@
+"""Several simulated cells on one study in PostgreSQL: ``paperbot run --study``, as separate processes.
+
+A PostgreSQL server of this file's own (127.0.0.212; tests/postgres_server.py), each test a new
+database. The cells are ``paperbot`` processes, each with its own run directory, on one study:
+together they complete the study's planned trials, no more; a cell killed with SIGKILL leaves its
+trial to its own resume; a dropped link to the server parks a cell until the server answers again;
+and the study reads back through ``status``, ``report`` and ``log`` like a run's own store.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cell.runtime.rundir import RunDirectory
+from cell.runtime.session import PlanError, plan_run
+from cell.runtime.status import run_status
+from optimizer.store_postgres import PostgresTrialStore
+from optimizer.store_rules import StoreError
+from tests.link_proxy import LinkProxy
+from tests.postgres_server import free_port, server_fixtures
+
+HOST = "127.0.0.212"  # this file's own loopback address
+CLI = [sys.executable, "-m", "cell.runtime.cli"]
+
+
+server, study = server_fixtures(HOST)
+
+
+def start_cell(
+    study: str, name: str, tmp_path: Path, trials: int, *extra: str, optimizer: str = "random"
+) -> subprocess.Popen:
+    """A cell's ``paperbot run`` on the study (its run directory tmp_path/NAME), in the background."""
+    args = ["run", "airplane", "--study", study, "--cell-name", name, "--trials", str(trials)]
+    args += ["--optimizer", optimizer, "--run-dir", str(tmp_path / name), "--quiet", *extra]
+    return subprocess.Popen(CLI + args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finished(proc: subprocess.Popen, timeout: float = 120) -> str:
+    """Wait for a cell's process; its stderr (the test fails, showing it, if the process failed)."""
+    _, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err
+    return err
+
+
+def study_trials(study: str):
+    with PostgresTrialStore(study, readonly=True) as store:
+        return store.trials(), store.events()
+
+
+def tick_events(run_dir: Path, event: str) -> list[dict]:
+    lines = (run_dir / "ticks.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.strip() and f'"{event}"' in line]
+
+
+def assert_each_trial_once(trials, events, planned: int) -> None:
+    """The study's trials are 1..planned, each completed once by the cell that proposed it."""
+    assert [t.trial for t in trials] == list(range(1, planned + 1))
+    assert all(t.state == "completed" for t in trials), [(t.trial, t.state, t.reason) for t in trials]
+    for t in trials:
+        history = [e for e in events if e["trial"] == t.trial]
+        assert [e["state"] for e in history].count("completed") == 1
+        assert [e["state"] for e in history].count("proposed") == 1
+        assert {e["cell"] for e in history} == {t.cell}, f"trial {t.trial} was touched by another cell"
+
+
+def test_three_cells_complete_the_studys_trials_between_them_and_no_more(study, tmp_path):
+    planned = 12
+    cells = [start_cell(study, name, tmp_path, planned, "--sim-speed", "200") for name in "abc"]
+    for proc in cells:
+        finished(proc)
+    trials, events = study_trials(study)
+    assert_each_trial_once(trials, events, planned)
+    ran = {name: sum(1 for t in trials if t.cell == name) for name in "abc"}
+    assert sum(ran.values()) == planned and all(n >= 1 for n in ran.values()), ran
+    numbers = set()
+    for name in "abc":
+        status = run_status(RunDirectory.open(tmp_path / name))
+        assert status["state"] == "completed" and status["study"]["cell"] == name
+        assert {c["cell"]: c["completed"] for c in status["study"]["cells"]} == ran
+        assert status["trials_completed"] == planned  # the study's count
+        numbers.add(RunDirectory.open(tmp_path / name).read()["study"]["number"])
+    assert numbers == {0, 1, 2}  # each cell its own number, so its own seed for the strategy
+
+
+def test_cells_asking_a_model_are_told_each_others_trials_and_steer_clear_of_the_pending_ones(study, tmp_path):
+    planned = 9
+    cells = [
+        start_cell(study, name, tmp_path, planned, "--space", "airplane3", "--sim-speed", "100", optimizer="gp")
+        for name in "abc"
+    ]
+    for proc in cells:
+        finished(proc, timeout=240)
+    trials, events = study_trials(study)
+    assert_each_trial_once(trials, events, planned)
+    from optimizer.spaces import get_space
+
+    space = get_space("airplane3")
+    unit = {t.trial: space.to_unit(space.from_mapping(t.design)) for t in trials}
+    with_pending = [t for t in trials if t.proposal.get("pending_trials")]
+    assert with_pending, "no ask was given the other cells' trials in progress"
+    for t in with_pending:
+        for other in t.proposal["pending_trials"]:
+            assert trials[other - 1].cell != t.cell
+            distance = float(((unit[t.trial] - unit[other]) ** 2).sum() ** 0.5)
+            assert distance > 0.05, f"trial {t.trial} asked for {distance:.3f} of the cube from pending {other}"
+    # each cell's model was told the others' trials: an ask knew more trials than its cell had run
+    for name in "abc":
+        own = [t for t in trials if t.cell == name]
+        runs_before = {t.trial: sum(1 for o in own if o.trial < t.trial) for t in own}
+        assert any(t.proposal["observations"] > runs_before[t.trial] for t in own), name
+
+
+def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses_nothing(study, tmp_path):
+    planned = 10
+    a = start_cell(study, "a", tmp_path, planned, "--sim-speed", "100")
+    b = start_cell(study, "b", tmp_path, planned, "--sim-speed", "100")
+    deadline, caught = time.monotonic() + 90, None
+    while time.monotonic() < deadline and caught is None:
+        try:
+            with PostgresTrialStore(study, cell="b", readonly=True) as reader:
+                current = reader.in_progress()
+        except StoreError:  # the study's tables are not made yet
+            current = None
+        if current is not None and current.state == "building" and current.trial > 2:
+            b.send_signal(signal.SIGKILL)
+            b.wait()
+            caught = current
+        time.sleep(0.05)
+    assert caught is not None, "cell b never had a trial building"
+    finished(a)
+    trials, _ = study_trials(study)
+    left = [t for t in trials if t.state != "completed"]
+    assert [(t.trial, t.cell) for t in left] == [(caught.trial, "b")], "a touched b's trial, or lost one"
+    assert sum(1 for t in trials if t.state == "completed") == planned - 1  # a left b's trial in the count
+
+    resumed = subprocess.run(
+        CLI + ["resume", str(tmp_path / "b"), "--quiet"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    trials, events = study_trials(study)
+    assert_each_trial_once(trials, events, planned)
+    redo = [e for e in events if e["trial"] == caught.trial and e["state"] == "building"]
+    assert redo[-1]["detail"] == {"attempt": caught.attempts, "redo": True}  # b re-ran it under its own count
+
+
+def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_lost(server, study, tmp_path):
+    planned = 12
+    proxy = LinkProxy(HOST, (server.host, server.port))
+    via_proxy = study.replace(f"{server.host}:{server.port}", f"{HOST}:{proxy.port}")
+    try:
+        cells = [start_cell(via_proxy, name, tmp_path, planned, "--sim-speed", "50") for name in "abc"]
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:  # a few trials in, with every cell at work
+            try:
+                trials, _ = study_trials(study)
+            except StoreError:  # the study's tables are not made yet
+                trials = []
+            if sum(t.state == "completed" for t in trials) >= 3:
+                break
+            time.sleep(0.1)
+        proxy.cut()
+        time.sleep(4.0)  # longer than the first retries: every cell has tried and failed to reconnect
+        proxy.restore()
+        for proc in cells:
+            finished(proc, timeout=180)
+    finally:
+        proxy.close()
+    trials, events = study_trials(study)
+    assert_each_trial_once(trials, events, planned)
+    lost = {name: tick_events(tmp_path / name, "store_lost") for name in "abc"}
+    back = {name: tick_events(tmp_path / name, "store_back") for name in "abc"}
+    assert any(lost.values()), "no cell noticed the dropped link"
+    for name in "abc":
+        assert len(back[name]) == len(lost[name]), f"cell {name} lost the study and did not get it back"
+        if lost[name]:
+            waited = tick_events(tmp_path / name, "store_wait")
+            assert waited and waited[0]["parked"] == "arms parked"
+            assert back[name][0]["tries"] >= 2  # it tried while the link was down, then got through
+
+
+def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_line(study, server, tmp_path):
+    finished(start_cell(study, "solo", tmp_path, 3))
+    run_dir = tmp_path / "solo"
+    shown = subprocess.run(CLI + ["status", str(run_dir)], capture_output=True, text=True, timeout=60)
+    assert shown.returncode == 0, shown.stderr
+    assert "as cell solo" in shown.stdout and "solo: 3 completed, 0 failed" in shown.stdout
+    report = subprocess.run(CLI + ["report", str(run_dir)], capture_output=True, text=True, timeout=60)
+    assert report.returncode == 0, report.stderr
+    rows = [line for line in report.stdout.splitlines() if " solo " in line and "completed" in line]
+    assert len(rows) == 3
+    log = subprocess.run(CLI + ["log", str(run_dir), "--trial", "2"], capture_output=True, text=True, timeout=60)
+    assert log.returncode == 0 and "record_trial" in log.stdout, log.stderr
+    assert not (run_dir / "trials.sqlite").exists()  # the trials are the study's
+
+    # another space, the same name from another run directory, a name without a study, no server
+    with pytest.raises(PlanError, match="its space is 'airplane5', this run's 'airplane3'"):
+        plan_run("airplane", trials=3, space="airplane3", study=study, cell_name="x", run_dir=tmp_path / "x")
+    with pytest.raises(PlanError, match=f"cell 'solo' is the run in {run_dir}"):
+        plan_run("airplane", trials=3, study=study, cell_name="solo", run_dir=tmp_path / "other")
+    with pytest.raises(PlanError, match="give --study too"):
+        plan_run("airplane", trials=3, cell_name="solo", run_dir=tmp_path / "alone")
+    nowhere = f"postgresql://paperbot@{HOST}:{free_port(HOST)}/nowhere"
+    refused = subprocess.run(
+        CLI + ["run", "airplane", "--study", nowhere, "--run-dir", str(tmp_path / "y")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert refused.returncode != 0 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    assert "cannot connect" in refused.stderr
+    for made in ("x", "other", "alone", "y"):
+        assert not (tmp_path / made).exists(), f"a refused plan made {made}"
