@@ -5,7 +5,11 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -415,3 +419,46 @@ def test_leave_one_family_out_never_scores_a_choice_on_the_problems_that_made_it
     # left out, the bowl gets the choice of the valley and the multimodal problem: "b" (median 0.35 to 0.5)
     assert chosen["bowl"]["chosen"] == "b" and chosen["bowl"]["on_others"] == pytest.approx(0.35)
     assert chosen["bowl"]["on_family"] == 0.5 and chosen["valley"]["chosen"] == "b"
+
+
+def _children_running_spawn_workers(parent: int) -> list[int]:
+    """The pids of ``parent``'s children that are multiprocessing spawn workers (read from /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` still runs (a zombie waiting to be reaped does not)."""
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def test_a_bench_killed_by_a_signal_leaves_no_worker_running(tmp_path):
+    args = ["bench", "--suite", "functions", "--optimizers", "random", "--spaces", "branin"]
+    args += ["--seeds", "40", "--trials", "3000", "--workers", "2", "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen([sys.executable, "-m", "cell.runtime.cli", *args], cwd=tmp_path)
+    deadline, workers = time.monotonic() + 120, []
+    while time.monotonic() < deadline and len(workers) < 2:
+        assert proc.poll() is None, "the bench ended before it was killed"
+        workers = _children_running_spawn_workers(proc.pid)
+        time.sleep(0.1)
+    assert len(workers) == 2, f"the bench's workers never started: {workers}"
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in workers), "a bench worker outlived its bench"

@@ -49,6 +49,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -396,10 +398,37 @@ def _execute(todo: Sequence[BenchRun], workers: int) -> Iterator[dict[str, Any]]
             torch.set_num_threads(threads)
         return
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)
+    )
+    try:
         futures = [pool.submit(run_one, run) for run in todo]
         for future in as_completed(futures):
             yield future.result()
+    except BaseException:
+        # Ctrl-C, a failed run, a consumer that stopped reading: the runs not started are dropped
+        # and this process does not wait for the running ones; their workers end with it
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a bench worker: end this process as soon as the bench process that started it is gone.
+
+    A bench killed by a signal (SIGTERM, SIGKILL, a closed terminal) cannot stop its workers, and
+    a worker would otherwise finish its run, and take the next, for nobody.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 RAY_LOCAL = "local"  #: ``--ray`` without an address: a Ray instance started here with ``workers`` CPUs

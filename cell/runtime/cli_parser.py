@@ -169,7 +169,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         description="Strategies x seeds x design spaces. --suite cell (default): the simulated throw "
         "and pull test, writes curves.json, fig5.png, fig6.png and table.md. --suite functions: "
         "21 of BoTorch's test functions in seven families (some noisy, one constrained) on boxes "
-        "shifted by -20%% of their range, reward -f(x); writes curves.json, regret.png and table.md "
+        "shifted by -20% of their range, reward -f(x); writes curves.json, regret.png and table.md "
         "with the regret f(answer) - f* at 30, 60 and the last evaluation, normalised by random "
         "search's, and wins/ties/losses against gp, e.g. paperbot bench --suite functions "
         "--optimizers random,gp --seeds 10. runs.jsonl in --out makes an interrupted bench resume.",
