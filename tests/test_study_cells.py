@@ -191,8 +191,13 @@ def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_lin
     shown = subprocess.run(CLI + ["status", str(run_dir)], capture_output=True, text=True, timeout=60)
     assert shown.returncode == 0, shown.stderr
     assert "as cell solo" in shown.stdout and "solo: 3 completed, 0 failed" in shown.stdout
-    report = subprocess.run(CLI + ["report", str(run_dir)], capture_output=True, text=True, timeout=60)
+    out = tmp_path / "report"
+    report = subprocess.run(
+        CLI + ["report", str(run_dir), "--out", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert report.returncode == 0, report.stderr
+    written = (out / "report.md").read_text()
+    assert "as cell solo" in written and "3/3 completed" in written and (out / "reward.png").stat().st_size
     rows = [line for line in report.stdout.splitlines() if " solo " in line and "completed" in line]
     assert len(rows) == 3
     log = subprocess.run(CLI + ["log", str(run_dir), "--trial", "2"], capture_output=True, text=True, timeout=60)
