@@ -66,6 +66,12 @@ STRATEGIES: dict[str, Callable[..., Optimizer]] = {
         "NoisyGaussianProcessBO",
         {"botorch": "botorch", "gpytorch": "botorch", "linear_operator": "botorch"},
     ),
+    # the GP or the ensemble, per ask, by which has been predicting this run's trials better
+    "portfolio": _lazy(
+        "optimizer.strategies.portfolio",
+        "PortfolioBO",
+        {"botorch": "botorch", "gpytorch": "botorch", "linear_operator": "botorch"},
+    ),
 }
 
 

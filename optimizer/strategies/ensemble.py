@@ -210,6 +210,7 @@ class EnsembleBO(Optimizer):
             raise ValueError("ensemble: n_initial must be >= 1")
         self.initial_designs = sobol_design(space, self.n_initial, self.seed)
         self.ensemble: StackedEnsemble | None = None  # the last fit, for inspection and tests
+        self._fit_rewards = np.empty(0)  # the rewards (and lies) that fit was warped from
         self.region = TrustRegion(space.dim) if trust_region else None
         self._frame = (np.zeros(space.dim), np.ones(space.dim))  # unit-cube box mapped to [-1, 1]
 
@@ -229,6 +230,7 @@ class EnsembleBO(Optimizer):
         lied, lies = self._fantasies(chosen)
         designs = np.vstack([self.designs[chosen], lied])
         rewards = np.concatenate([self.rewards[chosen], lies])
+        self._fit_rewards = rewards  # what the warping of this fit was made from (predict_reward)
         warped = warp_rewards(rewards)
         with fast_cpu_math(1):
             ensemble, loss = self.fit(designs, warped, generator)
@@ -397,6 +399,11 @@ class EnsembleBO(Optimizer):
         return self.designs[i].copy(), _unwarp(float(mean[i]), self.rewards)
 
     # -- inspection ---------------------------------------------------------------------------
+
+    def predict_reward(self, designs: np.ndarray) -> np.ndarray:
+        """The last fitted ensemble's mean at ``designs`` ``(n, d)``, in reward units (the fit's warping undone)."""
+        mean, _ = self.predict(designs)
+        return np.array([_unwarp(float(m), self._fit_rewards) for m in mean])
 
     def predict(self, designs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and spread of the last fitted ensemble at ``designs`` ``(n, d)``, in warped units."""

@@ -99,6 +99,7 @@ class GaussianProcessBO(Optimizer):
         self.raw_samples = int(raw_samples)
         self.mc_samples = int(mc_samples)
         self.initial_designs = sobol_design(space, self.n_initial, self.seed)
+        self.model: SingleTaskGP | None = None  # the GP fitted for the last ask (predict_reward)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         ask_index = self.n_observations + self._asks_since_tell - 1
@@ -123,6 +124,7 @@ class GaussianProcessBO(Optimizer):
                 "ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)"
             )
             model = _fitted_gp(x, y)
+            self.model = model
             fitted = time.perf_counter()
             acquisition = self._acquisition(model, x, y, pending, seed)
             candidate, value = optimize_acqf(
@@ -160,6 +162,14 @@ class GaussianProcessBO(Optimizer):
             return LogExpectedImprovement(model, best_f=y.max())
         sampler = SobolQMCNormalSampler(sample_shape=torch.Size([self.mc_samples]), seed=seed)
         return qLogExpectedImprovement(model, best_f=y.max(), sampler=sampler, X_pending=pending)
+
+    def predict_reward(self, designs: np.ndarray) -> np.ndarray:
+        """The posterior mean reward at ``designs`` ``(n, d)`` of the GP fitted for the last ask."""
+        if self.model is None:
+            raise RuntimeError(f"{self.name}: nothing fitted yet (ask after the initial designs)")
+        u = torch.tensor(self.space.to_unit(np.asarray(designs, dtype=float).reshape(-1, self.space.dim)))
+        with torch.no_grad():
+            return self.model.posterior(u.to(torch.float64)).mean.reshape(-1).numpy().astype(float)
 
     def answer(self) -> tuple[np.ndarray, float] | None:
         """The observed design with the best posterior mean of a GP fitted on every observation, and that mean.

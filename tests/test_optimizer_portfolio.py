@@ -1,0 +1,71 @@
+"""The portfolio strategy: the GP or the ensemble per ask, by whose predictions of this run were closer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("botorch", reason="the portfolio's GP needs the 'baselines' extra (botorch)")
+
+from optimizer import make_optimizer  # noqa: E402
+from optimizer.space import DesignSpace  # noqa: E402
+from optimizer.strategies.portfolio import PortfolioBO  # noqa: E402
+
+SMALL = {
+    "gp": {"num_restarts": 2, "raw_samples": 32},
+    "ensemble": {"members": 3, "fit_steps": 60, "raw_samples": 64, "restarts": 4, "local_starts": 4,
+                 "design_steps": 10},
+}
+SPACE = DesignSpace.box(names=["a", "b"], low=[0.0, 0.0], high=[1.0, 1.0])
+
+
+def bowl(z: np.ndarray) -> float:
+    return -float((z[0] - 0.3) ** 2 + (z[1] - 0.7) ** 2)
+
+
+def run(portfolio: PortfolioBO, asks: int) -> list[np.ndarray]:
+    designs = []
+    for _ in range(asks):
+        z = portfolio.ask()
+        portfolio.tell(z, bowl(z))
+        designs.append(z)
+    return designs
+
+
+def test_the_leader_is_the_gp_until_enough_trials_are_scored_then_whoever_predicted_closer():
+    portfolio = PortfolioBO(SPACE, seed=0, window=8, **SMALL)
+    assert portfolio.leader() == "gp"  # nothing scored
+    portfolio.errors = {"gp": [1.0, 1.0, 1.0], "ensemble": [0.1, 0.1, 0.1]}
+    assert portfolio.leader() == "gp"  # 3 scored: fewer than window // 2
+    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}
+    assert portfolio.leader() == "ensemble"
+    portfolio.errors = {"gp": [0.1] * 4, "ensemble": [0.1] * 4}
+    assert portfolio.leader() == "gp"  # a tie
+    # only the last window counts: an ensemble that was better long ago, worse lately, is not the leader
+    portfolio.errors = {"gp": [1.0] * 20 + [0.2] * 8, "ensemble": [0.0] * 20 + [0.5] * 8}
+    assert portfolio.leader() == "gp" and portfolio.recent_errors() == {"gp": 0.2, "ensemble": 0.5}
+
+
+def test_each_told_trial_scores_both_members_predictions_made_before_its_reward():
+    portfolio = make_optimizer("portfolio", SPACE, seed=1, **SMALL)
+    designs = run(portfolio, 9)
+    n_initial = 2 * SPACE.dim
+    assert all(SPACE.is_feasible(z) for z in designs)
+    # the Sobol start is the GP's alone; every ask after it was scored for both members
+    assert len(portfolio.errors["gp"]) == len(portfolio.errors["ensemble"]) == 9 - n_initial
+    assert portfolio.last_ask_info["member"] in ("gp", "ensemble")
+    assert set(portfolio.last_ask_info["recent_errors"]) == {"gp", "ensemble"}
+    # a scored error is the distance between a member's prediction and the reward then told
+    gp = portfolio.members["gp"]
+    z = portfolio.ask()
+    predicted = float(gp.predict_reward(z.reshape(1, -1))[0])
+    portfolio.tell(z, bowl(z))
+    assert portfolio.errors["gp"][-1] == pytest.approx(abs(predicted - bowl(z)))
+    # both members were told every trial
+    assert gp.n_observations == portfolio.members["ensemble"].n_observations == 10
+
+
+def test_the_same_seed_asks_the_same_designs():
+    first = run(PortfolioBO(SPACE, seed=2, **SMALL), 7)
+    again = run(PortfolioBO(SPACE, seed=2, **SMALL), 7)
+    assert [z.tolist() for z in again] == [z.tolist() for z in first]
