@@ -9,7 +9,8 @@ For each seed, runs the same planned number of trials (``--trials``, 100) four w
   trials between them, each asking with the designs the others are building as pending.
 
 and prints, per configuration, the median over seeds of: the wall time from starting the
-processes to the study's last completed trial; the simulated cell time to it (the slowest
+processes to the study's last completed trial; the design resolution and the least distance
+to a pending design (:func:`design_spread`, the least over seeds); the simulated cell time to it (the slowest
 cell's clock: what a lab with that many real cells would wait, each trial's build, throw and
 reset, and each ask's think time, taken at wall speed); the best reward; and the ratios against
 the baseline. Several cells on a 2-core machine share its CPU for thinking: the wall times say
@@ -30,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
@@ -76,6 +79,7 @@ def run_cells(args: argparse.Namespace, seed: int, cells: int, study: str | None
     by_cell: dict[str, int] = {}
     for t in completed:
         by_cell[t.cell or "cell0"] = by_cell.get(t.cell or "cell0", 0) + 1
+    spread = design_spread(args.space, completed)
     return {
         "seed": seed,
         "cells": cells,
@@ -84,6 +88,37 @@ def run_cells(args: argparse.Namespace, seed: int, cells: int, study: str | None
         "sim_h": sim_to_last / 3600.0,
         "best": float(best.reward) if best is not None and best.reward is not None else float("nan"),
         "trials_by_cell": by_cell,
+        **spread,
+    }
+
+
+def design_spread(space_name: str, trials: list) -> dict[str, float | None]:
+    """How close designs came, in the unit cube: to what was pending at their ask, and to earlier designs.
+
+    ``nearest_pending``: the least distance between a design and any design other cells were
+    building when it was asked for (None with one cell). ``resolution``: the median distance
+    between a design of the run's second half and its nearest earlier design, how finely the
+    strategy samples where it searches.
+    """
+    from optimizer.spaces import get_space
+
+    space = get_space(space_name)
+    unit = {t.trial: space.to_unit(space.from_mapping(t.design)) for t in trials}
+    gaps = [
+        float(np.linalg.norm(unit[t.trial] - unit[other]))
+        for t in trials
+        for other in t.proposal.get("pending_trials", [])
+        if other in unit
+    ]
+    ordered = sorted(unit)
+    nearest = [
+        min(float(np.linalg.norm(unit[n] - unit[m])) for m in ordered[:i])
+        for i, n in enumerate(ordered)
+        if i >= len(ordered) // 2
+    ]
+    return {
+        "nearest_pending": min(gaps) if gaps else None,
+        "resolution": float(np.median(nearest)) if nearest else None,
     }
 
 
@@ -118,9 +153,12 @@ def main() -> None:
                 record = run_cells(args, seed, cells, study, work)
                 records.append(record)
                 label = f"{cells} cell{'s' if cells > 1 else ''}" + ("" if on_study else ", own store")
+                pending = record["nearest_pending"]
                 print(
                     f"seed {seed}  {label:<18} wall {record['wall_s']:7.1f} s  simulated {record['sim_h']:5.2f} h"
-                    f"  best {record['best']:.3f}  trials {record['trials_by_cell']}",
+                    f"  best {record['best']:.3f}  resolution {record['resolution']:.3f}"
+                    + (f"  nearest pending {pending:.3f}" if pending is not None else "")
+                    + f"  trials {record['trials_by_cell']}",
                     flush=True,
                 )
     finally:
@@ -139,13 +177,19 @@ def main() -> None:
         f"{args.trials} trials in all, {args.optimizer} on {args.space}, median of {args.seeds} seed(s);"
         " ratios against one cell with its own store"
     )
-    print(f"{'configuration':<20} {'wall s':>8} {'ratio':>6} {'simulated h':>12} {'ratio':>6} {'best reward':>12}")
+    print(
+        f"{'configuration':<20} {'wall s':>8} {'ratio':>6} {'simulated h':>12} {'ratio':>6} {'best reward':>12}"
+        f" {'resolution':>11} {'nearest pending':>16}"
+    )
     for cells, study in [(1, False)] + [(n, True) for n in counts]:
         label = f"{cells} cell{'s' if cells > 1 else ''}" + (" on a study" if study else ", own store")
         wall, sim = median(cells, study, "wall_s"), median(cells, study, "sim_h")
+        nearest = [r["nearest_pending"] for r in records if r["cells"] == cells and r["study"] == study]
+        nearest = [n for n in nearest if n is not None]
         print(
             f"{label:<20} {wall:8.1f} {wall / base_wall:6.2f} {sim:12.2f} {sim / base_sim:6.2f}"
-            f" {median(cells, study, 'best'):12.3f}"
+            f" {median(cells, study, 'best'):12.3f} {median(cells, study, 'resolution'):11.3f}"
+            + (f" {min(nearest):16.3f}" if nearest else f" {'-':>16}")
         )
 
 

@@ -251,8 +251,13 @@ def main() -> int:
         print(
             f"gp (BoTorch SingleTaskGP + LogEI): {gp_s:6.3f} s   ratio ensemble / gp {ensemble_s / gp_s:5.2f}"
         )
+        portfolio_s, info = time_strategy("portfolio", z, reward, args.repeats)
+        print(
+            f"portfolio (gp and ensemble both fit and propose; {info['member']}'s design asked): "
+            f"{portfolio_s:6.3f} s   ratio portfolio / gp {portfolio_s / gp_s:5.2f}   (budget 1 s)"
+        )
     except ImportError as error:
-        print(f"gp not timed: {error}")
+        print(f"gp and portfolio not timed: {error}")
 
     ok = True
     for what, a, b in [
