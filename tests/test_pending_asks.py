@@ -35,6 +35,7 @@ NEEDS = {
     "snes": pytest.mark.skipif(not HAS_EVOTORCH, reason="needs the 'baselines' extra (evotorch)"),
     "gp": pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines' extra (botorch)"),
     "gp_noisy": pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines' extra (botorch)"),
+    "portfolio": pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines' extra (botorch)"),
 }
 
 # Two designs closer than this (Euclidean, unit cube) count as the same design. It is the
@@ -61,6 +62,10 @@ OPTIONS: dict[str, dict[str, object]] = {
     # epsilon 0: every ask after two observations is the greedy (inverse design) branch
     "paperbot": {"fit_iterations": 60, "hidden_width": 16, "n_starts": 4, "design_steps": 10, "epsilon": 0.0},
     "fixed": {"design": {"a_mm": 40.0, "b_deg": 5.0}},
+}
+OPTIONS["portfolio"] = {
+    "gp": {key: OPTIONS["gp"][key] for key in ("num_restarts", "raw_samples", "mc_samples")},
+    "ensemble": {key: value for key, value in OPTIONS["ensemble"].items() if key != "n_initial"},
 }
 ALL = [pytest.param(name, marks=NEEDS[name]) if name in NEEDS else name for name in available_strategies()]
 MODEL_BASED = [
@@ -292,3 +297,24 @@ def test_when_every_remaining_sobol_point_is_pending_the_start_draws_uniformly()
     assert info == {"branch": "initial", "index": 1, "skipped_pending": 2}
     np.testing.assert_array_equal(design, SPACE.sample(np.random.default_rng(0)))
     assert initial_ask(points, 3, 3, SPACE, rng, pending=points) is None  # the start is over
+
+
+@pytest.mark.skipif(not HAS_BOTORCH, reason="needs the 'baselines' extra (botorch)")
+def test_a_converged_gp_does_not_ask_for_a_design_beside_a_pending_one():
+    from optimizer.strategies.gp import PENDING_SEPARATION, _apart_from_pending
+
+    pending = torch.tensor([[0.5, 0.5]], dtype=torch.float64)
+
+    def acquisition(x: torch.Tensor) -> torch.Tensor:  # highest at the pending design, like a spent EI
+        return -((x.reshape(-1, 2) - pending) ** 2).sum(-1)
+
+    # the best restart is 0.001 from the pending design: the best one far enough is asked instead
+    restarts = torch.tensor([[[0.501, 0.5]], [[0.6, 0.5]], [[0.9, 0.9]]], dtype=torch.float64)
+    values = acquisition(restarts)
+    chosen, value = _apart_from_pending(acquisition, restarts, values, pending, 64, seed=0)
+    assert chosen.tolist() == [[0.6, 0.5]] and float(value) == pytest.approx(-0.01)
+    # every restart beside it: the best Sobol point far enough, and no nearer than the separation
+    beside = torch.tensor([[[0.501, 0.5]], [[0.5, 0.499]]], dtype=torch.float64)
+    chosen, _ = _apart_from_pending(acquisition, beside, acquisition(beside), pending, 256, seed=0)
+    distance = float(torch.linalg.norm(chosen - pending))
+    assert PENDING_SEPARATION <= distance < 0.1

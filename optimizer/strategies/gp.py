@@ -31,8 +31,12 @@ would only repeat a pending one gains next to nothing. BoTorch's analytic
 ``LogExpectedImprovement`` takes no ``X_pending``, so with pending designs ``gp`` uses its Monte
 Carlo form ``qLogExpectedImprovement`` (same incumbent, ``mc_samples`` = 128 quasi-Monte Carlo
 samples from a ``SobolQMCNormalSampler`` seeded from the ask's stream); ``gp_noisy`` adds them to
-its ``qLogNoisyExpectedImprovement``. Without pending designs both ask exactly as before. During
-the Sobol start, pending Sobol points are skipped (:func:`~optimizer.initial_design.initial_ask`).
+its ``qLogNoisyExpectedImprovement``. Once the GP has converged the improvement left is near zero
+everywhere and the joint improvement no longer keeps a candidate off a pending design, so the
+design asked is the best restart at least ``PENDING_SEPARATION`` (0.02 of the unit cube) from
+every pending design (:func:`_apart_from_pending`). Without pending designs both ask exactly as
+before. During the Sobol start, pending Sobol points are skipped
+(:func:`~optimizer.initial_design.initial_ask`).
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from botorch.optim import optimize_acqf
 from botorch.sampling import SobolQMCNormalSampler
+from botorch.utils.sampling import draw_sobol_samples
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from optimizer.base import Optimizer
@@ -61,6 +66,11 @@ from optimizer.space import DesignSpace
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
 MC_SAMPLES = 128  #: quasi-Monte Carlo samples of the q-acquisitions: BoTorch's default for them
+#: A design nearer than this to a design another cell is building (distance in the unit cube) repeats
+#: it: the acquisition's best candidate at least this far from every pending design is asked. One
+#: gp cell alone samples its later designs 0.019-0.026 apart on airplane5 (the resolution printed by
+#: tests/benchmarks/study_cells.py), so a pending design is kept at least about that far.
+PENDING_SEPARATION = 0.02
 
 
 class GaussianProcessBO(Optimizer):
@@ -134,7 +144,12 @@ class GaussianProcessBO(Optimizer):
                 num_restarts=self.num_restarts,
                 raw_samples=self.raw_samples,
                 options={"seed": seed},
+                return_best_only=pending is None,
             )
+            if pending is not None:
+                candidate, value = _apart_from_pending(
+                    acquisition, candidate, value, pending, self.raw_samples, seed
+                )
             with torch.no_grad():
                 mean = float(model.posterior(candidate).mean.reshape(-1)[0])
         done = time.perf_counter()
@@ -192,6 +207,45 @@ class GaussianProcessBO(Optimizer):
                 mean = model.posterior(x).mean.reshape(-1).numpy()
         i = int(np.argmax(mean))
         return self.designs[i].copy(), float(mean[i])
+
+
+def _apart_from_pending(
+    acquisition: object,
+    candidates: torch.Tensor,
+    values: torch.Tensor,
+    pending: torch.Tensor,
+    raw_samples: int,
+    seed: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The best of the restarts' ``candidates`` at least :data:`PENDING_SEPARATION` from every pending design.
+
+    Once the GP has converged, the improvement left is near zero everywhere and the joint
+    improvement with ``X_pending`` no longer tells a design beside a pending one from any other,
+    so the acquisition's optimum may repeat a design another cell is building. When every
+    restart ended that close, the best of ``raw_samples`` Sobol points far enough is taken; when
+    none is (a space crowded with pending designs), the acquisition's own optimum.
+    """
+    flat = candidates.reshape(-1, candidates.shape[-1])
+    vals = values.reshape(-1)
+    far = torch.cdist(flat, pending).min(dim=1).values >= PENDING_SEPARATION
+    if bool(far.any()):
+        best = int(torch.argmax(torch.where(far, vals, torch.full_like(vals, -torch.inf))))
+        return flat[best : best + 1], vals[best]
+    points = draw_sobol_samples(
+        bounds=torch.stack([torch.zeros(flat.shape[-1]), torch.ones(flat.shape[-1])]).to(flat),
+        n=raw_samples,
+        q=1,
+        seed=seed,
+    )
+    with torch.no_grad():
+        point_values = acquisition(points).reshape(-1)  # type: ignore[operator]
+    points = points.reshape(-1, flat.shape[-1])
+    far = torch.cdist(points, pending).min(dim=1).values >= PENDING_SEPARATION
+    if bool(far.any()):
+        best = int(torch.argmax(torch.where(far, point_values, torch.full_like(point_values, -torch.inf))))
+        return points[best : best + 1], point_values[best]
+    best = int(torch.argmax(vals))
+    return flat[best : best + 1], vals[best]
 
 
 def _fitted_gp(x: torch.Tensor, y: torch.Tensor) -> SingleTaskGP:
