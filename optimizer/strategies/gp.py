@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -148,7 +149,7 @@ class GaussianProcessBO(Optimizer):
             )
             if pending is not None:
                 candidate, value = _apart_from_pending(
-                    acquisition, candidate, value, pending, self.raw_samples, seed
+                    acquisition, candidate, value, pending, self.raw_samples, seed, self._feasible_unit
                 )
             with torch.no_grad():
                 mean = float(model.posterior(candidate).mean.reshape(-1)[0])
@@ -177,6 +178,11 @@ class GaussianProcessBO(Optimizer):
             return LogExpectedImprovement(model, best_f=y.max())
         sampler = SobolQMCNormalSampler(sample_shape=torch.Size([self.mc_samples]), seed=seed)
         return qLogExpectedImprovement(model, best_f=y.max(), sampler=sampler, X_pending=pending)
+
+    def _feasible_unit(self, u: torch.Tensor) -> torch.Tensor:
+        """Unit-cube designs ``(n, d)`` moved where :meth:`ask` will put them: projected onto the feasible set."""
+        projected = self.space.project(self.space.from_unit(u.detach().numpy().reshape(-1, self.space.dim)))
+        return torch.tensor(self.space.to_unit(projected), dtype=u.dtype).reshape(u.shape[0], -1)
 
     def predict_reward(self, designs: np.ndarray) -> np.ndarray:
         """The posterior mean reward at ``designs`` ``(n, d)`` of the GP fitted for the last ask."""
@@ -216,8 +222,13 @@ def _apart_from_pending(
     pending: torch.Tensor,
     raw_samples: int,
     seed: int,
+    feasible: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The best of the restarts' ``candidates`` at least :data:`PENDING_SEPARATION` from every pending design.
+
+    Distances are those of the designs as they will be asked: ``feasible`` (unit cube to unit
+    cube) moves each candidate onto the feasible set first, as the ask's projection will, since a
+    constraint's boundary may bring a candidate back beside a pending design.
 
     Once the GP has converged, the improvement left is near zero everywhere and the joint
     improvement with ``X_pending`` no longer tells a design beside a pending one from any other,
@@ -226,6 +237,8 @@ def _apart_from_pending(
     none is (a space crowded with pending designs), the acquisition's own optimum.
     """
     flat = candidates.reshape(-1, candidates.shape[-1])
+    if feasible is not None:
+        flat = feasible(flat)
     vals = values.reshape(-1)
     far = torch.cdist(flat, pending).min(dim=1).values >= PENDING_SEPARATION
     if bool(far.any()):
@@ -237,6 +250,8 @@ def _apart_from_pending(
         q=1,
         seed=seed,
     )
+    if feasible is not None:
+        points = feasible(points.reshape(-1, flat.shape[-1])).unsqueeze(1)
     with torch.no_grad():
         point_values = acquisition(points).reshape(-1)  # type: ignore[operator]
     points = points.reshape(-1, flat.shape[-1])
