@@ -35,6 +35,7 @@ from cell.runtime.run_store import (
     open_run_store,
     strategy_seed,
     study_entry,
+    study_settings,
 )
 from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
@@ -201,7 +202,7 @@ def plan_run(
         if confirm is not None:
             raise PlanError("--confirm re-measures one cell's answer: not with --study (the cells share one)")
         cell_name = cell_name if cell_name is not None else path.resolve().name
-        settings = {"task": task_name, "space": space_name, "trials_planned": int(trials)}
+        settings = study_settings({"task": task_name, "space": space_name, "trials_planned": trials})
         try:  # may this run join the study? checked before anything is made
             name, number = join_study(study, cell_name, settings, str(path.resolve()), dry_run=True)
         except StoreError as exc:

@@ -33,7 +33,9 @@ from cell.runtime.rundir import RunDirectory, lock_holder_alive
 STALE_AFTER_S = 60.0
 
 
-def _store_readings(run: RunDirectory, unborn: bool) -> tuple[dict[str, int], Any, Any, Any, Any]:
+def _store_readings(
+    run: RunDirectory, unborn: bool, study: dict[str, Any] | None
+) -> tuple[dict[str, int], Any, Any, Any, Any]:
     """(counts, best, run state, trial in progress, the study's cells) from the store, read-only.
 
     Nothing if it was never created; the cells only for a run in a shared study (else None).
@@ -42,7 +44,7 @@ def _store_readings(run: RunDirectory, unborn: bool) -> tuple[dict[str, int], An
         return {"completed": 0, "failed": 0}, None, None, None, None
     store = open_run_store(run, readonly=True)
     try:
-        cells = store.cells() if study_entry(run.read()) else None  # type: ignore[attr-defined]
+        cells = store.cells() if study is not None else None  # type: ignore[attr-defined]
         return store.counts(), store.best(), store.run_state(), store.in_progress(), cells
     finally:
         store.close()
@@ -52,8 +54,8 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
     """The status object of ``run``."""
     config = run.read()
     unborn = run.check_store()
-    counts, best, state, current, cells = _store_readings(run, unborn)
     entry = study_entry(config)
+    counts, best, state, current, cells = _store_readings(run, unborn, entry)
     sessions = config.get("sessions", [])
     last = sessions[-1] if sessions else {}
     first = sessions[0] if sessions else {}
