@@ -58,7 +58,7 @@ class Optimizer(ABC):
         refused ask changes nothing.
         """
         designs = self._checked_pending(pending)
-        rng = np.random.default_rng([self.seed, len(self._rewards), self._asks_since_tell])
+        rng = self._ask_stream()
         self._asks_since_tell += 1
         self.last_ask_info = {}
         self._pending = designs
@@ -67,6 +67,25 @@ class Optimizer(ABC):
         finally:
             self._pending = _read_only(np.empty((0, self.space.dim)))
         return self.space.validate(self.space.project(raw))
+
+    def fit_for_ask(self, pending: ArrayLike | Sequence[Mapping[str, float]] | None = None) -> None:
+        """Fit the model that the next :meth:`ask` would fit, and count that ask as made, proposing nothing.
+
+        For a portfolio that asks one of its members and has the others predict that member's
+        design (:mod:`optimizer.strategies.portfolio`): each model is fitted from the random
+        stream and the pending designs its own ask would have used, so its predictions, and
+        every later design of the strategy, are those of a run in which it asked, at the cost
+        of the fit alone (not of the acquisition's optimisation). A strategy without a model to
+        fit (the default :meth:`_fit`) only counts the ask. ``last_ask_info`` is left as it was.
+        """
+        designs = self._checked_pending(pending)
+        rng = self._ask_stream()
+        self._asks_since_tell += 1
+        self._pending = designs
+        try:
+            self._fit(rng)
+        finally:
+            self._pending = _read_only(np.empty((0, self.space.dim)))
 
     def tell(self, z: np.ndarray, reward: float) -> None:
         """Record that design ``z`` earned ``reward``; raises ValueError on bad input, changing nothing."""
@@ -197,8 +216,19 @@ class Optimizer(ABC):
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         """Propose a design (it will be projected and validated by :meth:`ask`)."""
 
+    def _fit(self, rng: np.random.Generator) -> None:  # noqa: B027 - optional hook
+        """Fit what :meth:`_propose` would fit from ``rng``, and stop there (default: nothing to fit).
+
+        A model-based strategy draws from ``rng`` exactly as its :meth:`_propose` does up to its
+        fit, so that :meth:`fit_for_ask` leaves it where an ask would have.
+        """
+
     def _observe(self, z: np.ndarray, reward: float) -> None:  # noqa: B027 - optional hook
         """React to a new observation (default: nothing beyond storing it)."""
+
+    def _ask_stream(self) -> np.random.Generator:
+        """The random stream of the next ask: derived from ``(seed, observations, asks since the last tell)``."""
+        return np.random.default_rng([self.seed, len(self._rewards), self._asks_since_tell])
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:

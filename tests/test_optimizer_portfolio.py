@@ -13,8 +13,14 @@ from optimizer.strategies.portfolio import PortfolioBO  # noqa: E402
 
 SMALL = {
     "gp": {"num_restarts": 2, "raw_samples": 32},
-    "ensemble": {"members": 3, "fit_steps": 60, "raw_samples": 64, "restarts": 4, "local_starts": 4,
-                 "design_steps": 10},
+    "ensemble": {
+        "members": 3,
+        "fit_steps": 60,
+        "raw_samples": 64,
+        "restarts": 4,
+        "local_starts": 4,
+        "design_steps": 10,
+    },
 }
 SPACE = DesignSpace.box(names=["a", "b"], low=[0.0, 0.0], high=[1.0, 1.0])
 
@@ -69,3 +75,38 @@ def test_the_same_seed_asks_the_same_designs():
     first = run(PortfolioBO(SPACE, seed=2, **SMALL), 7)
     again = run(PortfolioBO(SPACE, seed=2, **SMALL), 7)
     assert [z.tolist() for z in again] == [z.tolist() for z in first]
+
+
+@pytest.mark.parametrize("name", ["gp", "ensemble"])
+def test_a_member_that_only_fits_predicts_and_asks_later_as_one_that_asked(name):
+    """fit_for_ask fits the model of the ask it stands for, and leaves the strategy where that ask would."""
+    asked = make_optimizer(name, SPACE, seed=4, **SMALL[name])
+    fitted = make_optimizer(name, SPACE, seed=4, **SMALL[name])
+    probe = np.array([[0.2, 0.6], [0.8, 0.1], [0.5, 0.5]])
+    for round_ in range(8):
+        z = asked.ask()
+        if round_ >= 2 * SPACE.dim:  # after the Sobol start, where there is a model to fit
+            fitted.fit_for_ask()
+            assert fitted.predict_reward(probe).tolist() == asked.predict_reward(probe).tolist()
+            assert fitted.asks_since_tell == asked.asks_since_tell == 1
+        else:
+            assert fitted.ask().tolist() == z.tolist()
+        for strategy in (asked, fitted):
+            strategy.tell(z, bowl(z))
+    assert fitted.ask().tolist() == asked.ask().tolist()
+
+
+def test_only_the_leader_proposes_the_other_member_only_fits(monkeypatch):
+    portfolio = PortfolioBO(SPACE, seed=5, **SMALL)
+    run(portfolio, 2 * SPACE.dim)  # the Sobol start, through the GP
+    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}  # the ensemble leads
+
+    def refuse(rng):
+        raise AssertionError("the GP proposed although the ensemble leads")
+
+    monkeypatch.setattr(portfolio.members["gp"], "_propose", refuse)
+    z = portfolio.ask()
+    assert portfolio.last_ask_info["member"] == "ensemble"
+    # the GP fitted this ask's model all the same: it predicted the design asked
+    assert set(portfolio._predicted) == {"gp", "ensemble"}
+    assert portfolio._predicted["gp"] == float(portfolio.members["gp"].predict_reward(z.reshape(1, -1))[0])

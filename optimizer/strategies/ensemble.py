@@ -217,24 +217,14 @@ class EnsembleBO(Optimizer):
     # -- the strategy -------------------------------------------------------------------------
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        ask_index = self.n_observations + self._asks_since_tell - 1
-        initial = initial_ask(
-            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
-        )
+        initial = self._initial_ask(rng)
         if initial is not None:
             design, self.last_ask_info = initial
             return design
         start = time.perf_counter()
-        generator = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
-        chosen = self._choose_data()
-        lied, lies = self._fantasies(chosen)
-        designs = np.vstack([self.designs[chosen], lied])
-        rewards = np.concatenate([self.rewards[chosen], lies])
-        self._fit_rewards = rewards  # what the warping of this fit was made from (predict_reward)
-        warped = warp_rewards(rewards)
+        ensemble, loss, chosen, lied, rewards, warped = self._fit_for_this_ask(rng)
+        fitted = time.perf_counter()
         with fast_cpu_math(1):
-            ensemble, loss = self.fit(designs, warped, generator)
-            fitted = time.perf_counter()
             best = float(warped.max())
             starts = self._starts(ensemble, best, rng)
             u, value = self._climb(ensemble, best, starts)
@@ -257,6 +247,37 @@ class EnsembleBO(Optimizer):
         if len(self.pending):
             self.last_ask_info["pending_fitted"] = len(lied)
         return self.space.from_unit(u)
+
+    def _fit(self, rng: np.random.Generator) -> None:
+        """The ensemble that :meth:`_propose` would fit from ``rng`` (same data, lies and frame), for prediction."""
+        if self._initial_ask(rng) is None:
+            self._fit_for_this_ask(rng)
+
+    def _initial_ask(self, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, object]] | None:
+        """The Sobol start's design of this ask and its info, or None once the ensemble takes over."""
+        ask_index = self.n_observations + self._asks_since_tell - 1
+        return initial_ask(
+            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
+        )
+
+    def _fit_for_this_ask(
+        self, rng: np.random.Generator
+    ) -> tuple[StackedEnsemble, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Fit this ask's ensemble: the networks' seed from ``rng``, the region's data and the pending designs' lies.
+
+        Returns the ensemble, its training loss, the mask of the observations fitted, the pending
+        designs that joined with their lies, and the fit's rewards raw and warped.
+        """
+        generator = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
+        chosen = self._choose_data()
+        lied, lies = self._fantasies(chosen)
+        designs = np.vstack([self.designs[chosen], lied])
+        rewards = np.concatenate([self.rewards[chosen], lies])
+        self._fit_rewards = rewards  # what the warping of this fit was made from (predict_reward)
+        warped = warp_rewards(rewards)
+        with fast_cpu_math(1):
+            ensemble, loss = self.fit(designs, warped, generator)
+        return ensemble, loss, chosen, lied, rewards, warped
 
     def _observe(self, z: np.ndarray, reward: float) -> None:
         if self.region is None:

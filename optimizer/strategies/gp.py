@@ -43,7 +43,8 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -113,27 +114,18 @@ class GaussianProcessBO(Optimizer):
         self.model: SingleTaskGP | None = None  # the GP fitted for the last ask (predict_reward)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        ask_index = self.n_observations + self._asks_since_tell - 1
-        initial = initial_ask(
-            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
-        )
+        initial = self._initial_ask(rng)
         if initial is not None:
             design, self.last_ask_info = initial
             return design
         start = time.perf_counter()
         seed = int(rng.integers(2**31))
-        x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
-        y = torch.tensor(self.rewards, dtype=torch.float64).unsqueeze(-1)
+        x, y = self._training_data()
         pending = (
             torch.tensor(self.space.to_unit(self.pending), dtype=torch.float64) if len(self.pending) else None
         )
         bounds = torch.stack([torch.zeros(self.space.dim), torch.ones(self.space.dim)]).to(torch.float64)
-        with torch.random.fork_rng(), warnings.catch_warnings():
-            torch.manual_seed(seed)
-            # Repeated designs and a near-noiseless GP make BoTorch warn; the fit copes with them.
-            warnings.filterwarnings(
-                "ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)"
-            )
+        with _seeded(seed):
             model = _fitted_gp(x, y)
             self.model = model
             fitted = time.perf_counter()
@@ -164,6 +156,28 @@ class GaussianProcessBO(Optimizer):
         if pending is not None:
             self.last_ask_info["pending"] = len(pending)
         return self.space.from_unit(candidate.detach().numpy().reshape(-1))
+
+    def _fit(self, rng: np.random.Generator) -> None:
+        """The GP that :meth:`_propose` would fit from ``rng`` (same seed, same data), for :meth:`predict_reward`."""
+        if self._initial_ask(rng) is not None:
+            return
+        seed = int(rng.integers(2**31))
+        x, y = self._training_data()
+        with _seeded(seed):
+            self.model = _fitted_gp(x, y)
+
+    def _initial_ask(self, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, object]] | None:
+        """The Sobol start's design of this ask and its info, or None once the GP takes over."""
+        ask_index = self.n_observations + self._asks_since_tell - 1
+        return initial_ask(
+            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
+        )
+
+    def _training_data(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The observations as the GP takes them: designs in the unit cube ``(n, d)``, rewards ``(n, 1)``."""
+        x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
+        y = torch.tensor(self.rewards, dtype=torch.float64).unsqueeze(-1)
+        return x, y
 
     def _acquisition(
         self, model: SingleTaskGP, x: torch.Tensor, y: torch.Tensor, pending: torch.Tensor | None, seed: int
@@ -201,13 +215,8 @@ class GaussianProcessBO(Optimizer):
         """
         if self.n_observations <= self.n_initial:
             return self.best()
-        x = torch.tensor(self.space.to_unit(self.designs), dtype=torch.float64)
-        y = torch.tensor(self.rewards, dtype=torch.float64).unsqueeze(-1)
-        with torch.random.fork_rng(), warnings.catch_warnings():
-            torch.manual_seed(self.seed * 100_003 + self.n_observations)
-            warnings.filterwarnings(
-                "ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)"
-            )
+        x, y = self._training_data()
+        with _seeded(self.seed * 100_003 + self.n_observations):
             model = _fitted_gp(x, y)
             with torch.no_grad():
                 mean = model.posterior(x).mean.reshape(-1).numpy()
@@ -261,6 +270,18 @@ def _apart_from_pending(
         return points[best : best + 1], point_values[best]
     best = int(torch.argmax(vals))
     return flat[best : best + 1], vals[best]
+
+
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """PyTorch's random state seeded with ``seed`` for the block and restored after it; BoTorch's fit warnings off.
+
+    Repeated designs and a near-noiseless GP make BoTorch warn; the fit copes with them.
+    """
+    with torch.random.fork_rng(), warnings.catch_warnings():
+        torch.manual_seed(seed)
+        warnings.filterwarnings("ignore", category=UserWarning, module=r"(botorch|gpytorch|linear_operator)")
+        yield
 
 
 def _fitted_gp(x: torch.Tensor, y: torch.Tensor) -> SingleTaskGP:

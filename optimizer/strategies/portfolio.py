@@ -10,11 +10,14 @@ What happens at each ask:
 
 1. The first 2 d designs are the members' common scrambled Sobol start (both draw it from the
    same seed), asked through the GP.
-2. Then both members propose (each fits its own model, as it would alone, with the pending
-   designs of other cells), and each predicts the reward of both proposals. The design asked is
-   the proposal of the member whose predictions of this run's last ``window`` (8) measured
-   designs were closer (mean absolute error, prequential: each prediction made before the
-   reward was known); the GP's while fewer than ``window // 2`` have been scored, and on a tie.
+2. Then the member whose predictions of this run's last ``window`` (8) measured designs were
+   closer (mean absolute error, prequential: each prediction made before the reward was known)
+   proposes the design, as it would alone, with the pending designs of other cells; the GP
+   while fewer than ``window // 2`` have been scored, and on a tie. The other member fits the
+   model its own ask would have fitted (:meth:`~optimizer.base.Optimizer.fit_for_ask`: the
+   same random stream and data, without optimising its acquisition), and both predict the
+   chosen design's reward. Every design asked is therefore the one it was when both members
+   proposed at every ask and one proposal was dropped, at the cost of one proposal and one fit.
 3. When the reward is told, both members learn it, and each member's prediction of that design
    (made at the ask) is scored against it.
 
@@ -26,9 +29,10 @@ its next ask, and asks the GP until ``window // 2`` trials are scored again. Unl
 strategies, a resumed portfolio run may therefore ask for other designs than one that never
 stopped (it is still sound: every design is recorded before it is built).
 
-Think time is the sum of both members' (about 0.5 s each with 100 observations of 5 parameters
-on the cell's 2-core CPU, under the 1 s budget). ``last_ask_info`` says which member was chosen
-(``member``), both members' recent errors (``recent_errors``) and the chosen member's own info.
+Think time is one member's proposal and the other's fit (``python tests/benchmarks/think_time.py``
+measures it with 100 observations of 5 parameters; README "Benchmarks"). ``last_ask_info`` says
+which member was chosen (``member``), both members' recent errors (``recent_errors``), the
+portfolio's own ``think_seconds`` and the chosen member's other info.
 
 Which runs chose the settings: none. ``window`` = 8 and the GP as the default were set before any
 measurement (a window of a few trials reacts within a tenth of a 100-trial run; the GP is the
@@ -38,6 +42,7 @@ broad suite's (README), none of which were used to choose anything here.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -102,15 +107,18 @@ class PortfolioBO(Optimizer):
             self.last_ask_info = {**self.members["gp"].last_ask_info, "member": "gp"}
             self._predicted = None
             return design
-        proposals = {name: member.ask(pending) for name, member in self.members.items()}
+        start = time.perf_counter()
         chosen = self.leader()
-        design = proposals[chosen]
+        design = self.members[chosen].ask(pending)
+        for name in MEMBERS:
+            if name != chosen:
+                self.members[name].fit_for_ask(pending)
         self._predicted = {name: self._prediction(name, design) for name in MEMBERS}
         self.last_ask_info = {
             **self.members[chosen].last_ask_info,
             "member": chosen,
             "recent_errors": self.recent_errors(),
-            "think_seconds": sum(m.last_ask_info.get("think_seconds", 0.0) for m in self.members.values()),
+            "think_seconds": time.perf_counter() - start,
         }
         return design
 

@@ -1,4 +1,4 @@
-"""Time to think for the ``paperbot`` strategy (plain PyTorch loop against ours) and for ``ensemble`` and ``gp``.
+"""Time to think for the ``paperbot`` strategy (plain PyTorch loop against ours) and for ``ensemble``, ``gp`` and ``portfolio``.
 
 What it measures, at the paper's settings (4 Linear layers of width 512, 1000 AdamW steps on
 minibatches of 8, lr 0.01, weight decay 0.1, smooth-L1 loss) with 100 observations of 5
@@ -13,7 +13,8 @@ parameters:
 
 The same 100 observations are then given to the ``ensemble`` strategy (fitted on all of them,
 ``trust_region=False``, its slowest case; and with its trust region as those observations leave
-it) and, when BoTorch is installed, to ``gp``, each asked from a worker thread, so that the
+it) and, when BoTorch is installed, to ``gp`` and to ``portfolio`` (once with each member leading:
+one proposes, the other only fits), each asked from a worker thread, so that the
 strategies' think times are compared in one process on one machine.
 
 Each figure is the median of ``--repeats`` runs. It then checks the mathematics: (1) both fits
@@ -156,14 +157,20 @@ def time_ours(
 
 
 def time_strategy(
-    name: str, z: np.ndarray, reward: np.ndarray, repeats: int, **options: object
+    name: str, z: np.ndarray, reward: np.ndarray, repeats: int, leader: str | None = None, **options: object
 ) -> tuple[float, dict]:
-    """Median think time of ``name``'s ask from a worker thread after all observations, and the last ask's info."""
+    """Median think time of ``name``'s ask from a worker thread after all observations, and the last ask's info.
+
+    ``leader``, for the portfolio: the member made to lead (by giving the other one larger recent
+    prediction errors), since the observations are told at once and score neither member.
+    """
     from optimizer import make_optimizer
 
     opt = make_optimizer(name, SPACE, seed=0, **options)
     for design, r in zip(z, reward, strict=True):
         opt.tell(design, float(r))
+    if leader is not None:
+        opt.errors = {member: [0.0 if member == leader else 1.0] * opt.window for member in opt.errors}
     times = []
     with ThreadPoolExecutor(max_workers=1) as executor:
         for _ in range(repeats):
@@ -251,11 +258,14 @@ def main() -> int:
         print(
             f"gp (BoTorch SingleTaskGP + LogEI): {gp_s:6.3f} s   ratio ensemble / gp {ensemble_s / gp_s:5.2f}"
         )
-        portfolio_s, info = time_strategy("portfolio", z, reward, args.repeats)
-        print(
-            f"portfolio (gp and ensemble both fit and propose; {info['member']}'s design asked): "
-            f"{portfolio_s:6.3f} s   ratio portfolio / gp {portfolio_s / gp_s:5.2f}   (budget 1 s)"
-        )
+        print(f"gp's ask + ensemble's ask (a portfolio whose members both propose): {gp_s + region_s:6.3f} s")
+        for leader in ("gp", "ensemble"):
+            portfolio_s, info = time_strategy("portfolio", z, reward, args.repeats, leader=leader)
+            other = "ensemble" if leader == "gp" else "gp"
+            print(
+                f"portfolio ({info['member']} proposes, {other} fits): "
+                f"{portfolio_s:6.3f} s   ratio portfolio / gp {portfolio_s / gp_s:5.2f}   (budget 1 s)"
+            )
     except ImportError as error:
         print(f"gp and portfolio not timed: {error}")
 
