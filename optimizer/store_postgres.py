@@ -28,7 +28,9 @@ the study and saying whether the change was applied: a transaction is either com
 and only a connection lost during the COMMIT itself leaves the caller unsure which (reconnecting is
 not this module's business yet).
 
-psycopg 3 is imported only when a study is opened: ``pip install 'paperbot[study]'``.
+psycopg 3 is imported only when a study is opened: ``pip install 'paperbot[study]'``. The tables'
+SQL is :mod:`optimizer.study_schema`; reaching the server (the connection's settings, making the
+database) is :mod:`optimizer.study_connection`.
 """
 
 from __future__ import annotations
@@ -39,12 +41,10 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from optimizer.store_rules import (
     COLUMNS,
-    FINISHED,
-    IN_PROGRESS,
     TRIAL_STATES,
     StoreError,
     TrialRecord,
@@ -62,148 +62,29 @@ from optimizer.store_rules import (
     proposed_detail,
     record_from_row,
 )
-
-if TYPE_CHECKING:
-    import psycopg
-
-SCHEMA_VERSION = 2
-DEFAULT_CELL = "cell"
-INSTALL_HINT = "PostgreSQL studies need psycopg 3: pip install 'paperbot[study]'"
-#: The study's tables: a database holding any other is not a study.
-TABLES = frozenset({"paperbot_study", "trials", "events", "run_states", "cells"})
-#: Schema 1 (before cells joined by name) had no cells table and no settings; opening it for
-#: writing upgrades it in place (under the schema lock), read-only reads it as it is.
-TABLES_V1 = TABLES - {"cells"}
-#: The settings every cell of a study must share: its trials are one search's.
-STUDY_SETTINGS = ("task", "space", "trials_planned")
-_SCHEMA_LOCK = 0x7061706572626F74  # the advisory lock ('paperbot') that serializes making the tables
-_SESSION = (
-    "SET synchronous_commit = on",  # every commit is on disk before it returns, whatever the server's default
-    "SET idle_in_transaction_session_timeout = '60s'",  # a client stuck inside a transaction frees its locks
+from optimizer.study_connection import (
+    StudyConnectionError,
+    StudyExistsError,
+    connect,
+    create_database,
+    first_line,
+    import_psycopg,
+    study_name,
 )
-_STATES_SQL = ", ".join(f"'{s}'" for s in TRIAL_STATES)
-_IN_PROGRESS_SQL = ", ".join(f"'{s}'" for s in IN_PROGRESS)
-_FINISHED_SQL = ", ".join(f"'{s}'" for s in FINISHED)
+from optimizer.study_schema import (
+    FINISHED_SQL,
+    IN_PROGRESS_SQL,
+    SCHEMA_LOCK,
+    SCHEMA_SQL,
+    SCHEMA_VERSION,
+    SESSION_SETTINGS,
+    STUDY_SETTINGS,
+    TABLES,
+    TABLES_V1,
+    UPGRADE_FROM_V1_SQL,
+)
 
-# JSON columns are TEXT holding json.dumps's text, as in SQLite: the same bytes in both stores, the
-# design's key order kept (jsonb sorts keys), and NaN or an infinity in a measurement accepted (json
-# and jsonb refuse them). A reader can still cast: design::jsonb.
-#: The cells that joined the study, by name: each name is one run directory's (schema 2).
-_CELLS = """
-CREATE TABLE cells (
-    cell text PRIMARY KEY,
-    number integer NOT NULL UNIQUE,
-    run_dir text NOT NULL,
-    host text NOT NULL,
-    joined_wall double precision NOT NULL
-);
-"""
-_SCHEMA = f"""
-CREATE TABLE paperbot_study (
-    only_row boolean PRIMARY KEY DEFAULT true CHECK (only_row),
-    schema_version integer NOT NULL,
-    last_trial bigint NOT NULL DEFAULT 0,
-    created_wall double precision NOT NULL,
-    settings text
-);
-CREATE TABLE trials (
-    trial bigint PRIMARY KEY,
-    cell text NOT NULL,
-    state text NOT NULL CHECK (state IN ({_STATES_SQL})),
-    design text NOT NULL,
-    proposal text NOT NULL DEFAULT '{{}}',
-    reward double precision,
-    measurement text,
-    reason text,
-    attempts integer NOT NULL DEFAULT 0,
-    created_wall double precision NOT NULL,
-    updated_wall double precision NOT NULL,
-    sim_time double precision
-);
-CREATE UNIQUE INDEX trials_one_in_progress_per_cell ON trials (cell) WHERE state IN ({_IN_PROGRESS_SQL});
-CREATE INDEX trials_finished_by_cell ON trials (cell, trial) WHERE state IN ({_FINISHED_SQL});
-CREATE TABLE events (
-    id bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    trial bigint,
-    cell text NOT NULL,
-    state text NOT NULL,
-    wall double precision NOT NULL,
-    sim_time double precision,
-    detail text
-);
-CREATE INDEX events_by_trial ON events (trial, id);
-CREATE TABLE run_states (
-    id bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    cell text NOT NULL,
-    state text NOT NULL CHECK (state IN ('running', 'paused', 'completed', 'aborted', 'failed')),
-    reason text,
-    wall double precision NOT NULL
-);
-CREATE INDEX run_states_by_cell ON run_states (cell, id);
-{_CELLS}"""
-_UPGRADE_FROM_V1 = f"""
-ALTER TABLE paperbot_study ADD COLUMN settings text;
-{_CELLS}
-UPDATE paperbot_study SET schema_version = 2;
-"""
-
-
-class StudyConnectionError(StoreError):
-    """The study's database cannot be reached, or the connection to it was lost."""
-
-
-class StudyExistsError(StoreError, FileExistsError):
-    """``create`` found a study in the database already (a FileExistsError, as the SQLite store's)."""
-
-
-def _psycopg() -> Any:
-    """The psycopg module, imported on first use so that the product runs without it."""
-    try:
-        import psycopg
-    except ImportError:
-        raise StoreError(INSTALL_HINT) from None
-    return psycopg
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0].strip() if text else type(exc).__name__
-
-
-def _conninfo(study: str) -> dict[str, Any]:
-    try:
-        return dict(_psycopg().conninfo.conninfo_to_dict(study))
-    except _psycopg().ProgrammingError:
-        # not echoed: it may hold a password
-        raise StoreError(
-            "the study's name cannot be read: give postgresql://user@host:port/dbname or a libpq conninfo"
-        ) from None
-
-
-def study_name(study: str) -> str:
-    """The study's name for messages: its URL without a password (``postgresql://user@host:port/dbname``)."""
-    params = _conninfo(study)
-    user = f"{params['user']}@" if params.get("user") else ""
-    port = f":{params['port']}" if params.get("port") else ""
-    return f"postgresql://{user}{params.get('host', '')}{port}/{params.get('dbname', '')}"
-
-
-def _connect(study: str, name: str, application: str, **overrides: Any) -> psycopg.Connection[Any]:
-    """An autocommit connection to the study (each transaction is begun and committed explicitly)."""
-    psycopg = _psycopg()
-    params = _conninfo(study)
-    params.setdefault("connect_timeout", "10")
-    # a link that goes silent (no reset: a pulled cable) is noticed in about 30 s, not TCP's hours
-    for key, value in (("keepalives", "1"), ("keepalives_idle", "10"), ("keepalives_interval", "5")):
-        params.setdefault(key, value)
-    params.setdefault("keepalives_count", "3")
-    params.setdefault("tcp_user_timeout", "30000")
-    params.setdefault("application_name", application[:63])
-    params.update(overrides)
-    try:
-        return psycopg.connect(**params, autocommit=True)
-    except psycopg.Error as exc:
-        raise StudyConnectionError(f"study {name}: cannot connect: {_first_line(exc)}") from None
+DEFAULT_CELL = "cell"
 
 
 @dataclass
@@ -240,7 +121,7 @@ class PostgresTrialStore(TrialStoreBase):
         try:
             store._open(study, DEFAULT_CELL, readonly=False, must_be_new=True)
         except StudyConnectionError:
-            if not _create_database(study, study_name(study)):
+            if not create_database(study, study_name(study)):
                 raise
             store._open(study, DEFAULT_CELL, readonly=False, must_be_new=True)
         store.close()
@@ -253,7 +134,7 @@ class PostgresTrialStore(TrialStoreBase):
         self.cell = cell
         self.readonly = readonly
         self._lock = threading.RLock()  # one transaction or read at a time on the connection
-        self._db = _connect(study, self.study, f"paperbot {cell}")
+        self._db = connect(study, self.study, f"paperbot {cell}")
         try:
             self._prepare(create=not readonly, must_be_new=must_be_new)
         except BaseException:
@@ -269,14 +150,16 @@ class PostgresTrialStore(TrialStoreBase):
     def _prepare(self, create: bool, must_be_new: bool = False) -> None:
         """Set the session up, then check (or make) the study's tables under the schema lock."""
         try:
-            for setting in _SESSION + (("SET default_transaction_read_only = on",) if self.readonly else ()):
+            for setting in SESSION_SETTINGS + (
+                ("SET default_transaction_read_only = on",) if self.readonly else ()
+            ):
                 self._db.execute(setting)
-        except _psycopg().Error as exc:
+        except import_psycopg().Error as exc:
             raise self._failure(exc, "opening the study", committing=False) from None
         with self._transaction("making the study's tables", writing=False) as change:
             cur = change.cursor
             if not self.readonly:
-                cur.execute("SELECT pg_advisory_xact_lock(%s)", (_SCHEMA_LOCK,))
+                cur.execute("SELECT pg_advisory_xact_lock(%s)", (SCHEMA_LOCK,))
             found = {
                 row[0]
                 for row in cur.execute(
@@ -288,7 +171,7 @@ class PostgresTrialStore(TrialStoreBase):
             if not found:
                 if not create:
                     raise StoreError(f"study {self.study}: the database holds no paperbot study")
-                cur.execute(_SCHEMA)
+                cur.execute(SCHEMA_SQL)
                 self._schema = SCHEMA_VERSION
                 cur.execute(
                     "INSERT INTO paperbot_study (schema_version, created_wall) VALUES (%s, %s)",
@@ -316,7 +199,7 @@ class PostgresTrialStore(TrialStoreBase):
             if version == 1 and found == {f"public.{table}" for table in TABLES_V1}:
                 if self.readonly:
                     return  # read as it is: no cells table, no settings
-                cur.execute(_UPGRADE_FROM_V1)
+                cur.execute(UPGRADE_FROM_V1_SQL)
                 found, self._schema = ours, SCHEMA_VERSION
             if found != ours:
                 extra, missing = sorted(found - ours), sorted(ours - found)
@@ -338,27 +221,27 @@ class PostgresTrialStore(TrialStoreBase):
 
     def _failure(self, exc: BaseException, what: str | None, committing: bool) -> StoreError:
         """The one-line StoreError for a database error met while ``what`` (None: a read) was under way."""
-        psycopg = _psycopg()
+        psycopg = import_psycopg()
         sqlstate = getattr(exc, "sqlstate", None) or ""
         lost = self._db.broken or self._db.closed or sqlstate.startswith(("08", "57P"))
         if lost and committing:
             return StudyConnectionError(
                 f"study {self.study}: the connection was lost while committing {what}: it may or may not"
-                f" have been applied; open the study again and look ({_first_line(exc)})"
+                f" have been applied; open the study again and look ({first_line(exc)})"
             )
         if lost or (isinstance(exc, psycopg.OperationalError) and not sqlstate):
             outcome = f"{what} was not applied" if what else "nothing was read"
             return StudyConnectionError(
-                f"study {self.study}: the connection was lost ({_first_line(exc)}): {outcome}"
+                f"study {self.study}: the connection was lost ({first_line(exc)}): {outcome}"
             )
-        return StoreError(f"study {self.study}: the database refused {what or 'a read'}: {_first_line(exc)}")
+        return StoreError(f"study {self.study}: the database refused {what or 'a read'}: {first_line(exc)}")
 
     @contextmanager
     def _transaction(self, what: str, writing: bool = True) -> Iterator[_Change]:
         """One committed transaction; rolled back whole if anything in it raises."""
         if writing and self.readonly:
             raise StoreError(f"study {self.study}: opened read-only, cannot record {what}")
-        psycopg = _psycopg()
+        psycopg = import_psycopg()
         with self._lock:
             self._usable()
             change = _Change(self._db.cursor(), what)
@@ -386,7 +269,7 @@ class PostgresTrialStore(TrialStoreBase):
             self._usable()
             try:
                 return self._db.execute(sql, params).fetchall()
-            except _psycopg().Error as exc:
+            except import_psycopg().Error as exc:
                 raise self._failure(exc, None, committing=False) from None
 
     def _event(self, cur: Any, trial: int | None, state: str, sim_time: float | None, detail: Any) -> None:
@@ -404,7 +287,7 @@ class PostgresTrialStore(TrialStoreBase):
         with self._lock:
             with contextlib.suppress(Exception):
                 self._db.close()
-            self._db = _connect(self._url, self.study, f"paperbot {self.cell}")
+            self._db = connect(self._url, self.study, f"paperbot {self.cell}")
             try:
                 self._prepare(create=False)
             except BaseException:
@@ -473,7 +356,7 @@ class PostgresTrialStore(TrialStoreBase):
             "SELECT c.cell, c.number, c.run_dir, c.host, c.joined_wall,"
             " COUNT(t.trial) FILTER (WHERE t.state = 'completed'),"
             " COUNT(t.trial) FILTER (WHERE t.state = 'failed'),"
-            f" MIN(t.trial) FILTER (WHERE t.state IN ({_IN_PROGRESS_SQL}))"
+            f" MIN(t.trial) FILTER (WHERE t.state IN ({IN_PROGRESS_SQL}))"
             " FROM cells c LEFT JOIN trials t ON t.cell = c.cell GROUP BY c.cell ORDER BY c.number"
         )
         return [
@@ -493,7 +376,7 @@ class PostgresTrialStore(TrialStoreBase):
     def others_in_progress(self) -> list[TrialRecord]:
         """The trials the study's other cells are building (proposed, building, measured), in order."""
         rows = self._rows(
-            f"{self._SELECT} WHERE cell <> %s AND state IN ({_IN_PROGRESS_SQL}) ORDER BY trial", (self.cell,)
+            f"{self._SELECT} WHERE cell <> %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial", (self.cell,)
         )
         return [self._record(r) for r in rows]
 
@@ -521,7 +404,7 @@ class PostgresTrialStore(TrialStoreBase):
             ).fetchone()
             change.what = f"cell {self.cell}'s proposal of trial {trial}"
             row = cur.execute(
-                f"SELECT trial FROM trials WHERE cell = %s AND state IN ({_IN_PROGRESS_SQL}) LIMIT 1",
+                f"SELECT trial FROM trials WHERE cell = %s AND state IN ({IN_PROGRESS_SQL}) LIMIT 1",
                 (self.cell,),
             ).fetchone()
             if row is not None:
@@ -529,7 +412,7 @@ class PostgresTrialStore(TrialStoreBase):
             if trial_limit is not None:
                 completed, running = cur.execute(
                     "SELECT COUNT(*) FILTER (WHERE state = 'completed'),"
-                    f" COUNT(*) FILTER (WHERE state IN ({_IN_PROGRESS_SQL})) FROM trials"
+                    f" COUNT(*) FILTER (WHERE state IN ({IN_PROGRESS_SQL})) FROM trials"
                 ).fetchone()
                 if completed + running >= trial_limit:
                     raise all_started(trial_limit, int(completed), int(running))
@@ -628,7 +511,7 @@ class PostgresTrialStore(TrialStoreBase):
     def in_progress(self) -> TrialRecord | None:
         """The trial of this cell that is proposed, building or measured, if any (there is at most one)."""
         rows = self._rows(
-            f"{self._SELECT} WHERE cell = %s AND state IN ({_IN_PROGRESS_SQL}) ORDER BY trial DESC LIMIT 1",
+            f"{self._SELECT} WHERE cell = %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial DESC LIMIT 1",
             (self.cell,),
         )
         return self._record(rows[0]) if rows else None
@@ -636,7 +519,7 @@ class PostgresTrialStore(TrialStoreBase):
     def last_finished(self) -> TrialRecord | None:
         """The latest trial of this cell that ended, completed or failed (the one its progress line reports)."""
         rows = self._rows(
-            f"{self._SELECT} WHERE cell = %s AND state IN ({_FINISHED_SQL}) ORDER BY trial DESC LIMIT 1",
+            f"{self._SELECT} WHERE cell = %s AND state IN ({FINISHED_SQL}) ORDER BY trial DESC LIMIT 1",
             (self.cell,),
         )
         return self._record(rows[0]) if rows else None
@@ -672,24 +555,3 @@ class PostgresTrialStore(TrialStoreBase):
         else:
             rows = self._rows(sql + " WHERE trial = %s ORDER BY id", (trial,))
         return [{**event_from_row(r), "cell": r[6]} for r in rows]
-
-
-def _create_database(study: str, name: str) -> bool:
-    """Make the study's database through the server's ``postgres`` database; False if it exists already."""
-    psycopg = _psycopg()
-    dbname = _conninfo(study).get("dbname")
-    if not dbname:
-        return False
-    db = _connect(study, name, "paperbot create", dbname="postgres")
-    try:
-        if db.execute("SELECT 1 FROM pg_database WHERE datname = %s", (dbname,)).fetchone():
-            return False
-        try:
-            db.execute(psycopg.sql.SQL("CREATE DATABASE {}").format(psycopg.sql.Identifier(dbname)))
-        except (psycopg.errors.DuplicateDatabase, psycopg.errors.UniqueViolation):
-            pass  # another cell made it meanwhile (the catalog's unique index may say so first)
-        except psycopg.Error as exc:
-            raise StoreError(f"study {name}: cannot make its database: {_first_line(exc)}") from None
-        return True
-    finally:
-        db.close()

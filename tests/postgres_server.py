@@ -24,7 +24,7 @@ from typing import Any
 
 import pytest
 
-from optimizer.store_postgres import INSTALL_HINT
+from optimizer.study_connection import INSTALL_HINT
 
 START_TIMEOUT_S = 30
 

@@ -30,13 +30,8 @@ from collections.abc import Iterator
 import pytest
 
 from optimizer.store import StoreError, TrialStore
-from optimizer.store_postgres import (
-    INSTALL_HINT,
-    PostgresTrialStore,
-    StudyConnectionError,
-    StudyExistsError,
-    study_name,
-)
+from optimizer.store_postgres import PostgresTrialStore
+from optimizer.study_connection import INSTALL_HINT, StudyConnectionError, StudyExistsError, study_name
 from tests.postgres_server import admin, free_port, server_fixtures
 from tests.test_trial_store import crashing_writer
 

@@ -50,7 +50,8 @@ def open_study(url: str, cell: str, readonly: bool = False) -> TrialStoreBase:
 
     Raises StoreError (one line: StudyConnectionError when the server cannot be reached).
     """
-    from optimizer.store_postgres import PostgresTrialStore, StudyConnectionError, StudyExistsError
+    from optimizer.store_postgres import PostgresTrialStore
+    from optimizer.study_connection import StudyConnectionError, StudyExistsError
 
     try:
         return PostgresTrialStore(url, cell=cell, readonly=readonly)

@@ -32,7 +32,7 @@ from py_trees.common import Status
 
 from cell.devices.handles import HandleState
 from cell.runtime.ticklog import TickLog
-from optimizer.store_postgres import StudyConnectionError
+from optimizer.study_connection import StudyConnectionError
 from skills.base import Skill
 from skills.context import SkillContext
 
