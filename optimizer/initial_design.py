@@ -10,11 +10,16 @@ ask given pending designs (other cells' unmeasured ones) skips the Sobol points 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 from torch.quasirandom import SobolEngine
 
 from optimizer.space import DesignSpace
+
+if TYPE_CHECKING:
+    from optimizer.base import Optimizer
 
 _SOBOL_STREAM = 0x50B0  # apart from the asks' random streams
 
@@ -67,6 +72,14 @@ def initial_ask(
     return None
 
 
+def strategy_initial_ask(
+    strategy: Optimizer, designs: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, dict[str, object]] | None:
+    """:func:`initial_ask` for the ask ``strategy`` is making (or fitting for): its index, observations and pending designs."""
+    ask_index = strategy.n_observations + strategy.asks_since_tell - 1
+    return initial_ask(designs, ask_index, strategy.n_observations, strategy.space, rng, strategy.pending)
+
+
 def _pending_points(designs: np.ndarray, space: DesignSpace, pending: np.ndarray) -> np.ndarray:
     """Which Sobol points (rows of ``designs``) equal a pending design exactly, stored or projected."""
     pending = np.asarray(pending, dtype=float).reshape(-1, space.dim)
@@ -76,4 +89,4 @@ def _pending_points(designs: np.ndarray, space: DesignSpace, pending: np.ndarray
     return taken
 
 
-__all__ = ["initial_ask", "sobol_design"]
+__all__ = ["initial_ask", "sobol_design", "strategy_initial_ask"]

@@ -88,7 +88,7 @@ import torch
 from optimizer.acquisition import log_expected_improvement, upper_confidence_bound
 from optimizer.base import Optimizer
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble
-from optimizer.initial_design import initial_ask, sobol_design
+from optimizer.initial_design import sobol_design, strategy_initial_ask
 from optimizer.space import DesignSpace
 from optimizer.surrogate import fast_cpu_math
 from optimizer.trust_region import TrustRegion
@@ -217,7 +217,7 @@ class EnsembleBO(Optimizer):
     # -- the strategy -------------------------------------------------------------------------
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        initial = self._initial_ask(rng)
+        initial = strategy_initial_ask(self, self.initial_designs, rng)
         if initial is not None:
             design, self.last_ask_info = initial
             return design
@@ -250,15 +250,8 @@ class EnsembleBO(Optimizer):
 
     def _fit(self, rng: np.random.Generator) -> None:
         """The ensemble that :meth:`_propose` would fit from ``rng`` (same data, lies and frame), for prediction."""
-        if self._initial_ask(rng) is None:
+        if strategy_initial_ask(self, self.initial_designs, rng) is None:
             self._fit_for_this_ask(rng)
-
-    def _initial_ask(self, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, object]] | None:
-        """The Sobol start's design of this ask and its info, or None once the ensemble takes over."""
-        ask_index = self.n_observations + self._asks_since_tell - 1
-        return initial_ask(
-            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
-        )
 
     def _fit_for_this_ask(
         self, rng: np.random.Generator

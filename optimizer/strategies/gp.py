@@ -62,7 +62,7 @@ from botorch.utils.sampling import draw_sobol_samples
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from optimizer.base import Optimizer
-from optimizer.initial_design import initial_ask, sobol_design
+from optimizer.initial_design import sobol_design, strategy_initial_ask
 from optimizer.space import DesignSpace
 
 NUM_RESTARTS = 10
@@ -114,7 +114,7 @@ class GaussianProcessBO(Optimizer):
         self.model: SingleTaskGP | None = None  # the GP fitted for the last ask (predict_reward)
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
-        initial = self._initial_ask(rng)
+        initial = strategy_initial_ask(self, self.initial_designs, rng)
         if initial is not None:
             design, self.last_ask_info = initial
             return design
@@ -159,19 +159,12 @@ class GaussianProcessBO(Optimizer):
 
     def _fit(self, rng: np.random.Generator) -> None:
         """The GP that :meth:`_propose` would fit from ``rng`` (same seed, same data), for :meth:`predict_reward`."""
-        if self._initial_ask(rng) is not None:
+        if strategy_initial_ask(self, self.initial_designs, rng) is not None:
             return
         seed = int(rng.integers(2**31))
         x, y = self._training_data()
         with _seeded(seed):
             self.model = _fitted_gp(x, y)
-
-    def _initial_ask(self, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, object]] | None:
-        """The Sobol start's design of this ask and its info, or None once the GP takes over."""
-        ask_index = self.n_observations + self._asks_since_tell - 1
-        return initial_ask(
-            self.initial_designs, ask_index, self.n_observations, self.space, rng, self.pending
-        )
 
     def _training_data(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The observations as the GP takes them: designs in the unit cube ``(n, d)``, rewards ``(n, 1)``."""
