@@ -246,7 +246,9 @@ class Runner:
             return "all planned trials completed or in progress on other cells"
         if done >= ctx.trials_planned:
             return "all planned trials completed"
-        return f"the study's other trials are in progress on other cells ({done}/{ctx.trials_planned} completed)"
+        return (
+            f"the study's other trials are in progress on other cells ({done}/{ctx.trials_planned} completed)"
+        )
 
     def _park_until_the_study_answers(self, lost: StudyConnectionError) -> str | None:
         """The study's server cannot be reached: halt the tree, park, and wait until it answers again.
@@ -267,7 +269,9 @@ class Runner:
             waited_until = time.monotonic() + delay
             while time.monotonic() < waited_until:
                 if self.stop.count:
-                    return f"stopped by {self.stop.signal_name} while the study could not be reached; {parked}"
+                    return (
+                        f"stopped by {self.stop.signal_name} while the study could not be reached; {parked}"
+                    )
                 time.sleep(0.05)
             tries += 1
             try:
@@ -279,7 +283,9 @@ class Runner:
                     self.tick_log.event("store_still_lost", tick=self.tick, tries=tries, error=str(again))
                 delay = min(delay * 2, STORE_RETRY_MAX_S)
                 continue
-            self.tick_log.event("store_back", tick=self.tick, tries=tries, kept_measured_trial=kept, told=told)
+            self.tick_log.event(
+                "store_back", tick=self.tick, tries=tries, kept_measured_trial=kept, told=told
+            )
             ctx.session_ending = False  # the tree starts over from the study, its retry counts kept
             ctx.current_trial = None
             return None
