@@ -115,6 +115,14 @@ def test_reward_warping_keeps_the_order_and_compresses_the_bad_tail():
         assert _unwarp(float(value), rewards) == pytest.approx(reward, rel=1e-9)
 
 
+def test_a_prediction_far_below_the_fitted_rewards_unwarps_to_minus_infinity_not_an_overflow():
+    # seen in a 100-evaluation portfolio run on Bukin: a network extrapolating to a warped value whose
+    # exponential inverse is beyond a float raised OverflowError out of the ask
+    rewards = np.array([-250.0, -40.0, -12.0, -3.0, -1.0])
+    assert _unwarp(-1000.0, rewards) == -np.inf
+    assert np.isfinite(_unwarp(float(warp_rewards(rewards).min()) - 5.0, rewards))  # a modest one maps back
+
+
 # -- the strategy -------------------------------------------------------------------------------
 
 

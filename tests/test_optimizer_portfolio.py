@@ -110,3 +110,15 @@ def test_only_the_leader_proposes_the_other_member_only_fits(monkeypatch):
     # the GP fitted this ask's model all the same: it predicted the design asked
     assert set(portfolio._predicted) == {"gp", "ensemble"}
     assert portfolio._predicted["gp"] == float(portfolio.members["gp"].predict_reward(z.reshape(1, -1))[0])
+
+
+def test_a_member_whose_prediction_was_minus_infinity_does_not_lead_until_it_leaves_the_window():
+    portfolio = PortfolioBO(SPACE, seed=6, window=4, **SMALL)
+    portfolio.errors = {"gp": [0.5] * 4, "ensemble": [0.1, 0.1, 0.1, float("inf")]}
+    assert portfolio.leader() == "gp"
+    portfolio.errors["gp"].append(0.5)
+    portfolio.errors["ensemble"] += [0.1] * 3
+    assert portfolio.leader() == "gp"  # the infinite error is still among the last 4
+    portfolio.errors["gp"] += [0.5] * 3
+    portfolio.errors["ensemble"].append(0.1)
+    assert portfolio.leader() == "ensemble"

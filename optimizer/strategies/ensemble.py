@@ -122,12 +122,22 @@ def warp_rewards(rewards: np.ndarray) -> np.ndarray:
 
 
 def _unwarp(value: float, rewards: np.ndarray) -> float:
-    """A warped value back in reward units (the inverse of :func:`warp_rewards` on ``rewards``)."""
+    """A warped value back in reward units (the inverse of :func:`warp_rewards` on ``rewards``).
+
+    The warping compresses the bad tail logarithmically, so its inverse is exponential: a value far
+    below every fitted one (a network extrapolating) maps to a gap beyond what a float holds, and
+    comes back as ``-inf``, worse than any reward, instead of raising OverflowError.
+    """
     t, scale = _log_gap(rewards)
     if not t.std() > 0:
         return float(rewards.max())
     raw = value * float(t.std()) + float(t.mean())
-    return float(rewards.max() - scale * math.expm1(-raw)) if scale > 0 else float(rewards.max() + raw)
+    if not scale > 0:
+        return float(rewards.max() + raw)
+    try:
+        return float(rewards.max() - scale * math.expm1(-raw))
+    except OverflowError:
+        return -math.inf
 
 
 class EnsembleBO(Optimizer):
