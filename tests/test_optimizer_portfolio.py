@@ -39,7 +39,7 @@ def run(portfolio: PortfolioBO, asks: int) -> list[np.ndarray]:
 
 
 def test_the_leader_is_the_gp_until_enough_trials_are_scored_then_whoever_predicted_closer():
-    portfolio = PortfolioBO(SPACE, seed=0, window=8, **SMALL)
+    portfolio = PortfolioBO(SPACE, seed=0, window=8, patience=None, **SMALL)
     assert portfolio.leader() == "gp"  # nothing scored
     portfolio.errors = {"gp": [1.0, 1.0, 1.0], "ensemble": [0.1, 0.1, 0.1]}
     assert portfolio.leader() == "gp"  # 3 scored: fewer than window // 2
@@ -113,7 +113,7 @@ def test_only_the_leader_proposes_the_other_member_only_fits(monkeypatch):
 
 
 def test_a_member_whose_prediction_was_minus_infinity_does_not_lead_until_it_leaves_the_window():
-    portfolio = PortfolioBO(SPACE, seed=6, window=4, **SMALL)
+    portfolio = PortfolioBO(SPACE, seed=6, window=4, patience=None, **SMALL)
     portfolio.errors = {"gp": [0.5] * 4, "ensemble": [0.1, 0.1, 0.1, float("inf")]}
     assert portfolio.leader() == "gp"
     portfolio.errors["gp"].append(0.5)
@@ -122,3 +122,58 @@ def test_a_member_whose_prediction_was_minus_infinity_does_not_lead_until_it_lea
     portfolio.errors["gp"] += [0.5] * 3
     portfolio.errors["ensemble"].append(0.1)
     assert portfolio.leader() == "ensemble"
+
+
+def test_the_ensemble_leads_only_when_its_lead_is_larger_than_the_noise_of_the_errors():
+    portfolio = PortfolioBO(SPACE, seed=7, window=8, patience=None, **SMALL)
+    # noisy errors: the ensemble is closer on average (mean difference 0.05) but the paired
+    # differences scatter by far more (their standard error is 0.24): no clear lead, the GP keeps it
+    gp = [0.9, 0.1, 0.8, 0.2, 0.7, 0.3, 0.9, 0.1]
+    ensemble = [0.2, 0.9, 0.1, 0.8, 0.3, 0.6, 0.1, 0.6]
+    portfolio.errors = {"gp": gp, "ensemble": ensemble}
+    assert np.mean(gp) > np.mean(ensemble)
+    assert portfolio.leader() == "gp"
+    # the first version's rule (margin 0) follows the means, noise and all
+    portfolio.margin = 0.0
+    assert portfolio.leader() == "ensemble"
+    # a lead that holds trial after trial is clear whatever the scale of the errors
+    portfolio.margin = 1.0
+    portfolio.errors = {"gp": [e + 0.05 for e in ensemble], "ensemble": ensemble}
+    assert portfolio.leader() == "ensemble"
+    # one scored trial (window 2): no spread to measure, the lead is its sign
+    single = PortfolioBO(SPACE, seed=7, window=2, patience=None, **SMALL)
+    single.errors = {"gp": [0.4], "ensemble": [0.3]}
+    assert single.leader() == "ensemble"
+
+
+def test_a_stalled_run_gives_the_gp_every_other_ask_until_a_new_best():
+    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, **SMALL)
+    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}  # the ensemble is clearly closer
+    rewards = [-1.0, -0.5]  # the best rose at the second trial
+    for reward in rewards:
+        portfolio.tell(np.array([0.5, 0.5]), reward)
+    leaders = []
+    for reward in [-0.7, -0.9, -0.6, -0.8, -0.9, -0.6, -0.4, -0.5]:
+        leaders.append((portfolio.trials_since_improvement(), portfolio.leader()))
+        portfolio.tell(np.array([0.5, 0.5]), reward)
+    assert leaders == [
+        (0, "ensemble"),
+        (1, "ensemble"),
+        (2, "ensemble"),
+        (3, "gp"),  # three trials without a new best
+        (4, "ensemble"),
+        (5, "gp"),
+        (6, "ensemble"),
+        (0, "ensemble"),  # -0.4 was a new best
+    ]
+    # the stall decides who proposes, not whose answer it is
+    assert portfolio.more_accurate() == "ensemble"
+    # the GP's own lead is not affected by a stall
+    portfolio.errors = {"gp": [0.1] * 4, "ensemble": [1.0] * 4}
+    assert portfolio.leader() == "gp"
+
+
+@pytest.mark.parametrize("options", [{"margin": -1.0}, {"margin": float("nan")}, {"patience": 0}])
+def test_bad_switching_options_are_refused_naming_the_option(options):
+    with pytest.raises(ValueError, match=f"portfolio: {next(iter(options))}"):
+        PortfolioBO(SPACE, seed=0, **options, **SMALL)
