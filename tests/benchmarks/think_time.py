@@ -162,7 +162,8 @@ def time_strategy(
     """Median think time of ``name``'s ask from a worker thread after all observations, and the last ask's info.
 
     ``leader``, for the portfolio: the member made to lead (by giving the other one larger recent
-    prediction errors), since the observations are told at once and score neither member.
+    prediction errors, and switching off the stall rule, which would otherwise hand some asks to
+    the GP), since the observations are told at once and score neither member.
     """
     from optimizer import make_optimizer
 
@@ -171,6 +172,7 @@ def time_strategy(
         opt.tell(design, float(r))
     if leader is not None:
         opt.errors = {member: [0.0 if member == leader else 1.0] * opt.window for member in opt.errors}
+        opt.patience = None
     times = []
     with ThreadPoolExecutor(max_workers=1) as executor:
         for _ in range(repeats):
