@@ -104,6 +104,16 @@ class Optimizer(ABC):
             self._rewards.pop()
             raise
 
+    def recall_ask(self, design: np.ndarray, info: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Take back what the ask of ``design`` reported (its ``last_ask_info`` as the trial store kept it).
+
+        A run rebuilt from its store calls this for each of its own completed trials just before
+        telling it. Most strategies' state follows from the told data alone, and the default
+        ignores it; a strategy whose choices depend on what its asks said (the portfolio's
+        members' predictions, scored against the rewards) restores that here, so that a resumed
+        run asks what an uninterrupted one would have.
+        """
+
     def skip_asks(self, count: int) -> None:
         """Account for ``count`` asks made since the last tell whose designs were never told.
 

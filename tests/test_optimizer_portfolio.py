@@ -177,3 +177,69 @@ def test_a_stalled_run_gives_the_gp_every_other_ask_until_a_new_best():
 def test_bad_switching_options_are_refused_naming_the_option(options):
     with pytest.raises(ValueError, match=f"portfolio: {next(iter(options))}"):
         PortfolioBO(SPACE, seed=0, **options, **SMALL)
+
+
+def test_a_portfolio_given_back_its_asks_info_scores_and_asks_as_the_one_that_never_stopped():
+    live = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+    history = []
+    for _ in range(11):
+        z = live.ask()
+        history.append((z, dict(live.last_ask_info), bowl(z)))
+        live.tell(z, bowl(z))
+    assert len(live.errors["gp"]) == 11 - 2 * SPACE.dim
+    rebuilt = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+    for z, info, reward in history:
+        rebuilt.recall_ask(z, info)
+        rebuilt.tell(z, reward)
+    assert rebuilt.errors == live.errors
+    assert rebuilt.ask().tolist() == live.ask().tolist()
+    # told without its asks' info (how a resume was before), nothing is scored
+    forgetful = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+    for z, _, reward in history:
+        forgetful.tell(z, reward)
+    assert forgetful.errors == {"gp": [], "ensemble": []}
+
+
+def test_a_told_design_other_than_the_one_asked_scores_no_prediction():
+    portfolio = PortfolioBO(SPACE, seed=10, **SMALL)
+    run(portfolio, 2 * SPACE.dim)
+    z = portfolio.ask()
+    other = np.array([0.9, 0.9])  # another cell's trial, told before this cell's own
+    portfolio.tell(other, bowl(other))
+    assert portfolio.errors == {"gp": [], "ensemble": []}
+    portfolio.tell(z, bowl(z))
+    assert len(portfolio.errors["gp"]) == len(portfolio.errors["ensemble"]) == 1
+
+
+def test_a_resumed_portfolio_run_rebuilds_its_prediction_errors_from_the_trial_store(tmp_path):
+    from cell.runtime.session import execute, plan_run, rebuild_optimizer
+    from optimizer.spaces import get_space
+    from optimizer.store import TrialStore
+
+    options = {"window": 4, **SMALL}
+    run_ = plan_run(
+        "airplane", trials=12, seed=3, optimizer="portfolio", space="airplane3", run_dir=tmp_path / "r"
+    )
+    run_.update(optimizer_options=options)
+    assert execute(run_).state == "completed"
+    store = TrialStore(run_.store_file)
+    completed = store.trials("completed")
+    space = get_space("airplane3")
+    n_initial = 2 * space.dim
+    # every ask after the Sobol start recorded both members' predictions with the trial
+    scored = [r for r in completed if "predicted" in r.proposal]
+    assert [r.trial for r in scored] == [r.trial for r in completed[n_initial:]]
+    rebuilt = rebuild_optimizer("portfolio", space, 3, store, run_.read()["optimizer_options"])
+    expected = {
+        name: [abs(r.proposal["predicted"][name] - r.reward) for r in scored] for name in ("gp", "ensemble")
+    }
+    assert rebuilt.errors == expected
+    # and a portfolio told the first k trials with their asks' info asks trial k + 1's design
+    for k in (n_initial + 2, len(completed) - 1):
+        opt = make_optimizer("portfolio", space, seed=3, **options)
+        for record in completed[:k]:
+            design = np.asarray(space.from_mapping(record.design))
+            opt.recall_ask(design, record.proposal)
+            opt.tell(design, float(record.reward))
+        assert space.as_dict(opt.ask()) == pytest.approx(completed[k].design, abs=1e-9)
+    store.close()

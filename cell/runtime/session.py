@@ -284,13 +284,18 @@ def rebuild_optimizer(
     were asked for too: the rebuilt strategy skips those asks, so its next design (after the
     caught trial, which re-runs its recorded design) is the one an uninterrupted run would have
     asked for. In a study several cells share, it is told every cell's completed trials, and
-    skips the asks of this store's cell only.
+    skips the asks of this store's cell only. Before each of this cell's own trials is told, the
+    strategy is given back what its ask reported (:meth:`~optimizer.base.Optimizer.recall_ask`).
     """
     strategy = make_optimizer(name, space, seed=seed, **(options or {}))
     opt = ConfirmationPhase(strategy, *confirm) if confirm else strategy
     completed = store.trials("completed")
+    own = {record.trial for record in store.own(completed)}
     for record in completed:
-        opt.tell(np.asarray(space.from_mapping(record.design)), float(record.reward))
+        design = np.asarray(space.from_mapping(record.design))
+        if record.trial in own:  # what this cell's ask of it reported (the portfolio's predictions)
+            opt.recall_ask(design, record.proposal)
+        opt.tell(design, float(record.reward))
     if told is not None:
         told.update(record.trial for record in completed)
     own_completed = store.own(completed)
@@ -298,6 +303,8 @@ def rebuild_optimizer(
     caught = store.in_progress()
     asked_since = sum(1 for record in store.own(store.trials("failed")) if record.trial > last)
     opt.skip_asks(asked_since + (1 if caught is not None and caught.trial > last else 0))
+    if caught is not None and caught.trial > last:  # re-run and told in this session, as its ask reported
+        opt.recall_ask(np.asarray(space.from_mapping(caught.design)), caught.proposal)
     return opt
 
 

@@ -38,11 +38,12 @@ What happens at each ask:
 The answer of a run (:meth:`answer`) is that of the member that predicts better now (the first
 rule above, without the stall).
 
-A run rebuilt from its trial store (a resume) tells both members every trial, so each is where
-it was, but the prediction errors are not in the store: the rebuilt portfolio scores afresh from
-its next ask, and asks the GP until ``window // 2`` trials are scored again. Unlike the other
-strategies, a resumed portfolio run may therefore ask for other designs than one that never
-stopped (it is still sound: every design is recorded before it is built).
+Each ask's info (``last_ask_info["predicted"]``, both members' predictions of the design asked)
+is what the trial store records with the trial's proposal, and a run rebuilt from its store (a
+resume) gives it back through :meth:`recall_ask` before telling each of its own completed trials:
+the rebuilt portfolio has the same prediction errors, so it asks what a run that never stopped
+would have. A trial's predictions are scored only when that design is the one told, so rewards
+of other cells' trials (in a study) never score this cell's predictions.
 
 Think time is one member's proposal and the other's fit (``python tests/benchmarks/think_time.py``
 measures it with 100 observations of 5 parameters; README "Benchmarks"). ``last_ask_info`` says
@@ -63,6 +64,7 @@ command with the current version judges them (README "Results on test functions"
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -113,6 +115,7 @@ class PortfolioBO(Optimizer):
         self.n_initial = 2 * space.dim
         self.errors: dict[str, list[float]] = {name: [] for name in MEMBERS}
         self._predicted: dict[str, float] | None = None  # each member's prediction of the design asked
+        self._predicted_design: np.ndarray | None = None  # that design
 
     def recent_errors(self) -> dict[str, float | None]:
         """Each member's mean absolute prediction error over the last ``window`` scored trials (None: none)."""
@@ -158,7 +161,7 @@ class PortfolioBO(Optimizer):
         if self.n_observations < self.n_initial:
             design = self.members["gp"].ask(pending)
             self.last_ask_info = {**self.members["gp"].last_ask_info, "member": "gp"}
-            self._predicted = None
+            self._predicted = self._predicted_design = None
             return design
         start = time.perf_counter()
         chosen = self.leader()
@@ -167,11 +170,13 @@ class PortfolioBO(Optimizer):
             if name != chosen:
                 self.members[name].fit_for_ask(pending)
         self._predicted = {name: self._prediction(name, design) for name in MEMBERS}
+        self._predicted_design = np.array(design, dtype=float)
         self.last_ask_info = {
             **self.members[chosen].last_ask_info,
             "member": chosen,
             "recent_errors": self.recent_errors(),
             "trials_since_improvement": self.trials_since_improvement(),
+            "predicted": dict(self._predicted),
             "think_seconds": time.perf_counter() - start,
         }
         return design
@@ -183,10 +188,17 @@ class PortfolioBO(Optimizer):
     def _observe(self, z: np.ndarray, reward: float) -> None:
         for member in self.members.values():
             member.tell(z, reward)
-        if self._predicted is not None:
+        if self._predicted is not None and np.array_equal(z, self._predicted_design):
             for name, predicted in self._predicted.items():
                 self.errors[name].append(abs(predicted - reward))
-        self._predicted = None
+            self._predicted = self._predicted_design = None
+
+    def recall_ask(self, design: np.ndarray, info: Mapping[str, Any]) -> None:
+        """Restore both members' predictions of ``design`` that its ask recorded (``info["predicted"]``), to score at its tell."""
+        predicted = info.get("predicted")
+        if isinstance(predicted, Mapping) and all(name in predicted for name in MEMBERS):
+            self._predicted = {name: float(predicted[name]) for name in MEMBERS}
+            self._predicted_design = np.array(design, dtype=float)
 
     def skip_asks(self, count: int) -> None:
         """Skip ``count`` asks here and in the members that asked them (both after the Sobol start)."""
