@@ -12,6 +12,7 @@ from py_trees.common import Status
 
 import cell.emulators.xarm.pytest_plugin as xarm_plugin
 from cell.config import load_cell_config
+from cell.drivers.xarm_sdk_import import prepare_sdk_import
 from cell.factory import build_airplane_cell
 from cell.sim.faults import FaultRates
 from optimizer import make_optimizer
@@ -20,6 +21,11 @@ from optimizer.store import TrialStore
 from skills.context import SkillContext
 
 pytest_plugins = ["cell.emulators.xarm.pytest_plugin"]  # the xarm_emulator fixture
+
+# The xArm SDK makes its log directory on import with a check-then-create that two pytest-xdist
+# workers collecting at once race on a fresh machine (FileExistsError); test modules import the SDK
+# directly (pytest.importorskip), so make the directory here, before any of them is collected.
+prepare_sdk_import()
 
 # One intra-op thread for torch, here and (through the environment) in the CLI runs the tests
 # start: on the 2-core test machine, with a pytest-xdist worker per core, more threads only contend

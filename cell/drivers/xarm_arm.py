@@ -50,6 +50,7 @@ from cell.devices.lifecycle import DeviceOpenError
 from cell.devices.motion_profile import profile_duration
 from cell.devices.safety import TOOL_DOWN_ROLL_DEG, ArmMount
 from cell.drivers.xarm_codes import EMERGENCY_STOP_ERRORS, fault_of_controller_error, fault_of_sdk_code
+from cell.drivers.xarm_sdk_import import quiet_sdk_import
 
 COMMAND_PORT = 502
 STATE_POLL_S = 0.05  #: how often a waiting worker asks the controller's state (the SDK's own wait: 50 ms)
@@ -85,7 +86,7 @@ class XArmSettings:
 def load_sdk() -> Any:
     """``xarm.wrapper.XArmAPI``, imported quietly (the SDK prints its version on import) with its log on stderr."""
     try:
-        with contextlib.redirect_stdout(io.StringIO()):
+        with quiet_sdk_import():
             from xarm.core.utils.log import Logger
             from xarm.wrapper import XArmAPI
     except ImportError as exc:  # pragma: no cover - a declared dependency

@@ -16,8 +16,7 @@ own title for the code.
 
 from __future__ import annotations
 
-import contextlib
-import io
+from cell.drivers.xarm_sdk_import import quiet_sdk_import
 
 EMERGENCY_STOP_ERRORS = frozenset({1, 2, 3})
 
@@ -65,7 +64,7 @@ SDK_CODE_TEXT: dict[int, str] = {
 def controller_error_text(code: int) -> str:
     """The vendor's title for a controller error code, e.g. 31 -> 'Collision Caused Abnormal Current'."""
     try:
-        with contextlib.redirect_stdout(io.StringIO()):  # importing the SDK prints its version
+        with quiet_sdk_import():  # importing the SDK prints its version and makes its log directory
             from xarm.core.config.x_code import ControllerErrorCodeMap
     except ImportError:  # pragma: no cover - the SDK is a dependency
         return f"controller error C{code}"
