@@ -290,7 +290,8 @@ def rebuild_optimizer(
     strategy = make_optimizer(name, space, seed=seed, **(options or {}))
     opt = ConfirmationPhase(strategy, *confirm) if confirm else strategy
     completed = store.trials("completed")
-    own = {record.trial for record in store.own(completed)}
+    own_completed = store.own(completed)
+    own = {record.trial for record in own_completed}
     for record in completed:
         design = np.asarray(space.from_mapping(record.design))
         if record.trial in own:  # what this cell's ask of it reported (the portfolio's predictions)
@@ -298,12 +299,12 @@ def rebuild_optimizer(
         opt.tell(design, float(record.reward))
     if told is not None:
         told.update(record.trial for record in completed)
-    own_completed = store.own(completed)
     last = own_completed[-1].trial if own_completed else 0
     caught = store.in_progress()
+    caught_since = caught is not None and caught.trial > last
     asked_since = sum(1 for record in store.own(store.trials("failed")) if record.trial > last)
-    opt.skip_asks(asked_since + (1 if caught is not None and caught.trial > last else 0))
-    if caught is not None and caught.trial > last:  # re-run and told in this session, as its ask reported
+    opt.skip_asks(asked_since + (1 if caught_since else 0))
+    if caught_since:  # re-run and told in this session, as its ask reported
         opt.recall_ask(np.asarray(space.from_mapping(caught.design)), caught.proposal)
     return opt
 

@@ -133,12 +133,11 @@ class PortfolioBO(Optimizer):
         if scored < self.window // 2:
             return "gp"
         differences = gp_errors[-scored:] - ensemble_errors[-scored:]  # > 0: the ensemble was closer
+        with np.errstate(invalid="ignore"):  # inf - inf: both infinite on one trial
+            mean = float(np.mean(differences))
         if not np.all(np.isfinite(differences)):
             # an infinite error (a prediction of -inf) loses; both infinite on one trial: no evidence
-            with np.errstate(invalid="ignore"):
-                mean = float(np.mean(differences))
             return "ensemble" if mean == np.inf else "gp"
-        mean = float(np.mean(differences))
         standard_error = float(np.std(differences, ddof=1)) / np.sqrt(scored) if scored > 1 else 0.0
         return "ensemble" if mean > 0 and mean > self.margin * standard_error else "gp"
 
