@@ -76,7 +76,9 @@ class LinkProxy:
                 self._sockets.update((client, server))
                 self.connections += 1
             for source, sink in ((client, server), (server, client)):
-                threading.Thread(target=self._pump, args=(source, sink), daemon=True, name="proxy-pump").start()
+                threading.Thread(
+                    target=self._pump, args=(source, sink), daemon=True, name="proxy-pump"
+                ).start()
 
     def _pump(self, source: socket.socket, sink: socket.socket) -> None:
         try:

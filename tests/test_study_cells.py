@@ -39,7 +39,9 @@ def start_cell(
     """A cell's ``paperbot run`` on the study (its run directory tmp_path/NAME), in the background."""
     args = ["run", "airplane", "--study", study, "--cell-name", name, "--trials", str(trials)]
     args += ["--optimizer", optimizer, "--run-dir", str(tmp_path / name), "--quiet", *extra]
-    return subprocess.Popen(CLI + args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        CLI + args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def finished(proc: subprocess.Popen, timeout: float = 120) -> str:
@@ -89,10 +91,14 @@ def test_three_cells_complete_the_studys_trials_between_them_and_no_more(study, 
     assert numbers == {0, 1, 2}  # each cell its own number, so its own seed for the strategy
 
 
-def test_cells_asking_a_model_are_told_each_others_trials_and_steer_clear_of_the_pending_ones(study, tmp_path):
+def test_cells_asking_a_model_are_told_each_others_trials_and_steer_clear_of_the_pending_ones(
+    study, tmp_path
+):
     planned = 9
     cells = [
-        start_cell(study, name, tmp_path, planned, "--space", "airplane3", "--sim-speed", "100", optimizer="gp")
+        start_cell(
+            study, name, tmp_path, planned, "--space", "airplane3", "--sim-speed", "100", optimizer="gp"
+        )
         for name in "abc"
     ]
     for proc in cells:
@@ -109,7 +115,9 @@ def test_cells_asking_a_model_are_told_each_others_trials_and_steer_clear_of_the
         for other in t.proposal["pending_trials"]:
             assert trials[other - 1].cell != t.cell
             distance = float(((unit[t.trial] - unit[other]) ** 2).sum() ** 0.5)
-            assert distance > 0.05, f"trial {t.trial} asked for {distance:.3f} of the cube from pending {other}"
+            assert distance > 0.05, (
+                f"trial {t.trial} asked for {distance:.3f} of the cube from pending {other}"
+            )
     # each cell's model was told the others' trials: an ask knew more trials than its cell had run
     for name in "abc":
         own = [t for t in trials if t.cell == name]
@@ -141,7 +149,11 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
     assert sum(1 for t in trials if t.state == "completed") == planned - 1  # a left b's trial in the count
 
     resumed = subprocess.run(
-        CLI + ["resume", str(tmp_path / "b"), "--quiet"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+        CLI + ["resume", str(tmp_path / "b"), "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert resumed.returncode == 0, resumed.stderr
     trials, events = study_trials(study)
@@ -200,7 +212,9 @@ def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_lin
     assert "as cell solo" in written and "3/3 completed" in written and (out / "reward.png").stat().st_size
     rows = [line for line in report.stdout.splitlines() if " solo " in line and "completed" in line]
     assert len(rows) == 3
-    log = subprocess.run(CLI + ["log", str(run_dir), "--trial", "2"], capture_output=True, text=True, timeout=60)
+    log = subprocess.run(
+        CLI + ["log", str(run_dir), "--trial", "2"], capture_output=True, text=True, timeout=60
+    )
     assert log.returncode == 0 and "record_trial" in log.stdout, log.stderr
     assert not (run_dir / "trials.sqlite").exists()  # the trials are the study's
 

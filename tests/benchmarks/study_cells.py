@@ -43,7 +43,9 @@ HOST = "127.0.0.213"  # the tests have .210 and .212, the store benchmark .211
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
-def run_cells(args: argparse.Namespace, seed: int, cells: int, study: str | None, work: Path) -> dict[str, Any]:
+def run_cells(
+    args: argparse.Namespace, seed: int, cells: int, study: str | None, work: Path
+) -> dict[str, Any]:
     """Start ``cells`` paperbot processes (one with its own store when ``study`` is None); their figures."""
     common = ["run", "airplane", "--trials", str(args.trials), "--optimizer", args.optimizer]
     common += ["--seed", str(seed), "--space", args.space, "--quiet"]
@@ -73,7 +75,9 @@ def run_cells(args: argparse.Namespace, seed: int, cells: int, study: str | None
     finally:
         store.close()
     if len(completed) != args.trials:
-        raise SystemExit(f"{cells} cell(s), seed {seed}: {len(completed)} trials completed, not {args.trials}")
+        raise SystemExit(
+            f"{cells} cell(s), seed {seed}: {len(completed)} trials completed, not {args.trials}"
+        )
     last_wall = max(e["wall"] for e in events)
     sim_to_last = max(e["sim_time"] or 0.0 for e in events)  # each cell's clock starts at 0
     by_cell: dict[str, int] = {}

@@ -134,7 +134,8 @@ def main() -> int:
     )
     killed = [k for k in kills if k["trial"] is not None]
     checks["each killed trial completed by the cell that held it"] = all(
-        trials[k["trial"] - 1].cell == k["cell"] and trials[k["trial"] - 1].state == "completed" for k in killed
+        trials[k["trial"] - 1].cell == k["cell"] and trials[k["trial"] - 1].state == "completed"
+        for k in killed
     )
     lost = sum(
         sum(1 for line in (work / n / "ticks.jsonl").read_text().splitlines() if '"store_lost"' in line)
