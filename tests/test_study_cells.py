@@ -33,15 +33,35 @@ CLI = [sys.executable, "-m", "cell.runtime.cli"]
 server, study = server_fixtures(HOST)
 
 
+_cells_started: list[subprocess.Popen] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_cell_outlives_its_test():
+    """Kill the cells a test started and left running (it failed before waiting for them).
+
+    A cell whose study went away retries for ever, by design; left behind, it would outlive the
+    test run.
+    """
+    yield
+    while _cells_started:
+        proc = _cells_started.pop()
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
 def start_cell(
     study: str, name: str, tmp_path: Path, trials: int, *extra: str, optimizer: str = "random"
 ) -> subprocess.Popen:
     """A cell's ``paperbot run`` on the study (its run directory tmp_path/NAME), in the background."""
     args = ["run", "airplane", "--study", study, "--cell-name", name, "--trials", str(trials)]
     args += ["--optimizer", optimizer, "--run-dir", str(tmp_path / name), "--quiet", *extra]
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         CLI + args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
+    _cells_started.append(proc)
+    return proc
 
 
 def finished(proc: subprocess.Popen, timeout: float = 120) -> str:
