@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.runtime.bench import bench
+from cell.runtime.bench import OBJECTIVES, bench, expected_reward
 from cell.runtime.cli import main
 from cell.runtime.function_suite import (
     aggregate,
@@ -35,6 +35,7 @@ from optimizer.benchmark_functions import (
     get_function,
 )
 from optimizer.registry import MissingDependencyError
+from optimizer.spaces import get_space
 
 HAS_BOTORCH = importlib.util.find_spec("botorch") is not None
 HAS_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
@@ -300,17 +301,90 @@ def test_cell_suite_keeps_its_records_and_outputs(tmp_path):
         "think_s",
         "answer_design",
         "answer_noiseless",
+        "best_expected",
+        "answer_expected",
     }
     # random search answers with its best observed design: the paper's rule
     assert (
         record["answer_design"] == record["best_design"]
         and record["answer_noiseless"] == record["best_noiseless"]
+        and record["answer_expected"] == record["best_expected"]
     )
+    assert record["best_expected"] == expected_reward("airplane3", record["best_design"], 0)
     assert record["best_so_far"] == np.maximum.accumulate(record["rewards"]).tolist()
     table = (tmp_path / "table.md").read_text()
     assert "| airplane3 | random | 1 | " in table
     noiseless = f"{record['best_noiseless']:.2f} m"
-    assert f"| {noiseless} | {record['answer_noiseless']:.2f} ({record['answer_noiseless']:.2f}) m |" in table
+    answer = f"{record['answer_noiseless']:.2f} ({record['answer_noiseless']:.2f}) m"
+    expected = f"{record['best_expected']:.2f} / {record['answer_expected']:.2f} m"
+    assert f"| {noiseless} | {answer} | {expected} |" in table
+
+
+def test_expected_reward_is_what_the_design_gives_as_built_not_as_drawn():
+    # Two gripper designs found by sampling the space: the first sits on the edge of a cliff in
+    # the landscape, so the build's scatter (cuts, placement) often takes it over the edge; the
+    # second is on a broad ridge. Their noiseless rewards rank them one way, as built the other.
+    on_the_edge = {
+        "side_cut_offset_mm": 37.6,
+        "central_cut_length_mm": 26.9,
+        "side_cut_length_mm": 17.4,
+        "central_gap_mm": 34.7,
+    }
+    on_a_ridge = {
+        "side_cut_offset_mm": 34.9,
+        "central_cut_length_mm": 41.3,
+        "side_cut_length_mm": 29.4,
+        "central_gap_mm": 3.0,
+    }
+    space = get_space("gripper4")
+    noiseless = {
+        name: OBJECTIVES["gripper4"]("gripper4")(space.from_mapping(d), None)
+        for name, d in (("edge", on_the_edge), ("ridge", on_a_ridge))
+    }
+    expected = {
+        name: expected_reward("gripper4", d, 0) for name, d in (("edge", on_the_edge), ("ridge", on_a_ridge))
+    }
+    assert noiseless["edge"] > noiseless["ridge"] + 0.1  # 0.91 against 0.79 N
+    assert expected["edge"] < expected["ridge"] - 0.1  # 0.56 against 0.77 N
+    assert expected["ridge"] == pytest.approx(noiseless["ridge"], abs=0.05)
+    # its own noise streams: the same seed gives the same figure, another seed another draw
+    assert (
+        expected_reward("gripper4", on_a_ridge, 0)
+        == expected["ridge"]
+        != expected_reward("gripper4", on_a_ridge, 1)
+    )
+
+
+@needs_matplotlib
+def test_a_resumed_cell_bench_measures_the_expected_rewards_its_older_records_lack(tmp_path):
+    bench(["random"], ["gripper4"], [0, 1], 4, 1, tmp_path, "test")
+    done = tmp_path / "runs.jsonl"
+    measured = [json.loads(line) for line in done.read_text().splitlines()]
+    # records as an older version wrote them (no expected rewards), and an interrupted append
+    older = [{k: v for k, v in r.items() if k not in ("best_expected", "answer_expected")} for r in measured]
+    done.write_text(json.dumps(older[0]) + "\n" + json.dumps(older[1])[:40])
+    rows = bench(["random"], ["gripper4"], [0, 1], 4, 1, tmp_path, "test")
+    records = {}
+    for line in done.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        records[record["seed"]] = record  # the last line of a run wins, as for a resume
+
+    def timeless(record: dict) -> dict:
+        return {k: v for k, v in record.items() if k != "think_s"}  # think times differ run to run
+
+    # seed 0 measured from its stored designs, seed 1 (torn) run again: the same records
+    assert {s: timeless(r) for s, r in records.items()} == {r["seed"]: timeless(r) for r in measured}
+    assert records[0]["think_s"] == measured[0]["think_s"]
+    assert rows[0]["answer_expected_median"] == pytest.approx(
+        np.median([r["answer_expected"] for r in measured])
+    )
+    # and the next resume runs nothing and appends nothing
+    size = done.stat().st_size
+    bench(["random"], ["gripper4"], [0, 1], 4, 1, tmp_path, "test")
+    assert done.stat().st_size == size
 
 
 def test_benchmark_function_is_built_lazily():

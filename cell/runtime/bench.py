@@ -43,6 +43,9 @@ can flatter a design, the cell table also gives the noiseless reward of that cho
 every record also holds the strategy's own answer at the end of the run
 (:meth:`optimizer.base.Optimizer.answer`: for the GP strategies the observed design with the best
 posterior mean) with its noiseless reward (``answer_noiseless``) or regret (``answer_regret``).
+A cell record also holds the *expected* reward of both designs (``best_expected``,
+``answer_expected``: :func:`expected_reward`, the mean of fresh simulated re-measurements), since
+the noiseless reward ignores that the cell never builds a design exactly.
 """
 
 from __future__ import annotations
@@ -52,11 +55,11 @@ import multiprocessing
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -109,6 +112,41 @@ OBJECTIVES: dict[str, Callable[[str], Callable[[np.ndarray, np.random.Generator 
     "airplane3": _airplane_objective,
     "gripper4": _gripper_objective,
 }
+
+#: How many simulated re-measurements give a chosen design's expected reward (:func:`expected_reward`).
+REMEASUREMENTS = 128
+
+
+def expected_reward(space_name: str, design: Mapping[str, float], seed: int) -> float:
+    """The mean reward of ``design`` over :data:`REMEASUREMENTS` fresh trials of the simulated cell.
+
+    Why: a design's noiseless reward is what it gives exactly as designed, but the cell never
+    builds it exactly (the gripper's cuts and placement scatter, the airplane's throw varies), so
+    a design on the edge of a cliff in the landscape can have a high noiseless reward and a far
+    lower one as built; the mean of many re-measurements is what a lab would get from building
+    the chosen design again, the sense in which one answer is more likely to be good than
+    another. The trials draw their noise from the streams ``[seed, 0xE7BD, k]``, apart from the
+    run's own (``[seed, 0xBE7C, trial]``), so the figure never reuses a throw that chose the
+    design. The standard error of the mean is the reward's scatter over 11: on the portfolio's
+    answers (scatter 0.06-0.08 N on the gripper, 0.2-0.9 m on airplane5) under 0.01 N and 0.08 m.
+    """
+    from optimizer.spaces import get_space
+
+    z = get_space(space_name).from_mapping(design)
+    objective = OBJECTIVES[space_name](space_name)
+    return float(
+        np.mean([objective(z, np.random.default_rng([seed, 0xE7BD, k])) for k in range(REMEASUREMENTS)])
+    )
+
+
+def _add_expected_rewards(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` with the expected rewards of its best observed design and of its answer."""
+    space, seed = record["space"], record["seed"]
+    return {
+        **record,
+        "best_expected": expected_reward(space, record["best_design"], seed),
+        "answer_expected": expected_reward(space, record["answer_design"], seed),
+    }
 
 
 def _ask_and_tell(
@@ -165,7 +203,7 @@ def run_one(run: BenchRun) -> dict[str, Any]:
     answer = _answer(opt, space)
     record["answer_design"] = space.as_dict(answer)
     record["answer_noiseless"] = objective(answer, None)
-    return record
+    return _add_expected_rewards(record)
 
 
 def _answer(opt: Any, space: Any) -> np.ndarray:
@@ -226,6 +264,8 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             final = np.array([r["best_so_far"][-1] for r in group])
             true = np.array([r["best_noiseless"] for r in group])
             answered = [r["answer_noiseless"] for r in group if r.get("answer_noiseless") is not None]
+            best_expected = [r["best_expected"] for r in group if r.get("best_expected") is not None]
+            answer_expected = [r["answer_expected"] for r in group if r.get("answer_expected") is not None]
             think = np.array([t for r in group for t in r["think_s"]])
             rows.append(
                 {
@@ -239,6 +279,13 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "noiseless_median": float(np.median(true)),
                     "answer_noiseless_median": float(np.median(answered)) if answered else None,
                     "answer_noiseless_mean": float(np.mean(answered)) if answered else None,
+                    # None unless every run has it (records from before the field was added lack it)
+                    "best_expected_median": (
+                        float(np.median(best_expected)) if len(best_expected) == len(group) else None
+                    ),
+                    "answer_expected_median": (
+                        float(np.median(answer_expected)) if len(answer_expected) == len(group) else None
+                    ),
                     "think_median_s": float(np.median(think)),
                     "unit": "N" if space.startswith("gripper") else "m",
                 }
@@ -252,8 +299,10 @@ def format_table(rows: list[dict[str, Any]], command: str) -> str:
         f"`{command}`",
         "",
         "| space | strategy | seeds | best at last trial, median [IQR] | noiseless reward of that design, median "
-        "| noiseless reward of the strategy's answer, median (mean) | think per ask, median (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| noiseless reward of the strategy's answer, median (mean) "
+        f"| expected reward (mean of {REMEASUREMENTS} re-measurements) of the best observed design / of the answer, "
+        "medians | think per ask, median (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         answer = (
@@ -261,9 +310,14 @@ def format_table(rows: list[dict[str, Any]], command: str) -> str:
             if r.get("answer_noiseless_median") is not None
             else "-"
         )
+        expected = (
+            f"{r['best_expected_median']:.2f} / {r['answer_expected_median']:.2f} {r['unit']}"
+            if r.get("best_expected_median") is not None and r.get("answer_expected_median") is not None
+            else "-"
+        )
         lines.append(
             f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {r['median']:.2f} [{r['q25']:.2f}, {r['q75']:.2f}] {r['unit']} "
-            f"| {r['noiseless_median']:.2f} {r['unit']} | {answer} | {r['think_median_s']:.3f} |"
+            f"| {r['noiseless_median']:.2f} {r['unit']} | {answer} | {expected} | {r['think_median_s']:.3f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -470,6 +524,22 @@ def _execute_on_ray(todo: Sequence[BenchRun], address: str, workers: int) -> Ite
             ray.shutdown()
 
 
+def _append_to(done_file: Path) -> TextIO:
+    """``done_file`` opened to append records, after a newline if an interruption tore its last line.
+
+    Without it the first record appended would join the torn fragment on one line, and the next
+    resume would drop both.
+    """
+    if done_file.exists() and done_file.stat().st_size > 0:
+        with done_file.open("rb") as existing:
+            existing.seek(-1, os.SEEK_END)
+            torn = existing.read(1) != b"\n"
+        if torn:
+            with done_file.open("a") as log:
+                log.write("\n")
+    return done_file.open("a")
+
+
 def bench(
     optimizers: Sequence[str],
     spaces: Sequence[str],
@@ -518,11 +588,23 @@ def bench(
             except json.JSONDecodeError:
                 continue  # a line torn by an interruption
             finished[(record["optimizer"], record["space"], record["seed"], record["trials"])] = record
+    # a cell record written before the expected rewards were measured gets them from its stored
+    # designs (the same figures a new run gives), appended so that the next resume finds them
+    backfill = [
+        key
+        for key in ((r.optimizer, r.space, r.seed, r.trials) for r in runs)
+        if key in finished and key[1] in OBJECTIVES and "answer_expected" not in finished[key]
+    ]
+    if backfill:
+        with _append_to(done_file) as log:
+            for key in backfill:
+                finished[key] = _add_expected_rewards(finished[key])
+                log.write(json.dumps(finished[key]) + "\n")
     records = [
         finished[key] for key in ((r.optimizer, r.space, r.seed, r.trials) for r in runs) if key in finished
     ]
     todo = [r for r in runs if (r.optimizer, r.space, r.seed, r.trials) not in finished]
-    with done_file.open("a") as log:
+    with _append_to(done_file) as log:
         executed = (
             _execute(todo, workers) if ray_address is None else _execute_on_ray(todo, ray_address, workers)
         )
