@@ -356,14 +356,16 @@ def test_expected_reward_is_what_the_design_gives_as_built_not_as_drawn():
 
 
 @needs_matplotlib
-def test_a_resumed_cell_bench_measures_the_expected_rewards_its_older_records_lack(tmp_path):
+def test_a_resumed_cell_bench_measures_the_expected_rewards_its_older_records_lack(tmp_path, capsys):
     bench(["random"], ["gripper4"], [0, 1], 4, 1, tmp_path, "test")
     done = tmp_path / "runs.jsonl"
     measured = [json.loads(line) for line in done.read_text().splitlines()]
     # records as an older version wrote them (no expected rewards), and an interrupted append
     older = [{k: v for k, v in r.items() if k not in ("best_expected", "answer_expected")} for r in measured]
     done.write_text(json.dumps(older[0]) + "\n" + json.dumps(older[1])[:40])
+    capsys.readouterr()
     rows = bench(["random"], ["gripper4"], [0, 1], 4, 1, tmp_path, "test")
+    assert "measuring the expected rewards of 1 earlier records" in capsys.readouterr().err
     records = {}
     for line in done.read_text().splitlines():
         try:

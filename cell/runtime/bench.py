@@ -53,6 +53,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -596,6 +597,12 @@ def bench(
         if key in finished and key[1] in OBJECTIVES and "answer_expected" not in finished[key]
     ]
     if backfill:
+        print(
+            f"bench: measuring the expected rewards of {len(backfill)} earlier records in {done_file} "
+            f"({REMEASUREMENTS} simulated trials of two designs each, about a second per record)",
+            file=sys.stderr,
+            flush=True,
+        )
         with _append_to(done_file) as log:
             for key in backfill:
                 finished[key] = _add_expected_rewards(finished[key])
