@@ -59,7 +59,7 @@ were set before measuring them, from what the 3-seed suite had shown of the firs
 100``: its losses to the GP were noisy Levy-4, where the lead switched with the noise, and
 Shekel-4, where the ensemble held a poor basin), not tuned on any problem's score; the current
 version is judged on all 21 problems by ``paperbot bench --suite functions --optimizers
-random,gp,portfolio --seeds 6 --trials 100`` (README "Results on test functions").
+random,gp,portfolio --seeds 10 --trials 100`` (README "Results on test functions").
 """
 
 from __future__ import annotations
