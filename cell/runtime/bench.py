@@ -141,13 +141,16 @@ def expected_reward(space_name: str, design: Mapping[str, float], seed: int) -> 
 
 
 def _add_expected_rewards(record: dict[str, Any]) -> dict[str, Any]:
-    """``record`` with the expected rewards of its best observed design and of its answer."""
+    """``record`` with the expected rewards of its best observed design and of its answer.
+
+    Where the answer is the best observed design (the paper's rule, every strategy without a
+    model) its figure is that design's: the same design and seed give the same trials.
+    """
     space, seed = record["space"], record["seed"]
-    return {
-        **record,
-        "best_expected": expected_reward(space, record["best_design"], seed),
-        "answer_expected": expected_reward(space, record["answer_design"], seed),
-    }
+    best = expected_reward(space, record["best_design"], seed)
+    same = record["answer_design"] == record["best_design"]
+    answer = best if same else expected_reward(space, record["answer_design"], seed)
+    return {**record, "best_expected": best, "answer_expected": answer}
 
 
 def _ask_and_tell(
@@ -531,14 +534,15 @@ def _append_to(done_file: Path) -> TextIO:
     Without it the first record appended would join the torn fragment on one line, and the next
     resume would drop both.
     """
+    torn = False
     if done_file.exists() and done_file.stat().st_size > 0:
         with done_file.open("rb") as existing:
             existing.seek(-1, os.SEEK_END)
             torn = existing.read(1) != b"\n"
-        if torn:
-            with done_file.open("a") as log:
-                log.write("\n")
-    return done_file.open("a")
+    log = done_file.open("a")
+    if torn:
+        log.write("\n")
+    return log
 
 
 def bench(
@@ -589,29 +593,28 @@ def bench(
             except json.JSONDecodeError:
                 continue  # a line torn by an interruption
             finished[(record["optimizer"], record["space"], record["seed"], record["trials"])] = record
+    keys = [(r.optimizer, r.space, r.seed, r.trials) for r in runs]
     # a cell record written before the expected rewards were measured gets them from its stored
     # designs (the same figures a new run gives), appended so that the next resume finds them
     backfill = [
         key
-        for key in ((r.optimizer, r.space, r.seed, r.trials) for r in runs)
+        for key in keys
         if key in finished and key[1] in OBJECTIVES and "answer_expected" not in finished[key]
     ]
-    if backfill:
-        print(
-            f"bench: measuring the expected rewards of {len(backfill)} earlier records in {done_file} "
-            f"({REMEASUREMENTS} simulated trials of two designs each, about a second per record)",
-            file=sys.stderr,
-            flush=True,
-        )
-        with _append_to(done_file) as log:
+    with _append_to(done_file) as log:
+        if backfill:
+            print(
+                f"bench: measuring the expected rewards of {len(backfill)} earlier records in {done_file} "
+                f"({REMEASUREMENTS} simulated trials of two designs each, about a second per record)",
+                file=sys.stderr,
+                flush=True,
+            )
             for key in backfill:
                 finished[key] = _add_expected_rewards(finished[key])
                 log.write(json.dumps(finished[key]) + "\n")
-    records = [
-        finished[key] for key in ((r.optimizer, r.space, r.seed, r.trials) for r in runs) if key in finished
-    ]
-    todo = [r for r in runs if (r.optimizer, r.space, r.seed, r.trials) not in finished]
-    with _append_to(done_file) as log:
+            log.flush()
+        records = [finished[key] for key in keys if key in finished]
+        todo = [run for run, key in zip(runs, keys, strict=True) if key not in finished]
         executed = (
             _execute(todo, workers) if ray_address is None else _execute_on_ray(todo, ray_address, workers)
         )
