@@ -333,6 +333,34 @@ def test_the_gps_answer_is_the_observed_design_with_the_best_posterior_mean(name
     assert np.array_equal(again[0], design) and again[1] == predicted
 
 
+@needs_botorch
+def test_a_gp_sure_of_its_optimum_draws_thompson_designs_beside_it_and_one_that_knows_little_anywhere():
+    space = box(2)
+    optimum = np.array([0.3, 0.7])  # in the unit square of the space
+
+    def reward(z: np.ndarray) -> float:
+        return -float(np.sum((space.to_unit(z) - optimum) ** 2))
+
+    sure = make_optimizer("gp", space, seed=0, **OPTIONS["gp"])
+    for u in np.random.default_rng(0).uniform(0, 1, size=(30, 2)):
+        sure.tell(space.from_unit(u), reward(space.from_unit(u)))
+    sure.fit_for_ask()
+    draws = space.to_unit(np.array([sure.thompson_design(np.random.default_rng(k)) for k in range(10)]))
+    assert np.all(np.linalg.norm(draws - optimum, axis=1) < 0.15)
+    assert (
+        sure.thompson_design(np.random.default_rng(3)).tolist()
+        == sure.thompson_design(np.random.default_rng(3)).tolist()
+    )
+    unsure = make_optimizer("gp", space, seed=0, **OPTIONS["gp"])
+    for u in [[0.1, 0.1], [0.12, 0.1], [0.1, 0.12], [0.12, 0.12]]:  # four designs in one corner
+        unsure.tell(space.from_unit(np.array(u)), reward(space.from_unit(np.array(u))))
+    unsure.fit_for_ask()
+    draws = space.to_unit(np.array([unsure.thompson_design(np.random.default_rng(k)) for k in range(10)]))
+    assert np.mean(np.linalg.norm(draws - 0.11, axis=1) > 0.3) >= 0.5  # most draws far from what it saw
+    with pytest.raises(RuntimeError, match="nothing fitted"):
+        make_optimizer("gp", space, seed=0).thompson_design(np.random.default_rng(0))
+
+
 def test_the_default_answer_is_the_best_observed_design():
     opt = make_optimizer("random", box(2), seed=1)
     for reward in (0.2, 0.9, 0.4):

@@ -146,17 +146,21 @@ def test_the_ensemble_leads_only_when_its_lead_is_larger_than_the_noise_of_the_e
     assert single.leader() == "ensemble"
 
 
-def test_a_stalled_run_gives_the_gp_every_other_ask_until_a_new_best():
-    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, **SMALL)
-    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}  # the ensemble is clearly closer
-    rewards = [-1.0, -0.5]  # the best rose at the second trial
-    for reward in rewards:
+def stalled_leaders(portfolio: PortfolioBO) -> list[tuple[int, str]]:
+    """Who leads at each of eight tells of a run whose best rose at its second trial, then at its ninth."""
+    for reward in [-1.0, -0.5]:
         portfolio.tell(np.array([0.5, 0.5]), reward)
     leaders = []
     for reward in [-0.7, -0.9, -0.6, -0.8, -0.9, -0.6, -0.4, -0.5]:
         leaders.append((portfolio.trials_since_improvement(), portfolio.leader()))
         portfolio.tell(np.array([0.5, 0.5]), reward)
-    assert leaders == [
+    return leaders
+
+
+def test_without_an_explorer_a_stalled_run_gives_the_gp_every_other_ask_until_a_new_best():
+    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, explore_when_stalled=None, **SMALL)
+    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}  # the ensemble is clearly closer
+    assert stalled_leaders(portfolio) == [
         (0, "ensemble"),
         (1, "ensemble"),
         (2, "ensemble"),
@@ -169,32 +173,115 @@ def test_a_stalled_run_gives_the_gp_every_other_ask_until_a_new_best():
     # the stall decides who proposes, not whose answer it is
     assert portfolio.more_accurate() == "ensemble"
     # the GP's own lead is not affected by a stall
+    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, explore_when_stalled=None, **SMALL)
     portfolio.errors = {"gp": [0.1] * 4, "ensemble": [1.0] * 4}
-    assert portfolio.leader() == "gp"
+    assert {leader for _, leader in stalled_leaders(portfolio)} == {"gp"}
 
 
-@pytest.mark.parametrize("options", [{"margin": -1.0}, {"margin": float("nan")}, {"patience": 0}])
+@pytest.mark.parametrize("explorer", ["random", "thompson"])
+def test_an_exploring_stall_gives_its_asks_by_turns_to_the_gp_the_leader_and_the_explorer(explorer):
+    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, explore_when_stalled=explorer, **SMALL)
+    portfolio.errors = {"gp": [1.0] * 4, "ensemble": [0.1] * 4}  # the ensemble is clearly closer
+    assert [leader for _, leader in stalled_leaders(portfolio)] == [
+        "ensemble",
+        "ensemble",
+        "ensemble",
+        "gp",  # three trials without a new best
+        "ensemble",
+        explorer,
+        "gp",
+        "ensemble",  # -0.4 was a new best
+    ]
+    # a stall while the GP leads: the GP, the GP, the explorer
+    portfolio = PortfolioBO(SPACE, seed=8, window=4, patience=3, explore_when_stalled=explorer, **SMALL)
+    portfolio.errors = {"gp": [0.1] * 4, "ensemble": [1.0] * 4}
+    assert [leader for _, leader in stalled_leaders(portfolio)][3:7] == ["gp", "gp", explorer, "gp"]
+
+
+def stalled_portfolio(explorer: str, seed: int) -> PortfolioBO:
+    """A portfolio past its Sobol start whose next ask is its stall's exploring one."""
+    portfolio = PortfolioBO(SPACE, seed=seed, window=4, patience=1, explore_when_stalled=explorer, **SMALL)
+    run(portfolio, 2 * SPACE.dim)
+    for _ in range(3):  # trials without a new best, until the stall's turn to explore
+        if portfolio.leader() == explorer:
+            break
+        portfolio.tell(np.array([0.9, 0.1]), -10.0)
+    assert portfolio.leader() == explorer
+    return portfolio
+
+
+def test_a_random_design_of_a_stall_is_feasible_scores_nothing_and_counts_as_an_ask_of_both_members():
+    portfolio = stalled_portfolio("random", seed=11)
+    refused = []
+    for member in portfolio.members.values():
+        member._propose = lambda rng, name=member.name: refused.append(name)  # type: ignore[method-assign]
+        member._fit = lambda rng, name=member.name: refused.append(name)  # type: ignore[method-assign]
+    z = portfolio.ask()
+    assert refused == []  # neither member proposed nor fitted
+    assert portfolio.last_ask_info["member"] == "random"
+    assert "predicted" not in portfolio.last_ask_info
+    assert SPACE.is_feasible(z)
+    assert [m.asks_since_tell for m in portfolio.members.values()] == [1, 1]
+    errors = {name: list(e) for name, e in portfolio.errors.items()}
+    portfolio.tell(z, bowl(z))
+    assert portfolio.errors == errors
+
+
+def test_a_thompson_design_of_a_stall_is_the_gps_both_members_predict_it_and_are_scored():
+    portfolio = stalled_portfolio("thompson", seed=12)
+    proposed = []
+    for member in portfolio.members.values():
+        member._propose = lambda rng, name=member.name: proposed.append(name)  # type: ignore[method-assign]
+    z = portfolio.ask()
+    assert proposed == []  # both members only fitted
+    assert portfolio.last_ask_info["member"] == "thompson"
+    gp = portfolio.members["gp"]
+    assert portfolio.last_ask_info["predicted"]["gp"] == pytest.approx(
+        float(gp.predict_reward(z.reshape(1, -1))[0])
+    )
+    # the design is the GP's draw from this ask's stream: the same stream draws it again
+    assert gp.thompson_design(np.random.default_rng([12, portfolio.n_observations, 0])).tolist() == z.tolist()
+    scored = len(portfolio.errors["gp"])
+    portfolio.tell(z, bowl(z))
+    assert len(portfolio.errors["gp"]) == len(portfolio.errors["ensemble"]) == scored + 1
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"margin": -1.0}, {"margin": float("nan")}, {"patience": 0}, {"explore_when_stalled": "sobol"}],
+)
 def test_bad_switching_options_are_refused_naming_the_option(options):
     with pytest.raises(ValueError, match=f"portfolio: {next(iter(options))}"):
         PortfolioBO(SPACE, seed=0, **options, **SMALL)
 
 
-def test_a_portfolio_given_back_its_asks_info_scores_and_asks_as_the_one_that_never_stopped():
-    live = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+@pytest.mark.parametrize(
+    ("patience", "explorer"),
+    [(10, None), (1, "random"), (1, "thompson")],
+    ids=["no stall", "random", "thompson"],
+)
+def test_a_portfolio_given_back_its_asks_info_scores_and_asks_as_the_one_that_never_stopped(
+    patience, explorer
+):
+    options = {"window": 4, "patience": patience, "explore_when_stalled": explorer, **SMALL}
+    live = PortfolioBO(SPACE, seed=9, **options)
     history = []
     for _ in range(11):
         z = live.ask()
-        history.append((z, dict(live.last_ask_info), bowl(z)))
-        live.tell(z, bowl(z))
-    assert len(live.errors["gp"]) == 11 - 2 * SPACE.dim
-    rebuilt = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+        reward = round(bowl(z), 1)  # a coarse reward: the best soon stops rising, a stall with patience 1
+        history.append((z, dict(live.last_ask_info), reward))
+        live.tell(z, reward)
+    members = [info["member"] for _, info, _ in history]
+    assert len(live.errors["gp"]) == 11 - 2 * SPACE.dim - members.count("random")
+    assert (explorer in members) == (explorer is not None)
+    rebuilt = PortfolioBO(SPACE, seed=9, **options)
     for z, info, reward in history:
         rebuilt.recall_ask(z, info)
         rebuilt.tell(z, reward)
     assert rebuilt.errors == live.errors
     assert rebuilt.ask().tolist() == live.ask().tolist()
     # told without its asks' info (how a resume was before), nothing is scored
-    forgetful = PortfolioBO(SPACE, seed=9, window=4, **SMALL)
+    forgetful = PortfolioBO(SPACE, seed=9, **options)
     for z, _, reward in history:
         forgetful.tell(z, reward)
     assert forgetful.errors == {"gp": [], "ensemble": []}

@@ -60,6 +60,8 @@ from botorch.optim import optimize_acqf
 from botorch.sampling import SobolQMCNormalSampler
 from botorch.utils.sampling import draw_sobol_samples
 from gpytorch.mlls import ExactMarginalLogLikelihood
+from linear_operator.utils.warnings import NumericalWarning
+from scipy.stats import qmc
 
 from optimizer.base import Optimizer
 from optimizer.initial_design import sobol_design, strategy_initial_ask
@@ -73,6 +75,9 @@ MC_SAMPLES = 128  #: quasi-Monte Carlo samples of the q-acquisitions: BoTorch's 
 #: gp cell alone samples its later designs 0.019-0.026 apart on airplane5 (the resolution printed by
 #: tests/benchmarks/study_cells.py), so a pending design is kept at least about that far.
 PENDING_SEPARATION = 0.02
+#: Candidates of a Thompson-sampled design (:meth:`GaussianProcessBO.thompson_design`): a joint
+#: posterior draw over 1024 points costs a 1024 x 1024 Cholesky factor, tens of milliseconds.
+THOMPSON_CANDIDATES = 1024
 
 
 class GaussianProcessBO(Optimizer):
@@ -190,6 +195,28 @@ class GaussianProcessBO(Optimizer):
         """Unit-cube designs ``(n, d)`` moved where :meth:`ask` will put them: projected onto the feasible set."""
         projected = self.space.project(self.space.from_unit(u.detach().numpy().reshape(-1, self.space.dim)))
         return torch.tensor(self.space.to_unit(projected), dtype=u.dtype).reshape(u.shape[0], -1)
+
+    def thompson_design(self, rng: np.random.Generator, candidates: int = THOMPSON_CANDIDATES) -> np.ndarray:
+        """The best of ``candidates`` scrambled Sobol designs under one draw from the posterior of the GP fitted for the last ask.
+
+        Thompson sampling: a design is chosen with the probability that the GP gives it of
+        being the best, so where the GP is sure it stays near the best designs and where it
+        knows little (a region never sampled) it goes there. The candidates are projected onto
+        the feasible set before the draw; the Sobol scramble and the draw are seeded from
+        ``rng``. Used by the portfolio's exploring asks (:mod:`optimizer.strategies.portfolio`).
+        """
+        if self.model is None:
+            raise RuntimeError(f"{self.name}: nothing fitted yet (ask after the initial designs)")
+        seed = int(rng.integers(2**31))
+        unit = qmc.Sobol(self.space.dim, seed=seed).random(candidates)
+        designs = self.space.project(self.space.from_unit(unit))
+        x = torch.tensor(self.space.to_unit(designs), dtype=torch.float64)
+        with _seeded(seed), torch.no_grad(), warnings.catch_warnings():
+            # candidates beside observed designs make the joint covariance near-singular: the
+            # jitter linear_operator adds for it (and says so) is what a draw needs
+            warnings.filterwarnings("ignore", category=NumericalWarning)
+            draw = self.model.posterior(x).rsample(torch.Size([1])).reshape(-1)
+        return designs[int(torch.argmax(draw))]
 
     def predict_reward(self, designs: np.ndarray) -> np.ndarray:
         """The posterior mean reward at ``designs`` ``(n, d)`` of the GP fitted for the last ask."""
@@ -313,4 +340,11 @@ class NoisyGaussianProcessBO(GaussianProcessBO):
         )
 
 
-__all__ = ["MC_SAMPLES", "NUM_RESTARTS", "RAW_SAMPLES", "GaussianProcessBO", "NoisyGaussianProcessBO"]
+__all__ = [
+    "MC_SAMPLES",
+    "NUM_RESTARTS",
+    "RAW_SAMPLES",
+    "THOMPSON_CANDIDATES",
+    "GaussianProcessBO",
+    "NoisyGaussianProcessBO",
+]

@@ -27,9 +27,22 @@ What happens at each ask:
      the ensemble models the landscape better (curved valleys, bowls) its errors are smaller
      trial after trial and it leads;
    - the GP, on every other ask, while the ensemble leads but the run's best reward has not
-     improved for ``patience`` (10) trials: a trust region that has settled in a poor basin
-     predicts its own neighbourhood well and would otherwise keep the lead, while the GP's
-     global search looks elsewhere (a new best ends it).
+     improved for ``patience`` (10) trials (a stall): a trust region that has settled in a poor
+     basin predicts its own neighbourhood well and would otherwise keep the lead, while the
+     GP's global search looks elsewhere (a new best ends it);
+   - with ``explore_when_stalled`` (default None: not at all), a stall's asks go by turns to the
+     GP, the member the first rule chose, and an exploring design, whichever member leads:
+     ``"thompson"``, the best of 1024 scrambled Sobol designs under one draw from the GP's
+     posterior (:meth:`~optimizer.strategies.gp.GaussianProcessBO.thompson_design`; both members
+     fit and predict it as for a member's proposal and are scored on it; other cells' pending
+     designs are not steered away from, each cell's draw is its own), or ``"random"``, a
+     uniformly random feasible design (nothing fitted, nothing scored). Why: a model that has
+     settled in a poor basin keeps proposing there whichever model it is; a Thompson draw goes
+     where the GP cannot rule out something better, near the best designs where the GP is sure
+     of them and into the regions it has not seen where it is not. Measured on the simulated
+     cell (README "Results on the simulated cell"): on the gripper, where most designs grip
+     nothing and runs that settled early on a middling design did not leave it, it lifts the
+     answer; on airplane5, whose noise makes a run "stall" after a lucky throw, it costs.
 
    ``margin=0, patience=None`` is the rule of the first version (whoever's mean error was lower).
 3. When the reward is told, both members learn it, and each member's prediction of that design
@@ -45,8 +58,9 @@ the rebuilt portfolio has the same prediction errors, so it asks what a run that
 would have. A trial's predictions are scored only when that design is the one told, so rewards
 of other cells' trials (in a study) never score this cell's predictions.
 
-Think time is one member's proposal and the other's fit (``python tests/benchmarks/think_time.py``
-measures it with 100 observations of 5 parameters; README "Benchmarks"). ``last_ask_info`` says
+Think time is one member's proposal and the other's fit, or both fits and a Thompson draw
+(``python tests/benchmarks/think_time.py`` measures each with 100 observations of 5 parameters;
+README "Benchmarks"). ``last_ask_info`` says
 which member was chosen (``member``), both members' recent errors (``recent_errors``), the
 portfolio's own ``think_seconds`` and the chosen member's other info.
 
@@ -57,9 +71,13 @@ trials (a tenth of a 100-trial run, about twice the ensemble's own trust-region 
 were set before measuring them, from what the 3-seed suite had shown of the first version
 (``paperbot bench --suite functions --optimizers random,gp,ensemble,portfolio --seeds 3 --trials
 100``: its losses to the GP were noisy Levy-4, where the lead switched with the noise, and
-Shekel-4, where the ensemble held a poor basin), not tuned on any problem's score; the current
-version is judged on all 21 problems by ``paperbot bench --suite functions --optimizers
-random,gp,portfolio --seeds 10 --trials 100`` (README "Results on test functions").
+Shekel-4, where the ensemble held a poor basin), not tuned on any problem's score. The exploring
+asks (one in three of a stall; Thompson draws over 1024 candidates) were set before any
+measurement of them, from the simulated cell's gripper, which is not in the suite (``paperbot
+bench --optimizers portfolio --spaces gripper4 --seeds 10 --trials 100``: the runs that settled
+early in a poor basin never left it), and measured on the gripper and airplane5 with both
+explorers. The current default is judged on all 21 problems by ``paperbot bench --suite functions
+--optimizers random,gp,portfolio --seeds 10 --trials 100`` (README "Results on test functions").
 """
 
 from __future__ import annotations
@@ -76,13 +94,17 @@ from optimizer.strategies.ensemble import EnsembleBO
 from optimizer.strategies.gp import GaussianProcessBO
 
 MEMBERS = ("gp", "ensemble")
+#: What a stall's exploring ask proposes: nothing (no exploring asks), a uniformly random feasible
+#: design, or the best of Sobol designs under a draw from the GP's posterior (module docstring).
+EXPLORERS = (None, "random", "thompson")
 
 
 class PortfolioBO(Optimizer):
     """The GP or the ensemble, per ask, by which predicted this run's recent trials better (module docstring).
 
     Options: ``window`` (8), ``margin`` (1.0, standard errors), ``patience`` (10 trials; None: never
-    stalled), ``gp`` and ``ensemble`` (dicts of the members' own options).
+    stalled), ``explore_when_stalled`` (None, ``"thompson"`` or ``"random"``: what every third ask
+    of a stall proposes, module docstring), ``gp`` and ``ensemble`` (dicts of the members' own options).
     """
 
     name = "portfolio"
@@ -95,6 +117,7 @@ class PortfolioBO(Optimizer):
         window: int = 8,
         margin: float = 1.0,
         patience: int | None = 10,
+        explore_when_stalled: str | None = None,
         gp: dict[str, Any] | None = None,
         ensemble: dict[str, Any] | None = None,
     ) -> None:
@@ -109,6 +132,12 @@ class PortfolioBO(Optimizer):
         self.window = int(window)
         self.margin = float(margin)
         self.patience = None if patience is None else int(patience)
+        if explore_when_stalled not in EXPLORERS:
+            raise ValueError(
+                f"portfolio: explore_when_stalled must be one of {', '.join(map(str, EXPLORERS))}, "
+                f"got {explore_when_stalled!r}"
+            )
+        self.explore_when_stalled = explore_when_stalled
         self.members: dict[str, Optimizer] = {
             "gp": GaussianProcessBO(space, seed, **(gp or {})),
             "ensemble": EnsembleBO(space, seed, **(ensemble or {})),
@@ -149,12 +178,19 @@ class PortfolioBO(Optimizer):
         return len(rewards) - 1 - int(np.argmax(rewards))
 
     def leader(self) -> str:
-        """Who proposes the next design: :meth:`more_accurate`, but the GP every other ask while the run is stalled."""
+        """Who proposes the next design: :meth:`more_accurate`, or by turns while the run is stalled (module docstring).
+
+        ``"gp"``, ``"ensemble"``, or (``explore_when_stalled``) ``"random"`` or ``"thompson"``.
+        """
         chosen = self.more_accurate()
-        if chosen == "gp" or self.patience is None:
+        if self.patience is None:
             return chosen
         stalled_for = self.trials_since_improvement() - self.patience
-        return "gp" if stalled_for >= 0 and stalled_for % 2 == 0 else chosen
+        if stalled_for < 0:
+            return chosen
+        if self.explore_when_stalled is None:
+            return "gp" if stalled_for % 2 == 0 else chosen
+        return ("gp", chosen, self.explore_when_stalled)[stalled_for % 3]
 
     def _propose(self, rng: np.random.Generator) -> np.ndarray:
         pending = self.pending if len(self.pending) else None
@@ -165,18 +201,45 @@ class PortfolioBO(Optimizer):
             return design
         start = time.perf_counter()
         chosen = self.leader()
-        design = self.members[chosen].ask(pending)
-        for name in MEMBERS:
-            if name != chosen:
-                self.members[name].fit_for_ask(pending)
+        if chosen == "random":
+            return self._random_design(rng, start)
+        if chosen == "thompson":
+            for member in self.members.values():
+                member.fit_for_ask(pending)
+            design = self.members["gp"].thompson_design(rng)  # type: ignore[attr-defined]
+        else:
+            design = self.members[chosen].ask(pending)
+            for name in MEMBERS:
+                if name != chosen:
+                    self.members[name].fit_for_ask(pending)
         self._predicted = {name: self._prediction(name, design) for name in MEMBERS}
         self._predicted_design = np.array(design, dtype=float)
+        own_info = self.members[chosen].last_ask_info if chosen in self.members else {}
         self.last_ask_info = {
-            **self.members[chosen].last_ask_info,
+            **own_info,
             "member": chosen,
             "recent_errors": self.recent_errors(),
             "trials_since_improvement": self.trials_since_improvement(),
             "predicted": dict(self._predicted),
+            "think_seconds": time.perf_counter() - start,
+        }
+        return design
+
+    def _random_design(self, rng: np.random.Generator, start: float) -> np.ndarray:
+        """A uniformly random feasible design from this ask's stream; each member counts the ask as made.
+
+        Neither member fits or predicts (nothing is scored at its tell): the ask costs nothing.
+        Counting it in the members keeps their random streams where a rebuilt run's are
+        (:meth:`skip_asks` gives every skipped ask to both).
+        """
+        design = self.space.sample(rng)
+        for member in self.members.values():
+            member.skip_asks(1)
+        self._predicted = self._predicted_design = None
+        self.last_ask_info = {
+            "member": "random",
+            "recent_errors": self.recent_errors(),
+            "trials_since_improvement": self.trials_since_improvement(),
             "think_seconds": time.perf_counter() - start,
         }
         return design

@@ -14,7 +14,8 @@ parameters:
 The same 100 observations are then given to the ``ensemble`` strategy (fitted on all of them,
 ``trust_region=False``, its slowest case; and with its trust region as those observations leave
 it) and, when BoTorch is installed, to ``gp`` and to ``portfolio`` (once with each member leading:
-one proposes, the other only fits), each asked from a worker thread, so that the
+one proposes, the other only fits; and once for a stall's exploring ask: both fit, the GP draws
+a Thompson sample), each asked from a worker thread, so that the
 strategies' think times are compared in one process on one machine.
 
 Each figure is the median of ``--repeats`` runs. It then checks the mathematics: (1) both fits
@@ -163,14 +164,17 @@ def time_strategy(
 
     ``leader``, for the portfolio: the member made to lead (by giving the other one larger recent
     prediction errors, and switching off the stall rule, which would otherwise hand some asks to
-    the GP), since the observations are told at once and score neither member.
+    the GP), since the observations are told at once and score neither member; ``"thompson"``:
+    every ask is a stall's exploring one (both members fit, the GP draws).
     """
     from optimizer import make_optimizer
 
     opt = make_optimizer(name, SPACE, seed=0, **options)
     for design, r in zip(z, reward, strict=True):
         opt.tell(design, float(r))
-    if leader is not None:
+    if leader == "thompson":
+        opt.leader = lambda: "thompson"
+    elif leader is not None:
         opt.errors = {member: [0.0 if member == leader else 1.0] * opt.window for member in opt.errors}
         opt.patience = None
     times = []
@@ -261,11 +265,16 @@ def main() -> int:
             f"gp (BoTorch SingleTaskGP + LogEI): {gp_s:6.3f} s   ratio ensemble / gp {ensemble_s / gp_s:5.2f}"
         )
         print(f"gp's ask + ensemble's ask (a portfolio whose members both propose): {gp_s + region_s:6.3f} s")
-        for leader in ("gp", "ensemble"):
+        for leader in ("gp", "ensemble", "thompson"):
             portfolio_s, info = time_strategy("portfolio", z, reward, args.repeats, leader=leader)
-            other = "ensemble" if leader == "gp" else "gp"
+            what = {
+                "gp": "gp proposes, ensemble fits",
+                "ensemble": "ensemble proposes, gp fits",
+                "thompson": "a stall's exploring ask: both fit, the GP's Thompson draw",
+            }[leader]
+            assert info["member"] == leader, info["member"]
             print(
-                f"portfolio ({info['member']} proposes, {other} fits): "
+                f"portfolio ({what}): "
                 f"{portfolio_s:6.3f} s   ratio portfolio / gp {portfolio_s / gp_s:5.2f}   (budget 1 s)"
             )
     except ImportError as error:
