@@ -9,6 +9,7 @@ raises :class:`MissingDependencyError` saying what to install.
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -26,11 +27,14 @@ class MissingDependencyError(ImportError):
 
 
 def _lazy(module: str, attribute: str, libraries: dict[str, str]) -> Callable[..., Optimizer]:
-    """A factory that imports ``module`` on first use; ``libraries`` maps import names to PyPI names."""
+    """A factory that imports ``module`` on first use; ``libraries`` maps import names to PyPI names.
 
-    def factory(space: DesignSpace, seed: int = 0, **options: Any) -> Optimizer:
+    The factory's ``load()`` gives the class itself (imported then), for :func:`strategy_options`.
+    """
+
+    def load() -> type[Optimizer]:
         try:
-            cls = getattr(importlib.import_module(module), attribute)
+            return getattr(importlib.import_module(module), attribute)
         except ImportError as error:
             missing = (error.name or "").split(".")[0]
             if missing not in libraries:
@@ -40,10 +44,13 @@ def _lazy(module: str, attribute: str, libraries: dict[str, str]) -> Callable[..
                 f"optimizer {strategy!r} needs {libraries[missing]}, which is not installed: "
                 f"{INSTALL_HINT} (or pip install {' '.join(sorted(set(libraries.values())))})"
             ) from error
-        return cls(space, seed=seed, **options)
+
+    def factory(space: DesignSpace, seed: int = 0, **options: Any) -> Optimizer:
+        return load()(space, seed=seed, **options)
 
     factory.__name__ = f"make_{attribute}"
     factory.__doc__ = f"Build ``{module}.{attribute}`` (imported on first use)."
+    factory.load = load  # type: ignore[attr-defined]
     return factory
 
 
@@ -76,11 +83,37 @@ STRATEGIES: dict[str, Callable[..., Optimizer]] = {
 
 
 def make_optimizer(name: str, space: DesignSpace, seed: int = 0, **options: Any) -> Optimizer:
-    """Build the strategy called ``name`` over ``space``; unknown names raise ValueError listing the known ones."""
+    """Build the strategy called ``name`` over ``space``.
+
+    Unknown names, and options the strategy does not have, raise ValueError listing the known
+    ones; a bad value of a known option raises the strategy's own ValueError.
+    """
     factory = STRATEGIES.get(name)
     if factory is None:
         raise ValueError(f"unknown optimizer {name!r}; available: {', '.join(STRATEGIES)}")
+    known = strategy_options(name)
+    unknown = sorted(set(options) - set(known)) if known is not None else []
+    if unknown:
+        raise ValueError(
+            f"optimizer {name!r} has no option {', '.join(map(repr, unknown))}; "
+            f"its options: {', '.join(known) if known else 'none'}"
+        )
     return factory(space, seed=seed, **options)
+
+
+def strategy_options(name: str) -> list[str] | None:
+    """The options of strategy ``name`` (its constructor's arguments after the space and the seed); None: any.
+
+    Importing a lazy strategy's module to read them may raise :class:`MissingDependencyError`.
+    """
+    factory = STRATEGIES.get(name)
+    if factory is None:
+        raise ValueError(f"unknown optimizer {name!r}; available: {', '.join(STRATEGIES)}")
+    cls = factory.load() if hasattr(factory, "load") else factory
+    parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]  # without self
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return None
+    return [p.name for p in parameters if p.name not in ("space", "seed") and p.kind is not p.VAR_POSITIONAL]
 
 
 def available_strategies() -> list[str]:

@@ -131,6 +131,39 @@ def test_unknown_optimizer_and_bad_trials_are_refused(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+def test_optimizer_options_from_the_command_line_reach_the_strategy_and_run_json(tmp_path):
+    run_dir = tmp_path / "r"
+    options = ["--optimizer-option", "epsilon=1.0", "--optimizer-option", "fit_iterations=20"]
+    assert main(["run", "airplane", "--trials", "4", "--run-dir", str(run_dir), "--quiet", *options]) == 0
+    assert json.loads((run_dir / "run.json").read_text())["optimizer_options"] == {
+        "epsilon": 1.0,
+        "fit_iterations": 20,
+    }
+    # epsilon 1: the fourth ask, greedy by default (after three random ones), explores as well
+    branches = [t.proposal.get("branch") for t in TrialStore(run_dir / "trials.sqlite").trials("completed")]
+    assert branches == ["random"] * 4
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        (
+            "patience=20",
+            "optimizer 'paperbot' has no option 'patience'; its options: epsilon, fit_iterations",
+        ),
+        ("epsilon=2", "--optimizer-option epsilon=2: paperbot: epsilon must lie in [0, 1], got 2"),
+        ("fit_iterations=many", '--optimizer-option fit_iterations="many": invalid literal for int()'),
+        ("warm_start=x.pt", "--optimizer-option warm_start: set it with --adapt-from"),
+        ("epsilon", "--optimizer-option 'epsilon': expected KEY=VALUE"),
+    ],
+)
+def test_a_bad_optimizer_option_is_refused_naming_it_before_anything_is_made(tmp_path, capsys, item, message):
+    run_dir = tmp_path / "r"
+    assert main(["run", "airplane", "--run-dir", str(run_dir), "--optimizer-option", item]) == 2
+    assert message in capsys.readouterr().err
+    assert not run_dir.exists()
+
+
 def test_a_paperbot_run_saves_its_surrogate_and_adapt_from_starts_from_it(tmp_path):
     first = plan_run("airplane", trials=3, seed=2, run_dir=tmp_path / "first")
     assert first.read()["optimizer"] == "paperbot"  # the paper's method is the default

@@ -31,8 +31,17 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     run.add_argument(
         "--optimizer",
         default="paperbot",
-        help="strategy: paperbot (default, the paper's method), ensemble, random, grid, snes, gp, gp_noisy; "
-        "fixed re-measures one design",
+        help="strategy: paperbot (default, the paper's method), ensemble, random, grid, snes, gp, gp_noisy, "
+        "portfolio; fixed re-measures one design",
+    )
+    run.add_argument(
+        "--optimizer-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of the strategy, repeatable (e.g. --optimizer-option explore_when_stalled=thompson "
+        "--optimizer-option patience=20); VALUE is read as JSON (10, 0.5, null, true, {...}) or else as "
+        "text; an unknown KEY is refused with the strategy's list of options",
     )
     run.add_argument(
         "--object-size",

@@ -15,11 +15,12 @@ Example::
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import sqlite3
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -117,12 +118,29 @@ def validate_tree_file(tree_file: Path) -> ValidatedTree:
     return tree
 
 
+def _bad_option(
+    optimizer: str, space: DesignSpace, seed: int, options: Mapping[str, Any], error: Exception
+) -> str:
+    """The line that refuses ``--optimizer-option`` values: which option, and the strategy's reason.
+
+    A strategy's own message does not always name the option (``int("x")`` says only what it
+    could not read), so each option is tried alone to find the one it refused.
+    """
+    for key, value in options.items():
+        try:
+            make_optimizer(optimizer, space, seed=seed, **{key: value})
+        except (ValueError, TypeError) as exc:
+            return f"--optimizer-option {key}={json.dumps(value)}: {exc}"
+    return f"--optimizer-option: {error}"
+
+
 def plan_run(
     task: str,
     *,
     cell: str = "sim",
     trials: int = 100,
     optimizer: str = "paperbot",
+    optimizer_options: Mapping[str, Any] | None = None,
     seed: int = 0,
     space: str | None = None,
     faults: str | None = None,
@@ -137,6 +155,10 @@ def plan_run(
     cell_name: str | None = None,
 ) -> RunDirectory:
     """Validate a run's inputs and create its directory; nothing moves yet.
+
+    ``optimizer_options`` are the strategy's own options (``--optimizer-option``), kept in
+    run.json so that a resume builds the same strategy; an unknown one or a bad value is refused
+    here, naming it.
 
     ``confirm`` K spends the last K of the ``trials`` re-measuring the best candidates
     (:mod:`optimizer.confirmation`); the run then answers with the best mean.
@@ -180,7 +202,10 @@ def plan_run(
     if TASK_OF_SPACE.get(space_name, task_name) != task_name:
         raise PlanError(f"--space {space_name} is not a space of the {task_name} task")
     design_space = get_space(space_name)
-    options: dict[str, Any] = {}
+    options: dict[str, Any] = dict(optimizer_options or {})
+    for key, flag in (("warm_start", "--adapt-from"), ("design", "--design-from")):
+        if key in options:
+            raise PlanError(f"--optimizer-option {key}: set it with {flag}")
     if adapt_from is not None:
         options["warm_start"] = str(_saved_weights(adapt_from, optimizer))
     if design_from is not None:
@@ -193,7 +218,12 @@ def plan_run(
         raise PlanError(
             "--optimizer fixed needs --design-from RUN_DIR (the run whose best design to re-measure)"
         )
-    make_optimizer(optimizer, design_space, seed=seed, **options)  # refuses a bad strategy now, not mid-run
+    try:  # refuses a bad strategy or option now, not mid-run
+        make_optimizer(optimizer, design_space, seed=seed, **options)
+    except (ValueError, TypeError) as exc:
+        if not optimizer_options:
+            raise
+        raise PlanError(_bad_option(optimizer, design_space, seed, optimizer_options, exc)) from None
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name)
     if study is None and cell_name is not None:
         raise PlanError("--cell-name names this cell in a shared study: give --study too")
