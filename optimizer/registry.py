@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import importlib
 import inspect
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from optimizer.base import Optimizer
@@ -114,6 +115,55 @@ def strategy_options(name: str) -> list[str] | None:
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
         return None
     return [p.name for p in parameters if p.name not in ("space", "seed") and p.kind is not p.VAR_POSITIONAL]
+
+
+def parse_option(item: str) -> tuple[str, Any]:
+    """One strategy option written ``KEY=VALUE``: VALUE read as JSON, or else kept as text.
+
+    JSON first, so that ``patience=20`` is a number, ``patience=null`` None and
+    ``gp={"num_restarts": 4}`` a dict; what is not JSON (``explore_when_stalled=thompson``) is the
+    text itself. ValueError for an item without ``=`` or whose KEY is not a name.
+    """
+    key, equals, text = item.partition("=")
+    key = key.strip()
+    if not equals or not key.isidentifier():
+        raise ValueError(f"{item!r}: expected KEY=VALUE, e.g. patience=20")
+    try:
+        return key, json.loads(text)
+    except json.JSONDecodeError:
+        return key, text
+
+
+def parse_strategy_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """A strategy with options in one word, ``NAME`` or ``NAME:KEY=VALUE:KEY=VALUE``: the name and the options.
+
+    Why: a benchmark compares variants of one strategy side by side, and its records are keyed
+    by this word (``portfolio:explore_when_stalled=thompson``). Values cannot contain ``:``
+    (so no JSON objects: give a member's options through the Python API); the options are
+    checked when the strategy is built (:func:`make_strategy`).
+    """
+    name, *items = spec.split(":")
+    return name.strip(), parse_options(items, f"strategy {spec!r}: option")
+
+
+def parse_options(items: Iterable[str], where: str) -> dict[str, Any]:
+    """``KEY=VALUE`` items (:func:`parse_option`) as a dict; ValueError naming ``where`` for a bad or repeated one."""
+    options: dict[str, Any] = {}
+    for item in items:
+        try:
+            key, value = parse_option(item)
+        except ValueError as exc:
+            raise ValueError(f"{where} {exc}") from None
+        if key in options:
+            raise ValueError(f"{where} {key}: given twice")
+        options[key] = value
+    return options
+
+
+def make_strategy(spec: str, space: DesignSpace, seed: int = 0) -> Optimizer:
+    """:func:`make_optimizer` from a strategy spec (:func:`parse_strategy_spec`)."""
+    name, options = parse_strategy_spec(spec)
+    return make_optimizer(name, space, seed=seed, **options)
 
 
 def available_strategies() -> list[str]:

@@ -320,6 +320,19 @@ def test_cell_suite_keeps_its_records_and_outputs(tmp_path):
     assert f"| {noiseless} | {answer} | {expected} |" in table
 
 
+def test_a_strategy_with_options_is_benched_beside_the_plain_one_as_a_strategy_of_its_own(tmp_path):
+    lexicographic = 'grid:order="lexicographic"'
+    rows = bench(["grid", lexicographic], ["airplane3"], [0], 4, 1, tmp_path, "test")
+    assert [r["optimizer"] for r in rows] == ["grid", lexicographic]
+    records = {r["optimizer"]: r for r in map(json.loads, (tmp_path / "runs.jsonl").read_text().splitlines())}
+    # the option reached the strategy: the grid visits its points in another order
+    assert records["grid"]["best_so_far"] != records[lexicographic]["best_so_far"]
+    assert f"| airplane3 | {lexicographic} | 1 |" in (tmp_path / "table.md").read_text()
+    with pytest.raises(ValueError, match="optimizer 'grid' has no option 'patience'"):
+        bench(["grid:patience=3"], ["airplane3"], [0], 4, 1, tmp_path / "bad", "test")
+    assert not (tmp_path / "bad").exists()
+
+
 def test_expected_reward_is_what_the_design_gives_as_built_not_as_drawn():
     # Two gripper designs found by sampling the space: the first sits on the edge of a cliff in
     # the landscape, so the build's scatter (cuts, placement) often takes it over the edge; the

@@ -361,6 +361,23 @@ def test_a_gp_sure_of_its_optimum_draws_thompson_designs_beside_it_and_one_that_
         make_optimizer("gp", space, seed=0).thompson_design(np.random.default_rng(0))
 
 
+def test_a_strategy_spec_gives_the_name_and_options_read_as_json_or_else_as_text():
+    from optimizer.registry import make_strategy, parse_strategy_spec
+
+    assert parse_strategy_spec("gp") == ("gp", {})
+    assert parse_strategy_spec("portfolio:explore_when_stalled=thompson:patience=20:margin=0.5") == (
+        "portfolio",
+        {"explore_when_stalled": "thompson", "patience": 20, "margin": 0.5},
+    )
+    assert parse_strategy_spec("portfolio:patience=null") == ("portfolio", {"patience": None})
+    for bad, reason in [("grid:order", "expected KEY=VALUE"), ("grid:a=1:a=2", "option a: given twice")]:
+        with pytest.raises(ValueError, match=reason):
+            parse_strategy_spec(bad)
+    assert make_strategy('grid:order="lexicographic"', box(2)).order == "lexicographic"
+    with pytest.raises(ValueError, match="optimizer 'random' has no option 'order'; its options: none"):
+        make_strategy("random:order=1", box(2))
+
+
 def test_the_default_answer_is_the_best_observed_design():
     opt = make_optimizer("random", box(2), seed=1)
     for reward in (0.2, 0.9, 0.4):

@@ -193,12 +193,12 @@ def run_one(run: BenchRun) -> dict[str, Any]:
     torch.set_num_threads(1)
     if run.space in FUNCTIONS:
         return _run_function(run)
-    from optimizer import make_optimizer
+    from optimizer.registry import make_strategy
     from optimizer.spaces import get_space
 
     space = get_space(run.space)
     objective = OBJECTIVES[run.space](run.space)
-    opt = make_optimizer(run.optimizer, space, seed=run.seed)
+    opt = make_strategy(run.optimizer, space, seed=run.seed)
     rewards, designs, think = _ask_and_tell(
         opt, run.trials, lambda z, trial: objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
     )
@@ -225,11 +225,11 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
     ``regret_so_far`` is the regret of the run's answer after each evaluation, its best observed
     design (the paper's rule), which on a noisy problem need not be the best design it evaluated.
     """
-    from optimizer import make_optimizer
+    from optimizer.registry import make_strategy
 
     function = get_function(run.space)
     space = function.space()
-    opt = make_optimizer(run.optimizer, space, seed=run.seed)
+    opt = make_strategy(run.optimizer, space, seed=run.seed)
     rewards, designs, think = _ask_and_tell(
         opt,
         run.trials,
@@ -564,7 +564,7 @@ def bench(
     pool of ``workers`` processes, or, with ``ray_address``, to Ray tasks (:data:`RAY_LOCAL`
     for a Ray started here, else a cluster's address): the same records and runs.jsonl either way.
     """
-    from optimizer import make_optimizer
+    from optimizer.registry import make_strategy
 
     chosen = get_suite(suite)
     if workers < 1:
@@ -578,8 +578,8 @@ def bench(
                 f"bench: no {kind} {space!r} in suite {suite!r}{hint}; available: {', '.join(chosen.spaces)}"
             )
         for name in optimizers:
-            # fail now on an unknown or unavailable strategy
-            make_optimizer(name, chosen.space(space), seed=0)
+            # fail now on an unknown or unavailable strategy, or a bad option of one
+            make_strategy(name, chosen.space(space), seed=0)
     runs = [BenchRun(o, s, seed, trials) for s in spaces for o in optimizers for seed in seeds]
     out_dir.mkdir(parents=True, exist_ok=True)
     # every finished run is appended to runs.jsonl at once, so an interrupted bench keeps what it

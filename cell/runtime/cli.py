@@ -52,38 +52,17 @@ def _execute(run: RunDirectory, quiet: bool) -> int:
     return EXIT_BY_STATE.get(outcome.state, EXIT_FAILED)
 
 
-def parse_optimizer_options(items: Sequence[str]) -> dict[str, Any]:
-    """``--optimizer-option KEY=VALUE`` items as a dict: each VALUE read as JSON, or else kept as text.
-
-    JSON first, so that ``patience=20`` is a number, ``patience=null`` is None and
-    ``gp={"num_restarts": 4}`` a dict; anything that is not JSON (``explore_when_stalled=thompson``)
-    is the text itself. A KEY given twice, or an item without ``=``, is refused naming it.
-    """
-    options: dict[str, Any] = {}
-    for item in items:
-        key, equals, text = item.partition("=")
-        key = key.strip()
-        if not equals or not key.isidentifier():
-            raise CliError(f"--optimizer-option {item!r}: expected KEY=VALUE, e.g. patience=20")
-        if key in options:
-            raise CliError(f"--optimizer-option {key}: given twice")
-        try:
-            options[key] = json.loads(text)
-        except json.JSONDecodeError:
-            options[key] = text
-    return options
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     """``paperbot run``."""
     from cell.runtime.session import plan_run
+    from optimizer.registry import parse_options
 
     run = plan_run(
         args.tree,
         cell=args.cell,
         trials=args.trials,
         optimizer=args.optimizer,
-        optimizer_options=parse_optimizer_options(args.optimizer_option),
+        optimizer_options=parse_options(args.optimizer_option, "--optimizer-option"),
         seed=args.seed,
         space=args.space,
         faults=args.faults,

@@ -193,7 +193,9 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         "--optimizers",
         default=None,
         help="comma-separated strategies (default: cell suite, every optimizer but fixed; "
-        "functions suite, paperbot,ensemble,gp,snes,random)",
+        "functions suite, paperbot,ensemble,gp,snes,random); a strategy with options is "
+        "NAME:KEY=VALUE:KEY=VALUE (VALUE JSON or else text, without ',' or ':'), e.g. "
+        "portfolio:explore_when_stalled=thompson, and is a strategy of its own in the tables",
     )
     bench.add_argument(
         "--spaces",
