@@ -153,6 +153,8 @@ def test_optimizer_options_from_the_command_line_reach_the_strategy_and_run_json
         ),
         ("epsilon=2", "--optimizer-option epsilon=2: paperbot: epsilon must lie in [0, 1], got 2"),
         ("fit_iterations=many", '--optimizer-option fit_iterations="many": invalid literal for int()'),
+        ("epsilon=fast", '--optimizer-option epsilon="fast": could not convert string to float'),
+        ("n_starts=x", '--optimizer-option n_starts="x": a str is not a value this option takes'),
         ("warm_start=x.pt", "--optimizer-option warm_start: set it with --adapt-from"),
         ("epsilon", "--optimizer-option 'epsilon': expected KEY=VALUE"),
     ],

@@ -129,8 +129,11 @@ def _bad_option(
     for key, value in options.items():
         try:
             make_optimizer(optimizer, space, seed=seed, **{key: value})
-        except (ValueError, TypeError) as exc:
+        except ValueError as exc:
             return f"--optimizer-option {key}={json.dumps(value)}: {exc}"
+        except TypeError as exc:  # e.g. text where a number is compared: Python's reason alone says little
+            kind = type(value).__name__
+            return f"--optimizer-option {key}={json.dumps(value)}: a {kind} is not a value this option takes ({exc})"
     return f"--optimizer-option: {error}"
 
 
