@@ -83,16 +83,22 @@ STRATEGIES: dict[str, Callable[..., Optimizer]] = {
 }
 
 
+def _factory(name: str) -> Callable[..., Optimizer]:
+    """The factory of strategy ``name``; ValueError listing the known names for an unknown one."""
+    factory = STRATEGIES.get(name)
+    if factory is None:
+        raise ValueError(f"unknown optimizer {name!r}; available: {', '.join(STRATEGIES)}")
+    return factory
+
+
 def make_optimizer(name: str, space: DesignSpace, seed: int = 0, **options: Any) -> Optimizer:
     """Build the strategy called ``name`` over ``space``.
 
     Unknown names, and options the strategy does not have, raise ValueError listing the known
     ones; a bad value of a known option raises the strategy's own ValueError.
     """
-    factory = STRATEGIES.get(name)
-    if factory is None:
-        raise ValueError(f"unknown optimizer {name!r}; available: {', '.join(STRATEGIES)}")
-    known = strategy_options(name)
+    factory = _factory(name)
+    known = strategy_options(name) if options else None  # nothing to check without options
     unknown = sorted(set(options) - set(known)) if known is not None else []
     if unknown:
         raise ValueError(
@@ -107,9 +113,7 @@ def strategy_options(name: str) -> list[str] | None:
 
     Importing a lazy strategy's module to read them may raise :class:`MissingDependencyError`.
     """
-    factory = STRATEGIES.get(name)
-    if factory is None:
-        raise ValueError(f"unknown optimizer {name!r}; available: {', '.join(STRATEGIES)}")
+    factory = _factory(name)
     cls = factory.load() if hasattr(factory, "load") else factory
     parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]  # without self
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):

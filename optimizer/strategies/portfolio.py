@@ -220,15 +220,17 @@ class PortfolioBO(Optimizer):
         self._predicted = {name: self._prediction(name, design) for name in MEMBERS}
         self._predicted_design = np.array(design, dtype=float)
         own_info = self.members[chosen].last_ask_info if chosen in self.members else {}
-        self.last_ask_info = {
-            **own_info,
+        self.last_ask_info = {**own_info, **self._ask_info(chosen, start), "predicted": dict(self._predicted)}
+        return design
+
+    def _ask_info(self, chosen: str, start: float) -> dict[str, Any]:
+        """What every ask after the Sobol start reports: who proposed, the recent errors, the stall, the think time."""
+        return {
             "member": chosen,
             "recent_errors": self.recent_errors(),
             "trials_since_improvement": self.trials_since_improvement(),
-            "predicted": dict(self._predicted),
             "think_seconds": time.perf_counter() - start,
         }
-        return design
 
     def _random_design(self, rng: np.random.Generator, start: float) -> np.ndarray:
         """A uniformly random feasible design from this ask's stream; each member counts the ask as made.
@@ -241,12 +243,7 @@ class PortfolioBO(Optimizer):
         for member in self.members.values():
             member.skip_asks(1)
         self._predicted = self._predicted_design = None
-        self.last_ask_info = {
-            "member": "random",
-            "recent_errors": self.recent_errors(),
-            "trials_since_improvement": self.trials_since_improvement(),
-            "think_seconds": time.perf_counter() - start,
-        }
+        self.last_ask_info = self._ask_info("random", start)
         return design
 
     def _prediction(self, name: str, design: np.ndarray) -> float:
