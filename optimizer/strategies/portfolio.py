@@ -76,13 +76,13 @@ asks (one in three of a stall; Thompson draws over 1024 candidates) were set bef
 measurement of them, from the simulated cell's gripper, which is not in the suite (``paperbot
 bench --optimizers portfolio --spaces gripper4 --seeds 10 --trials 100``: the runs that settled
 early in a poor basin never left it), and measured on the gripper and airplane5 with both
-explorers; the Thompson explorer then on seeds 0-4 of all 21 problems (``paperbot bench --suite
-functions --optimizers random,gp,portfolio,portfolio:explore_when_stalled=thompson --seeds 5
---trials 100``), by a rule written before most of those runs were in: it was not made the
-default because its worst ratio to the GP at 60 evaluations (Michalewicz-2, 150x) is far larger
-than the portfolio's without it (2.6x on the same seeds). The default is judged on all 21
-problems by ``paperbot bench --suite functions --optimizers random,gp,portfolio --seeds 10
---trials 100`` (README "Results on test functions").
+explorers; the Thompson explorer then on all 21 problems (``paperbot bench --suite functions
+--optimizers random,gp,portfolio,portfolio:explore_when_stalled=thompson --seeds 10 --trials 100``),
+by a rule written when 4 problems' runs were in: it was not made the default because its worst
+ratio to the GP at 60 evaluations (noisy Levy-4, 2.9x) is larger than the portfolio's without it
+(1.3x), and it is at least as good as the GP on 17 of 21 problems where without it 20 and 19 are.
+The default is judged on all 21 problems by ``paperbot bench --suite functions --optimizers
+random,gp,portfolio --seeds 10 --trials 100`` (README "Results on test functions").
 """
 
 from __future__ import annotations
