@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.runtime.bench import OBJECTIVES, bench, expected_reward
+from cell.runtime.bench import OBJECTIVES, BenchRun, _make_strategy, bench, expected_reward
 from cell.runtime.cli import main
 from cell.runtime.function_suite import (
     aggregate,
@@ -293,6 +293,7 @@ def test_cell_suite_keeps_its_records_and_outputs(tmp_path):
         "space",
         "seed",
         "trials",
+        "confirm",
         "rewards",
         "best_so_far",
         "best_trial",
@@ -330,6 +331,42 @@ def test_a_strategy_with_options_is_benched_beside_the_plain_one_as_a_strategy_o
     assert f"| airplane3 | {lexicographic} | 1 |" in (tmp_path / "table.md").read_text()
     with pytest.raises(ValueError, match="optimizer 'grid' has no option 'patience'"):
         bench(["grid:patience=3"], ["airplane3"], [0], 4, 1, tmp_path / "bad", "test")
+    assert not (tmp_path / "bad").exists()
+
+
+def test_a_confirmed_bench_re_measures_the_best_candidates_and_answers_with_the_best_mean(tmp_path):
+    rows = bench(["random"], ["airplane3"], [0], 10, 1, tmp_path, "test", confirm=4)
+    assert [r["optimizer"] for r in rows] == ["random --confirm 4"]
+    record = json.loads((tmp_path / "runs.jsonl").read_text())
+    assert (record["optimizer"], record["confirm"]) == ("random --confirm 4", 4)
+    # the same run again, by hand, to see its designs (a record keeps the best and the answer only)
+    space = get_space("airplane3")
+    objective = OBJECTIVES["airplane3"]("airplane3")
+    opt = _make_strategy(BenchRun("random", "airplane3", 0, 10, 4), space)
+    designs, rewards = [], []
+    for trial in range(10):
+        z = opt.ask()
+        rewards.append(objective(z, np.random.default_rng([0, 0xBE7C, trial])))
+        opt.tell(z, rewards[-1])
+        designs.append(tuple(float(v) for v in z))
+    assert rewards == record["rewards"]
+    searched, confirming = designs[:6], designs[6:]
+    # the 4 confirming trials measure again 2 of the searched designs, twice each, in turn
+    assert len(set(confirming)) == 2 and all(d in searched for d in confirming)
+    assert confirming[:2] == confirming[2:]
+    # the answer is the candidate whose measurements (its first one included) average best
+    means = {
+        d: np.mean([r for e, r in zip(designs, rewards, strict=True) if e == d]) for d in set(confirming)
+    }
+    assert record["answer_design"] == space.as_dict(np.array(max(means, key=means.get)))
+    assert "| airplane3 | random --confirm 4 | 1 |" in (tmp_path / "table.md").read_text()
+    # the same folder keeps the plain strategy's runs apart, and a resume runs nothing again
+    rows = bench(["random"], ["airplane3"], [0], 10, 1, tmp_path, "test")
+    assert [r["optimizer"] for r in rows] == ["random"]
+    bench(["random"], ["airplane3"], [0], 10, 1, tmp_path, "test", confirm=4)
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(ValueError, match="--confirm 10 leaves no trial to search with in a 10-trial run"):
+        bench(["random"], ["airplane3"], [0], 10, 1, tmp_path / "bad", "test", confirm=10)
     assert not (tmp_path / "bad").exists()
 
 

@@ -23,7 +23,7 @@ the other in the calling process, with the same results.
 
 Outputs in ``--out`` (default ``bench/``); ``runs.jsonl`` grows as runs finish, so an interrupted
 bench resumes where it stopped when the same command is given again (a record is keyed by
-strategy, space, seed and trials; function names and cell spaces never collide, so one folder
+strategy, with its confirmation phase if ``--confirm K``, space, seed and trials; function names and cell spaces never collide, so one folder
 may hold both suites' runs):
 
 - ``curves.json``: for every run, the reward of each trial and its best-so-far curve, the best
@@ -75,12 +75,32 @@ from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_fu
 
 @dataclass(frozen=True)
 class BenchRun:
-    """One run of the bench: a strategy on a space with a seed."""
+    """One run of the bench: a strategy on a space with a seed; its last ``confirm`` trials re-measure its best candidates."""
 
     optimizer: str
     space: str
     seed: int
     trials: int
+    confirm: int = 0
+
+    @property
+    def label(self) -> str:
+        """The strategy as the tables and ``runs.jsonl`` name it: ``NAME --confirm K`` with a confirmation phase."""
+        return strategy_label(self.optimizer, self.confirm)
+
+
+def strategy_label(optimizer: str, confirm: int = 0) -> str:
+    """A strategy spec as the bench's records name it, with its confirmation phase (:class:`BenchRun`)."""
+    return f"{optimizer} --confirm {confirm}" if confirm else optimizer
+
+
+def _make_strategy(run: BenchRun, space: Any) -> Any:
+    """The run's strategy over ``space``, wrapped in its confirmation phase when it has one."""
+    from optimizer.confirmation import ConfirmationPhase
+    from optimizer.registry import make_strategy
+
+    opt = make_strategy(run.optimizer, space, seed=run.seed)
+    return ConfirmationPhase(opt, run.trials, run.confirm) if run.confirm else opt
 
 
 def _airplane_objective(space_name: str) -> Callable[[np.ndarray, np.random.Generator | None], float]:
@@ -178,6 +198,7 @@ def _record(
     best = int(np.argmax(rewards))
     return {
         **asdict(run),
+        "optimizer": run.label,
         "rewards": rewards,
         "best_so_far": np.maximum.accumulate(rewards).tolist(),
         "best_trial": best + 1,
@@ -193,12 +214,11 @@ def run_one(run: BenchRun) -> dict[str, Any]:
     torch.set_num_threads(1)
     if run.space in FUNCTIONS:
         return _run_function(run)
-    from optimizer.registry import make_strategy
     from optimizer.spaces import get_space
 
     space = get_space(run.space)
     objective = OBJECTIVES[run.space](run.space)
-    opt = make_strategy(run.optimizer, space, seed=run.seed)
+    opt = _make_strategy(run, space)
     rewards, designs, think = _ask_and_tell(
         opt, run.trials, lambda z, trial: objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
     )
@@ -225,11 +245,9 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
     ``regret_so_far`` is the regret of the run's answer after each evaluation, its best observed
     design (the paper's rule), which on a noisy problem need not be the best design it evaluated.
     """
-    from optimizer.registry import make_strategy
-
     function = get_function(run.space)
     space = function.space()
-    opt = make_strategy(run.optimizer, space, seed=run.seed)
+    opt = _make_strategy(run, space)
     rewards, designs, think = _ask_and_tell(
         opt,
         run.trials,
@@ -556,6 +574,7 @@ def bench(
     on_done: Callable[[dict[str, Any], int, int], None] | None = None,
     suite: str = "cell",
     ray_address: str | None = None,
+    confirm: int = 0,
 ) -> list[dict[str, Any]]:
     """Run every combination, write curves.json, the suite's figures and table.md; returns the summary rows.
 
@@ -563,12 +582,22 @@ def bench(
     ``"functions"``); an unknown name raises ValueError listing the suite's. The runs go to a
     pool of ``workers`` processes, or, with ``ray_address``, to Ray tasks (:data:`RAY_LOCAL`
     for a Ray started here, else a cluster's address): the same records and runs.jsonl either way.
+    With ``confirm`` K, every run spends its last K trials re-measuring its best candidates
+    (:class:`optimizer.confirmation.ConfirmationPhase`, as ``paperbot run --confirm K``) and its
+    answer is the best mean of those measurements; its records and table rows name the strategy
+    ``NAME --confirm K``, so one folder keeps runs with and without the phase apart.
     """
     from optimizer.registry import make_strategy
 
     chosen = get_suite(suite)
     if workers < 1:
         raise ValueError(f"bench: workers must be at least 1, got {workers}")
+    if confirm < 0:
+        raise ValueError(f"bench: --confirm must be 0 (none) or more trials, got {confirm}")
+    if confirm >= trials:
+        raise ValueError(
+            f"bench: --confirm {confirm} leaves no trial to search with in a {trials}-trial run (at most {trials - 1})"
+        )
     for space in spaces:
         if space not in chosen.spaces:
             other = next((n for n, s in SUITES.items() if space in s.spaces), None)
@@ -580,7 +609,7 @@ def bench(
         for name in optimizers:
             # fail now on an unknown or unavailable strategy, or a bad option of one
             make_strategy(name, chosen.space(space), seed=0)
-    runs = [BenchRun(o, s, seed, trials) for s in spaces for o in optimizers for seed in seeds]
+    runs = [BenchRun(o, s, seed, trials, confirm) for s in spaces for o in optimizers for seed in seeds]
     out_dir.mkdir(parents=True, exist_ok=True)
     # every finished run is appended to runs.jsonl at once, so an interrupted bench keeps what it
     # did and the same command later runs only what is missing
@@ -593,7 +622,7 @@ def bench(
             except json.JSONDecodeError:
                 continue  # a line torn by an interruption
             finished[(record["optimizer"], record["space"], record["seed"], record["trials"])] = record
-    keys = [(r.optimizer, r.space, r.seed, r.trials) for r in runs]
+    keys = [(r.label, r.space, r.seed, r.trials) for r in runs]
     # a cell record written before the expected rewards were measured gets them from its stored
     # designs (the same figures a new run gives), appended so that the next resume finds them
     backfill = [
@@ -624,7 +653,7 @@ def bench(
             log.flush()
             if on_done is not None:
                 on_done(records[-1], len(records), len(runs))
-    order = {(r.optimizer, r.space, r.seed): i for i, r in enumerate(runs)}
+    order = {(r.label, r.space, r.seed): i for i, r in enumerate(runs)}
     records.sort(key=lambda r: order[(r["optimizer"], r["space"], r["seed"])])
     (out_dir / "curves.json").write_text(json.dumps({"command": command, "runs": records}, indent=1))
     rows = chosen.summarise(records)

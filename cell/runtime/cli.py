@@ -344,6 +344,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             progress,
             suite=args.suite,
             ray_address=args.ray,
+            confirm=args.confirm,
         )
     finally:
         progress.close()

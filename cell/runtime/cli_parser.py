@@ -212,6 +212,14 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         help="trials per run (default 100: the functions suite reports 30, 60 and 100)",
     )
     bench.add_argument(
+        "--confirm",
+        type=int,
+        default=0,
+        metavar="K",
+        help="every run spends its last K trials re-measuring its best candidates and answers with the "
+        "best mean, as paperbot run --confirm K; its rows are the strategy 'NAME --confirm K' (default 0: none)",
+    )
+    bench.add_argument(
         "--ray",
         nargs="?",
         const="local",
