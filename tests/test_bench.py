@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.runtime.bench import OBJECTIVES, BenchRun, _make_strategy, bench, expected_reward
+from cell.runtime.bench import OBJECTIVES, BenchRun, bench, expected_reward, make_run_strategy
 from cell.runtime.cli import main
 from cell.runtime.function_suite import (
     aggregate,
@@ -342,7 +342,7 @@ def test_a_confirmed_bench_re_measures_the_best_candidates_and_answers_with_the_
     # the same run again, by hand, to see its designs (a record keeps the best and the answer only)
     space = get_space("airplane3")
     objective = OBJECTIVES["airplane3"]("airplane3")
-    opt = _make_strategy(BenchRun("random", "airplane3", 0, 10, 4), space)
+    opt = make_run_strategy(BenchRun("random", "airplane3", 0, 10, 4), space)
     designs, rewards = [], []
     for trial in range(10):
         z = opt.ask()

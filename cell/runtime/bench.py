@@ -23,8 +23,8 @@ the other in the calling process, with the same results.
 
 Outputs in ``--out`` (default ``bench/``); ``runs.jsonl`` grows as runs finish, so an interrupted
 bench resumes where it stopped when the same command is given again (a record is keyed by
-strategy, with its confirmation phase if ``--confirm K``, space, seed and trials; function names and cell spaces never collide, so one folder
-may hold both suites' runs):
+strategy, with its confirmation phase if ``--confirm K``, space, seed and trials; function names
+and cell spaces never collide, so one folder may hold both suites' runs):
 
 - ``curves.json``: for every run, the reward of each trial and its best-so-far curve, the best
   observed design, that design's noiseless reward, and the strategy's think time per ask; for
@@ -94,7 +94,7 @@ def strategy_label(optimizer: str, confirm: int = 0) -> str:
     return f"{optimizer} --confirm {confirm}" if confirm else optimizer
 
 
-def _make_strategy(run: BenchRun, space: Any) -> Any:
+def make_run_strategy(run: BenchRun, space: Any) -> Any:
     """The run's strategy over ``space``, wrapped in its confirmation phase when it has one."""
     from optimizer.confirmation import ConfirmationPhase
     from optimizer.registry import make_strategy
@@ -218,7 +218,7 @@ def run_one(run: BenchRun) -> dict[str, Any]:
 
     space = get_space(run.space)
     objective = OBJECTIVES[run.space](run.space)
-    opt = _make_strategy(run, space)
+    opt = make_run_strategy(run, space)
     rewards, designs, think = _ask_and_tell(
         opt, run.trials, lambda z, trial: objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
     )
@@ -247,7 +247,7 @@ def _run_function(run: BenchRun) -> dict[str, Any]:
     """
     function = get_function(run.space)
     space = function.space()
-    opt = _make_strategy(run, space)
+    opt = make_run_strategy(run, space)
     rewards, designs, think = _ask_and_tell(
         opt,
         run.trials,
