@@ -370,6 +370,21 @@ def test_a_confirmed_bench_re_measures_the_best_candidates_and_answers_with_the_
     assert not (tmp_path / "bad").exists()
 
 
+@needs_botorch
+def test_a_confirmed_functions_bench_scores_against_random_and_gp_with_the_same_phase(tmp_path):
+    rows = bench(["random", "gp"], ["branin"], [0, 1], 8, 1, tmp_path, "test", suite="functions", confirm=2)
+    by_name = {r["optimizer"]: r for r in rows}
+    assert set(by_name) == {"random --confirm 2", "gp --confirm 2"}
+    assert by_name["random --confirm 2"]["normalised"][8] == pytest.approx(1.0)
+    assert by_name["gp --confirm 2"]["ratio_to_gp"] == pytest.approx(1.0)
+    scores = {a["optimizer"]: a for a in aggregate(rows) if a["at"] == 8}
+    assert scores["gp --confirm 2"]["is_gp"] and not scores["random --confirm 2"]["is_gp"]
+    random = scores["random --confirm 2"]
+    assert random["wins"] + random["ties"] + random["losses"] == 1 and random["worst_ratio"] is not None
+    table = (tmp_path / "table.md").read_text()
+    assert "| gp --confirm 2 | 8 | 1 | " in table and "| random --confirm 2 | 8 | 1 | 1 | " in table
+
+
 def test_expected_reward_is_what_the_design_gives_as_built_not_as_drawn():
     # Two gripper designs found by sampling the space: the first sits on the edge of a cliff in
     # the landscape, so the build's scatter (cuts, placement) often takes it over the edge; the

@@ -68,6 +68,7 @@ from cell.runtime.function_suite import (
     FUNCTION_OPTIMIZERS,
     format_function_table,
     plot_regret,
+    strategy_label,
     summarise_functions,
 )
 from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
@@ -87,11 +88,6 @@ class BenchRun:
     def label(self) -> str:
         """The strategy as the tables and ``runs.jsonl`` name it: ``NAME --confirm K`` with a confirmation phase."""
         return strategy_label(self.optimizer, self.confirm)
-
-
-def strategy_label(optimizer: str, confirm: int = 0) -> str:
-    """A strategy spec as the bench's records name it, with its confirmation phase (:class:`BenchRun`)."""
-    return f"{optimizer} --confirm {confirm}" if confirm else optimizer
 
 
 def make_run_strategy(run: BenchRun, space: Any) -> Any:

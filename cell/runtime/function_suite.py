@@ -39,6 +39,20 @@ TIE_FACTOR = 1.1  #: median regrets within this factor of each other are a tie
 SOLVED = 1e-6  #: median regrets both below this (times the function's 5-95 % range) are a tie: both solved
 
 
+def strategy_label(optimizer: str, confirm: int = 0) -> str:
+    """A strategy spec as the bench's records and tables name it: ``NAME --confirm K`` with a confirmation phase.
+
+    The references a row is scored against (``random``, ``gp``) are those with the same phase, so
+    a bench run with ``--confirm K`` compares like with like.
+    """
+    return f"{optimizer} --confirm {confirm}" if confirm else optimizer
+
+
+def _reference(name: str, row: dict[str, Any]) -> str:
+    """The label of reference strategy ``name`` with ``row``'s confirmation phase."""
+    return strategy_label(name, int(row.get("confirm", 0)))
+
+
 def regret_checkpoints(trials: int) -> list[int]:
     """Evaluations at which the tables report the regret: 30, 60 and the last (those below it)."""
     return [c for c in CHECKPOINTS if c < trials] + [trials]
@@ -55,7 +69,8 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     ``regret[c]`` holds the median and IQR over seeds at evaluation ``c``; ``normalised[c]`` the
     median over random's median (None without random, or when random's is 0); ``ratio_to_gp``
-    the median at the last evaluation over gp's (None without gp, or when gp's is 0).
+    the median at the last evaluation over gp's (None without gp, or when gp's is 0); random and
+    gp with the row's confirmation phase (``confirm``, :func:`strategy_label`).
     """
     rows = []
     functions = [f for f in available_functions() if any(r["space"] == f for r in records)]
@@ -64,6 +79,7 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         for name in names:
             group = [r for r in records if r["space"] == function and r["optimizer"] == name]
             trials = min(r["trials"] for r in group)
+            confirm = int(group[0].get("confirm", 0))
             regret, normalised = {}, {}
             for c in regret_checkpoints(trials):
                 at = np.array([r["regret_so_far"][c - 1] for r in group])
@@ -72,7 +88,7 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "q25": float(np.percentile(at, 25)),
                     "q75": float(np.percentile(at, 75)),
                 }
-                random = _median_regret(records, function, "random", c)
+                random = _median_regret(records, function, strategy_label("random", confirm), c)
                 normalised[c] = regret[c]["median"] / random if random else None
             think = np.array([t for r in group for t in r["think_s"]])
             answered = [r["answer_regret"] for r in group if r.get("answer_regret") is not None]
@@ -81,6 +97,7 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "space": function,
                     "family": FUNCTIONS[function].family,
                     "optimizer": name,
+                    "confirm": confirm,
                     "seeds": len(group),
                     "trials": trials,
                     "regret": regret,
@@ -90,7 +107,8 @@ def summarise_functions(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 }
             )
     for row in rows:
-        gp = next((g for g in rows if g["space"] == row["space"] and g["optimizer"] == "gp"), None)
+        reference = _reference("gp", row)
+        gp = next((g for g in rows if g["space"] == row["space"] and g["optimizer"] == reference), None)
         last = row["trials"]
         gp_median = gp["regret"][last]["median"] if gp is not None and last in gp["regret"] else 0.0
         row["ratio_to_gp"] = row["regret"][last]["median"] / gp_median if gp_median > 0 else None
@@ -114,7 +132,8 @@ def aggregate(rows: list[dict[str, Any]], families: Sequence[str] | None = None)
     """Per strategy and checkpoint, over the problems (of ``families``, if given): the suite's scores.
 
     ``median_normalised`` over problems with a random run; ``wins``/``ties``/``losses`` and
-    ``worst_ratio`` (its largest median regret over gp's) over problems with a gp run.
+    ``worst_ratio`` (its largest median regret over gp's) over problems with a gp run (both with
+    the strategy's confirmation phase); ``is_gp`` says the strategy is that gp itself.
     """
     chosen = [r for r in rows if families is None or r["family"] in families]
     out = []
@@ -126,8 +145,11 @@ def aggregate(rows: list[dict[str, Any]], families: Sequence[str] | None = None)
             outcome = {"win": 0, "tie": 0, "loss": 0}
             ratios = []
             for r in at_c:
-                gp = next((g for g in chosen if g["space"] == r["space"] and g["optimizer"] == "gp"), None)
-                if gp is None or c not in gp["regret"] or name == "gp":
+                reference = _reference("gp", r)
+                gp = next(
+                    (g for g in chosen if g["space"] == r["space"] and g["optimizer"] == reference), None
+                )
+                if gp is None or c not in gp["regret"] or name == reference:
                     continue
                 outcome[compare_to(r, gp, c)] += 1
                 if gp["regret"][c]["median"] > 0:
@@ -142,6 +164,7 @@ def aggregate(rows: list[dict[str, Any]], families: Sequence[str] | None = None)
                     "ties": outcome["tie"],
                     "losses": outcome["loss"],
                     "worst_ratio": max(ratios) if ratios else None,
+                    "is_gp": name == _reference("gp", mine[0]),
                 }
             )
     return out
@@ -191,13 +214,14 @@ def format_function_table(rows: list[dict[str, Any]], command: str) -> str:
         "",
         "Simple regret: f(the run's answer, its best observed design) - f*, lower is better (0 at the "
         "optimum). Normalised: a strategy's median regret over random search's (1 = random, 0 = the "
-        f"optimum). Against gp: a win or loss is a median regret more than {TIE_FACTOR:g}x better or worse.",
+        f"optimum). Against gp: a win or loss is a median regret more than {TIE_FACTOR:g}x better or worse "
+        "(random and gp with the strategy's --confirm K, if it has one).",
         "",
         "| strategy | evaluations | problems | median normalised regret | wins / ties / losses vs gp | worst ratio to gp |",
         "|---|---|---|---|---|---|",
     ]
     for a in aggregate(rows):
-        wtl = "-" if a["optimizer"] == "gp" else f"{a['wins']} / {a['ties']} / {a['losses']}"
+        wtl = "-" if a["is_gp"] else f"{a['wins']} / {a['ties']} / {a['losses']}"
         lines.append(
             f"| {a['optimizer']} | {a['at']} | {a['problems']} | {_number(a['median_normalised'])} | {wtl} | "
             f"{_number(a['worst_ratio'])} |"
