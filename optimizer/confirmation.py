@@ -26,6 +26,17 @@ import numpy as np
 from optimizer.base import Optimizer
 
 
+def check_confirm(trials: int, confirm: int) -> None:
+    """ValueError unless ``confirm`` leaves at least one of ``trials`` trials to search with (and is 1 or more)."""
+    if confirm < 1:
+        raise ValueError(f"confirm must be 1 or more trials, got {confirm}")
+    if confirm >= trials:
+        raise ValueError(
+            f"--confirm {confirm} leaves no trial to search with in a {trials}-trial run "
+            f"(at most {trials - 1})"
+        )
+
+
 class ConfirmationPhase:
     """A strategy whose last ``confirm`` trials of ``trials`` re-measure its best candidates.
 
@@ -35,13 +46,7 @@ class ConfirmationPhase:
 
     def __init__(self, inner: Optimizer, trials: int, confirm: int) -> None:
         """Wrap ``inner`` for a run of ``trials`` trials whose last ``confirm`` confirm its best."""
-        if confirm < 1:
-            raise ValueError(f"confirm must be 1 or more trials, got {confirm}")
-        if confirm >= trials:
-            raise ValueError(
-                f"--confirm {confirm} leaves no trial to search with in a {trials}-trial run "
-                f"(at most {trials - 1})"
-            )
+        check_confirm(trials, confirm)
         self.inner = inner
         self.trials = int(trials)
         self.confirm = int(confirm)
@@ -131,4 +136,4 @@ class ConfirmationPhase:
         return self.inner.n_observations
 
 
-__all__ = ["ConfirmationPhase"]
+__all__ = ["ConfirmationPhase", "check_confirm"]

@@ -72,6 +72,7 @@ from cell.runtime.function_suite import (
     summarise_functions,
 )
 from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
+from optimizer.confirmation import ConfirmationPhase, check_confirm
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,6 @@ class BenchRun:
 
 def make_run_strategy(run: BenchRun, space: Any) -> Any:
     """The run's strategy over ``space``, wrapped in its confirmation phase when it has one."""
-    from optimizer.confirmation import ConfirmationPhase
     from optimizer.registry import make_strategy
 
     opt = make_strategy(run.optimizer, space, seed=run.seed)
@@ -590,10 +590,11 @@ def bench(
         raise ValueError(f"bench: workers must be at least 1, got {workers}")
     if confirm < 0:
         raise ValueError(f"bench: --confirm must be 0 (none) or more trials, got {confirm}")
-    if confirm >= trials:
-        raise ValueError(
-            f"bench: --confirm {confirm} leaves no trial to search with in a {trials}-trial run (at most {trials - 1})"
-        )
+    if confirm > 0:
+        try:
+            check_confirm(trials, confirm)
+        except ValueError as exc:
+            raise ValueError(f"bench: {exc}") from None
     for space in spaces:
         if space not in chosen.spaces:
             other = next((n for n, s in SUITES.items() if space in s.spaces), None)
