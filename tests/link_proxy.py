@@ -50,6 +50,12 @@ class LinkProxy:
         for sock in doomed:
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            # Wake the pump blocked in recv() on it first: a close() alone does not, and until that
+            # recv returns the kernel keeps the socket open, so its peer sees no reset (a client
+            # waiting for an answer would wait for ever). SHUT_RD sends nothing to the peer.
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RD)
+            with contextlib.suppress(OSError):
                 sock.close()  # linger 0: the peer gets a reset, not an orderly close
 
     def close(self) -> None:

@@ -13,6 +13,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from cell.runtime.status import run_status
 from optimizer.store_postgres import PostgresTrialStore
 from optimizer.store_rules import StoreError
 from tests.link_proxy import LinkProxy
-from tests.postgres_server import free_port, server_fixtures
+from tests.postgres_server import admin, free_port, server_fixtures
 
 HOST = "127.0.0.212"  # this file's own loopback address
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
@@ -180,6 +181,45 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
     assert_each_trial_once(trials, events, planned)
     redo = [e for e in events if e["trial"] == caught.trial and e["state"] == "building"]
     assert redo[-1]["detail"] == {"attempt": caught.attempts, "redo": True}  # b re-ran it under its own count
+
+
+def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
+    """What the dropped-link test below relies on: a cut is a reset that every end sees, at once.
+
+    A query in flight when the link is cut ends with a lost connection on the client (it must not
+    wait for an answer that can never come through), and the server's end of it is gone too.
+    """
+    from optimizer.study_connection import connect
+
+    proxy = LinkProxy(HOST, (server.host, server.port))
+    via_proxy = study.replace(f"{server.host}:{server.port}", f"{HOST}:{proxy.port}")
+    try:
+        db = connect(via_proxy, "cut", "paperbot cut test")
+        outcome: list[BaseException | None] = []
+
+        def query() -> None:
+            try:
+                db.execute("SELECT pg_sleep(3)")
+                outcome.append(None)
+            except Exception as exc:  # noqa: BLE001 - the test looks at what it was
+                outcome.append(exc)
+
+        in_flight = threading.Thread(target=query, daemon=True)
+        in_flight.start()
+        time.sleep(0.5)
+        proxy.cut()
+        in_flight.join(timeout=15)
+        assert not in_flight.is_alive(), "a query in flight at the cut waited for ever"
+        assert outcome and outcome[0] is not None and db.broken, outcome
+        deadline = time.monotonic() + 15  # the server's backend ends once its pg_sleep returns
+        with admin(server) as watcher:
+            while watcher.execute(
+                "SELECT count(*) FROM pg_stat_activity WHERE application_name = 'paperbot cut test'"
+            ).fetchone()[0]:
+                assert time.monotonic() < deadline, "the server kept its end of a cut connection"
+                time.sleep(0.1)
+    finally:
+        proxy.close()
 
 
 def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_lost(server, study, tmp_path):
