@@ -66,8 +66,24 @@ def start_cell(
 
 
 def finished(proc: subprocess.Popen, timeout: float = 120) -> str:
-    """Wait for a cell's process; its stderr (the test fails, showing it, if the process failed)."""
-    _, err = proc.communicate(timeout=timeout)
+    """Wait for a cell's process; its stderr (the test fails, showing it, if the process failed).
+
+    A cell still running after ``timeout`` is killed, and the failure shows its last tick events
+    (what it was doing when it stopped getting anywhere) beside its stderr.
+    """
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        ticks = Path(proc.args[proc.args.index("--run-dir") + 1]) / "ticks.jsonl"
+        last = ticks.read_text().splitlines()[-6:] if ticks.exists() else ["(no ticks.jsonl)"]
+        pytest.fail(
+            f"the cell was still running after {timeout} s; its last tick events:\n"
+            + "\n".join(last)
+            + f"\nits stderr:\n{err}",
+            pytrace=False,
+        )
     assert proc.returncode == 0, err
     return err
 
