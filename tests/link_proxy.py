@@ -38,6 +38,11 @@ class LinkProxy:
         self._listener = listener
         threading.Thread(target=self._accept, args=(listener,), daemon=True, name="proxy-accept").start()
 
+    def route(self, url: str) -> str:
+        """``url`` (a study's URL naming the upstream's ``host:port``) through the proxy instead."""
+        host, port = self.upstream
+        return url.replace(f"{host}:{port}", f"{self.host}:{self.port}")
+
     def cut(self) -> None:
         """Drop every relayed connection and refuse new ones (until :meth:`restore`)."""
         listener, self._listener = self._listener, None

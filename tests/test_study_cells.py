@@ -208,7 +208,7 @@ def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
     from optimizer.study_connection import connect
 
     proxy = LinkProxy(HOST, (server.host, server.port))
-    via_proxy = study.replace(f"{server.host}:{server.port}", f"{HOST}:{proxy.port}")
+    via_proxy = proxy.route(study)
     try:
         db = connect(via_proxy, "cut", "paperbot cut test")
         outcome: list[BaseException | None] = []
@@ -227,6 +227,7 @@ def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
         in_flight.join(timeout=15)
         assert not in_flight.is_alive(), "a query in flight at the cut waited for ever"
         assert outcome and outcome[0] is not None and db.broken, outcome
+        db.close()
         deadline = time.monotonic() + 15  # the server's backend ends once its pg_sleep returns
         with admin(server) as watcher:
             while watcher.execute(
@@ -241,7 +242,7 @@ def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
 def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_lost(server, study, tmp_path):
     planned = 12
     proxy = LinkProxy(HOST, (server.host, server.port))
-    via_proxy = study.replace(f"{server.host}:{server.port}", f"{HOST}:{proxy.port}")
+    via_proxy = proxy.route(study)
     try:
         cells = [start_cell(via_proxy, name, tmp_path, planned, "--sim-speed", "50") for name in "abc"]
         deadline = time.monotonic() + 90

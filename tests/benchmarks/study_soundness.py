@@ -64,7 +64,7 @@ def main() -> int:
     with admin(server) as db:
         db.execute("CREATE DATABASE soundness")
     direct = server.url("soundness")
-    study = direct.replace(f"{server.host}:{server.port}", f"{HOST}:{proxy.port}")
+    study = proxy.route(direct)
     kills: list[dict] = []
     cuts = 0
     try:
