@@ -23,8 +23,10 @@ import numpy as np
 import pytest
 
 from cell.devices import xarm7_kinematics as kin
+from cell.devices.motion_profile import profile_progress
 from cell.emulators.xarm import FaultPlan, XArmEmulator
 from cell.emulators.xarm import protocol as proto
+from cell.emulators.xarm.controller import XArmController
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
 
@@ -270,6 +272,67 @@ def test_motion_takes_its_time_scaled_and_reads_are_live(emu, arm):
     assert ys == sorted(ys)  # the reads follow the arm forward
     assert any(between(start, end, pose) for _, _, _, pose in reads)  # seen mid-way
     assert pose_close(arm.get_position()[1], end)
+
+
+def test_a_stale_clock_read_counts_no_time_twice():
+    """A tick whose clock was read before another tick (its caller waited for the lock) adds nothing.
+
+    Before, the controller took such a ``now`` as its clock and counted the time since it again on
+    the next tick, so under contention a move ran ahead of the wall clock and a read reported the
+    arm nearer its target than it could be.
+    """
+    controller = XArmController(time_scale=1.0)
+
+    def send(register: int, params: bytes, now: float) -> None:
+        reply = controller.handle(1, proto.Frame(1, proto.PROTOCOL_PRIVATE, register, params), now)
+        assert reply is not None and not reply[7] & (proto.STATUS_ERROR | proto.STATUS_WARN), reply
+
+    send(proto.Reg.MOTION_EN, bytes([8, 1]), 0.0)
+    send(proto.Reg.SET_STATE, bytes([0]), 0.0)
+    # joint 1 through 1 rad at 0.5 rad/s with 10 rad/s^2: 2.05 s
+    send(proto.Reg.MOVE_JOINT, proto.fp32([1.0, 0, 0, 0, 0, 0, 0, 0.5, 10.0, 0.0]), 0.0)
+    assert controller.state == proto.State.MOVING
+    controller.tick(0.2)
+    controller.tick(0.1)  # read at 0.1 s, applied after the tick at 0.2 s
+    controller.tick(0.3)
+    assert controller.joints[0] == pytest.approx(profile_progress(0.3, 1.0, 0.5, 10.0), abs=1e-9)
+    assert controller.joints[0] < profile_progress(0.35, 1.0, 0.5, 10.0)
+
+
+def test_a_move_read_by_many_clients_never_ends_before_its_time(emu, arm):
+    """Three more SDK clients reading the pose as fast as they can do not make a move run ahead.
+
+    Before the fix the ticker read the clock before waiting for the lock the readers held and the
+    time it waited was counted twice: a 0.42 s move ended 13 to 59 ms before it could have.
+    """
+    make_ready(arm)
+    start = [300.0, -100.0, 200.0, 180.0, 0.0, 0.0]
+    end = [300.0, 100.0, 200.0, 180.0, 0.0, 0.0]
+    expected = (200 / 100 + 100 / 1000) / SCALE
+    readers = [connect(emu) for _ in range(3)]
+    stop = threading.Event()
+
+    def read(reader) -> None:
+        while not stop.is_set():
+            reader.get_position()
+            reader.get_servo_angle()
+
+    threads = [threading.Thread(target=read, args=(r,), daemon=True) for r in readers]
+    for thread in threads:
+        thread.start()
+    early = []
+    try:
+        for _ in range(4):
+            assert arm.set_position(*start, speed=300, mvacc=3000, wait=True) == 0
+            sent = time.monotonic()
+            assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0
+            assert wait_for(lambda: arm.get_state() == (0, 2), timeout=3 * expected + 1.0, period=0.0)
+            early.append(sent + expected - time.monotonic())
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(1.0)
+    assert max(early) <= 0.0, f"moves ended up to {1000 * max(early):.1f} ms before they could have"
 
 
 def test_set_servo_angle_wait_and_no_wait(emu, arm):

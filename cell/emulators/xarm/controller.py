@@ -356,8 +356,15 @@ class XArmController:
     # ----------------------------------------------------------------- time
 
     def tick(self, now: float) -> None:
-        """Advance everything (moves, gripper, timers, protective stop) to ``now`` (monotonic s)."""
-        dt = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
+        """Advance everything (moves, gripper, timers, protective stop) to ``now`` (monotonic s).
+
+        A ``now`` earlier than the last tick's (a clock read before its caller waited for the lock)
+        advances nothing and leaves the controller's clock where it was: time is counted once, so a
+        move never runs ahead of the wall clock however the callers' reads interleave.
+        """
+        if self._last_tick is not None and now < self._last_tick:
+            now = self._last_tick
+        dt = 0.0 if self._last_tick is None else now - self._last_tick
         self._last_tick = now
         self.gripper.tick(now)
         self.tool.tick(now)

@@ -265,8 +265,8 @@ class XArmEmulator:
     def _ticker_loop(self) -> None:
         next_report = time.monotonic()
         while not self._stop.wait(TICK_S):
-            now = time.monotonic()
             with self._lock:
+                now = time.monotonic()  # read under the lock: a client's frame may have ticked meanwhile
                 try:
                     self.controller.tick(now)
                     if now >= next_report:
