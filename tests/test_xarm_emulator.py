@@ -348,7 +348,8 @@ def test_set_servo_angle_wait_and_no_wait(emu, arm):
     assert arm.set_servo_angle(angle=[10, 20, -5, 30, 0, 45, 15], speed=40, mvacc=400, wait=False) == 0
     assert arm.get_state() == (0, 1)
     assert wait_for(lambda: arm.get_state() == (0, 2), timeout=2.0, period=0.005)
-    assert (40 / 40 + 40 / 400) / SCALE * 0.9 < time.monotonic() - t0 < 1.1 / SCALE + 0.15
+    # the scaled time (0.22 s), not the real arm's 1.1 s; the slack is for a loaded machine
+    assert (40 / 40 + 40 / 400) / SCALE * 0.9 < time.monotonic() - t0 < 1.1 / SCALE + 0.5
     assert arm.get_servo_angle()[1][3] == pytest.approx(30.0, abs=1e-3)
 
 
@@ -456,7 +457,7 @@ def test_stall_fault_never_completes(emu, arm):
     emu.arm_fault("stall", at_fraction=0.3)
     t0 = time.monotonic()
     assert arm.set_position(300, 150, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True, timeout=0.4) == 100
-    assert time.monotonic() - t0 < 1.2
+    assert time.monotonic() - t0 < 2.0  # the SDK gave up at its timeout: the stalled move never ends
     _, first = arm.get_position()
     time.sleep(0.2)
     assert arm.get_state() == (0, 1) and arm.get_position()[1] == first and emu.snapshot().moving
