@@ -439,7 +439,10 @@ def test_collision_fault_from_the_plan(emu_with):
     make_ready(arm)
     start, end = [300.0, -100.0, 200.0, 180.0, 0.0, 0.0], [300.0, 100.0, 200.0, 180.0, 0.0, 0.0]
     assert arm.set_position(*start, speed=300, wait=True) == 0  # motion command 1: fine
-    assert arm.set_position(*end, speed=200, mvacc=2000, wait=True) == 1  # 2: collision, SDK says HAS_ERROR
+    # motion command 2: collision half way, the SDK says HAS_ERROR. Slow (4.1 s on the real arm, 0.8 s
+    # scaled) so that the collision comes after the frame the SDK sends right after the move's reply
+    # (see test_serve_runs_until_sigint_and_prints_connections_and_faults).
+    assert arm.set_position(*end, speed=50, mvacc=500, wait=True) == 1
     assert arm.error_code == 31
     assert wait_for(lambda: arm.get_state() == (0, 4), timeout=1.0)
     _, stopped = arm.get_position()
@@ -487,7 +490,8 @@ def test_estop_fault_reaches_the_sdk_as_an_emergency_stop(emu_with):
     arm = connect(emu)
     make_ready(arm)
     emu.arm_fault("estop")
-    code = arm.set_position(300, 100, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True)
+    # slow, so the stop comes after the SDK's frame that follows the move's reply (as for a collision)
+    code = arm.set_position(300, 100, 250, 180, 0, 0, speed=40, mvacc=400, wait=True)
     assert code in (-9, 1)  # EMERGENCY_STOP if the SDK polls state 4 first, HAS_ERROR if a report came first
     assert wait_for(
         lambda: arm.error_code == 1 and arm.state == 4, timeout=5.0
@@ -606,7 +610,12 @@ def test_serve_runs_until_sigint_and_prints_connections_and_faults():
         assert f"xArm 7 emulator (firmware v2.6.0) on {host}" in banner and "collision@1" in banner
         arm = connect(host)  # the emulator runs in the child process
         make_ready(arm)
-        assert arm.set_position(300, 100, 200, 180, 0, 0, speed=200, mvacc=2000, wait=True) == 1
+        # Slow enough (4 s on the real arm, 0.8 s scaled; the collision at half of it) that
+        # the collision comes after the frame the SDK sends right after the move's reply: with
+        # wait=True it restores the feedback type, and the SDK reads "ready" from that frame's
+        # status byte, not the move's, so a collision before its reply makes set_position return
+        # 9 (not ready) instead of 1 (error), as it would on the real arm.
+        assert arm.set_position(300, 100, 200, 180, 0, 0, speed=40, mvacc=400, wait=True) == 1
         assert arm.error_code == 31
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=5)
