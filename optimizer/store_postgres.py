@@ -26,7 +26,10 @@ one makes its tables in an empty database, and refuses, with one line, a databas
 tables or a study of a newer schema. A lost connection raises :class:`StudyConnectionError` naming
 the study and saying whether the change was applied: a transaction is either committed or not,
 and only a connection lost during the COMMIT itself leaves the caller unsure which (reconnecting is
-not this module's business yet).
+not this module's business yet). So does a statement that the server gave up on, past the session's
+``lock_timeout`` or ``statement_timeout`` (:class:`~optimizer.study_connection.StudyTimeouts`), naming
+the timeout and its length: its transaction is rolled back whole, and the cell parks and retries as
+it does for a lost server instead of waiting on it.
 
 psycopg 3 is imported only when a study is opened: ``pip install 'paperbot[study]'``. The tables'
 SQL is :mod:`optimizer.study_schema`; reaching the server (the connection's settings, making the
@@ -63,8 +66,10 @@ from optimizer.store_rules import (
     record_from_row,
 )
 from optimizer.study_connection import (
+    DEFAULT_TIMEOUTS,
     StudyConnectionError,
     StudyExistsError,
+    StudyTimeouts,
     connect,
     create_database,
     first_line,
@@ -98,14 +103,21 @@ class _Change:
 class PostgresTrialStore(TrialStoreBase):
     """The trial store of one cell in a study kept in PostgreSQL (the same API as :class:`~optimizer.store.TrialStore`)."""
 
-    def __init__(self, study: str, cell: str = DEFAULT_CELL, readonly: bool = False) -> None:
+    def __init__(
+        self,
+        study: str,
+        cell: str = DEFAULT_CELL,
+        readonly: bool = False,
+        timeouts: StudyTimeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
         """Open the study ``study`` (a URL or conninfo) for ``cell``, making its tables in an empty database.
 
-        ``readonly`` opens an existing study without writing to it. Raises StoreError (one line)
-        for a database that is not a paperbot study, or a study of a newer schema, and
-        StudyConnectionError when the database cannot be reached.
+        ``readonly`` opens an existing study without writing to it. ``timeouts``: how long one
+        statement of the store's sessions may wait on the server (this one's and every reconnect's).
+        Raises StoreError (one line) for a database that is not a paperbot study, or a study of a
+        newer schema, and StudyConnectionError when the database cannot be reached.
         """
-        self._open(study, cell, readonly, must_be_new=False)
+        self._open(study, cell, readonly, must_be_new=False, timeouts=timeouts)
 
     @classmethod
     def create(cls, study: str) -> None:
@@ -126,17 +138,29 @@ class PostgresTrialStore(TrialStoreBase):
             store._open(study, DEFAULT_CELL, readonly=False, must_be_new=True)
         store.close()
 
-    def _open(self, study: str, cell: str, readonly: bool, must_be_new: bool) -> None:
+    def _open(
+        self,
+        study: str,
+        cell: str,
+        readonly: bool,
+        must_be_new: bool,
+        timeouts: StudyTimeouts = DEFAULT_TIMEOUTS,
+    ) -> None:
         if not isinstance(cell, str) or not cell.strip():
             raise StoreError(f"a cell needs a name, got {cell!r}")
         self.study = study_name(study)
         self._url = study  # kept for reconnect(); never shown (it may hold a password)
         self.cell = cell
         self.readonly = readonly
+        self._timeouts = timeouts
         self._lock = threading.RLock()  # one transaction or read at a time on the connection
-        self._db = connect(study, self.study, f"paperbot {cell}")
+        self._connect(create=not readonly, must_be_new=must_be_new)
+
+    def _connect(self, create: bool, must_be_new: bool = False) -> None:
+        """Open the store's connection and prepare its session (closed again if that fails)."""
+        self._db = connect(self._url, self.study, f"paperbot {self.cell}", self._timeouts)
         try:
-            self._prepare(create=not readonly, must_be_new=must_be_new)
+            self._prepare(create=create, must_be_new=must_be_new)
         except BaseException:
             self._db.close()
             raise
@@ -220,7 +244,11 @@ class PostgresTrialStore(TrialStoreBase):
             raise StoreError(f"study {self.study}: the store is closed")
 
     def _failure(self, exc: BaseException, what: str | None, committing: bool) -> StoreError:
-        """The one-line StoreError for a database error met while ``what`` (None: a read) was under way."""
+        """The one-line StoreError for a database error met while ``what`` (None: a read) was under way.
+
+        A lost connection, and a statement the server gave up on (past ``lock_timeout`` or
+        ``statement_timeout``, or cancelled), are StudyConnectionError: the cell parks and retries.
+        """
         psycopg = import_psycopg()
         sqlstate = getattr(exc, "sqlstate", None) or ""
         lost = self._db.broken or self._db.closed or sqlstate.startswith(("08", "57P"))
@@ -229,8 +257,12 @@ class PostgresTrialStore(TrialStoreBase):
                 f"study {self.study}: the connection was lost while committing {what}: it may or may not"
                 f" have been applied; open the study again and look ({first_line(exc)})"
             )
+        outcome = f"{what} was not applied" if what else "nothing was read"
+        # an error the server answers (a COMMIT's too) leaves its transaction rolled back: not applied
+        fired = None if lost else self._timeouts.fired(exc)
+        if fired:
+            return StudyConnectionError(f"study {self.study}: {fired}: {outcome}")
         if lost or (isinstance(exc, psycopg.OperationalError) and not sqlstate):
-            outcome = f"{what} was not applied" if what else "nothing was read"
             return StudyConnectionError(
                 f"study {self.study}: the connection was lost ({first_line(exc)}): {outcome}"
             )
@@ -287,12 +319,7 @@ class PostgresTrialStore(TrialStoreBase):
         with self._lock:
             with contextlib.suppress(Exception):
                 self._db.close()
-            self._db = connect(self._url, self.study, f"paperbot {self.cell}")
-            try:
-                self._prepare(create=False)
-            except BaseException:
-                self._db.close()
-                raise
+            self._connect(create=False)
 
     # -- the cells of the study -----------------------------------------------------------------
 

@@ -18,6 +18,12 @@ TABLES_V1 = TABLES - {"cells"}
 #: The settings every cell of a study must share: its trials are one search's.
 STUDY_SETTINGS = ("task", "space", "trials_planned")
 SCHEMA_LOCK = 0x7061706572626F74  # the advisory lock ('paperbot') that serializes making the tables
+#: What the store sets on its session once connected. ``lock_timeout`` and ``statement_timeout`` are
+#: set at connect by :func:`optimizer.study_connection.connect` (every session a cell opens has them).
+#: Making and upgrading the tables needs no longer ones: its statements take milliseconds, and the
+#: locks it waits for (:data:`SCHEMA_LOCK`, and the upgrade's ALTER TABLE on paperbot_study) are held
+#: by other cells for one short transaction each; a wait past ``lock_timeout`` is a stuck holder,
+#: reported as StudyConnectionError like any other, not a migration that needed more time.
 SESSION_SETTINGS = (
     "SET synchronous_commit = on",  # every commit is on disk before it returns, whatever the server's default
     "SET idle_in_transaction_session_timeout = '60s'",  # a client stuck inside a transaction frees its locks
