@@ -6,9 +6,10 @@ commands and checking their result. ``update()`` only polls the current step's h
 returns RUNNING with a feedback message such as ``"fold left wing: 3/7 close gripper on corner
 (100%)"``; ``terminate(INVALID)`` cancels what is still running, which halts the device.
 
-Before the first step, every arm target of the script is checked against the arms' workspace and
-joint limits; a script that would leave them fails with a ``safety`` fault naming the step and
-the limit, and nothing of it is sent.
+Before the first step, every arm target of the script, and the path to it, is checked against the
+arms' workspace, joint limits and singularity margin, on the motion checks' thread (the node is
+RUNNING meanwhile); a script that would leave them fails with a ``safety`` fault naming the skill,
+the step and the limit, and nothing of it is sent.
 
 A failed command, or a check that finds the wrong result (the gripper closed on nothing), is a
 *fault*: it is recorded with :meth:`SkillContext.record_fault` and the skill returns FAILURE so
@@ -18,6 +19,7 @@ that the tree's Retry and Fallback branches recover. A skill never turns a fault
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -98,12 +100,16 @@ class DeviceSkill(Skill):
         """Called once every step has succeeded (e.g. to write output ports)."""
 
     def initialise(self) -> None:
-        """Build the script and check all its motions; the first command starts on the first update."""
+        """Build the script and start checking all its motions, off the tick; nothing is sent until it passes."""
         self._steps = self.plan()
         self._index = 0
         self._handles: list[CommandHandle] = []
-        refusal = check_motion_script([(step.label, step.motions) for step in self._steps])
-        self._refused = DeviceFault("safety", self.name, refusal) if refusal else None
+        script = [(step.label, step.motions) for step in self._steps]
+        self._check: Future[str | None] | None = (
+            self.ctx.check_job(check_motion_script, script)
+            if any(step.motions for step in self._steps)
+            else None
+        )
 
     def _start_step(self) -> None:
         started = self._steps[self._index].start()
@@ -111,8 +117,14 @@ class DeviceSkill(Skill):
 
     def update(self) -> Status:
         """Poll the current step; move on when it is done; never waits."""
-        if self._refused is not None:  # the script would take an arm out of bounds: send nothing
-            return self.fail_with(self._refused)
+        if self._check is not None:
+            if not self._check.done():
+                self.feedback_message = f"{self.ACTION}: checking the motion script"
+                return Status.RUNNING
+            refusal = self._check.result()
+            if refusal:  # the script would take an arm out of bounds: send nothing
+                return self.fail_with(DeviceFault("safety", self.name, refusal))
+            self._check = None
         while self._index < len(self._steps):
             if not self._handles:
                 self._start_step()

@@ -3,23 +3,35 @@
 The runner builds one :class:`SkillContext` per run and the tree registry binds it into every
 node (``functools.partial(cls, context=ctx)``), so nodes can be constructed without a context
 (``paperbot tree check`` / ``show``) and only touch devices once ticked.
+
+Nothing a node does on the tick may wait on a disk or a network: the context's workers do that
+work and the node polls. :attr:`SkillContext.store_worker` is the trial store's one user while
+the run ticks (:mod:`skills.store_worker`); :meth:`SkillContext.file_job` writes a trial's files
+(images, cut patterns, force traces); :meth:`SkillContext.check_job` runs a motion script's
+safety check. A simulated clock holds each job (:meth:`cell.devices.clock.SimClock.hold`), so
+simulated time passes at wall speed while the cell waits on one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from cell.devices.clock import Clock
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import AirplaneCell
+from cell.devices.worker_thread import WorkerThread, run_now
 from optimizer.base import Optimizer
 from optimizer.space import DesignSpace
 from optimizer.store_rules import TrialStoreBase
+from skills.store_worker import StoreWorker
+
+T = TypeVar("T")
 
 STOP_THE_RUN = {
     "emergency_stop": "release it",
@@ -62,6 +74,50 @@ class SkillContext:
     stats: dict[str, Any] = field(default_factory=lambda: {"optimizer_wait_s": 0.0, "faults": {}})
     told: set[int] = field(default_factory=set)  # the completed trials the optimizer has been told
     proposal_refused: str | None = None  # why the store refused the last proposal (a full study), else None
+    inline_io: bool = False  # store and file work on the tick thread, as before workers (benchmark baseline)
+    store_worker: StoreWorker = field(init=False)
+    files: WorkerThread | None = field(init=False, default=None)
+    motion_checks: WorkerThread | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        """Start the workers the tick hands its waits to (none with ``inline_io``)."""
+        self.store_worker = StoreWorker(self.store, inline=self.inline_io)
+        if not self.inline_io:
+            self.files = WorkerThread("trial-files")
+            self.motion_checks = WorkerThread("motion-checks")
+
+    # -- work off the tick thread ----------------------------------------------------------------
+
+    def store_job(self, job: Callable[[TrialStoreBase], T]) -> Future[T]:
+        """Run ``job(store)`` on the store's thread; the node polls the Future (held by a simulated clock)."""
+        return self._held(self.store_worker.submit(job))
+
+    def file_job(self, job: Callable[..., T], *args: Any) -> Future[T]:
+        """Write a trial's file(s) with ``job(*args)`` on the files' thread."""
+        return self._held(_run_on(self.files, job, *args))
+
+    def check_job(self, job: Callable[..., T], *args: Any) -> Future[T]:
+        """Run a motion script's safety check ``job(*args)`` on the checks' thread."""
+        return self._held(_run_on(self.motion_checks, job, *args))
+
+    def work_in_flight(self) -> list[Future[Any]]:
+        """Every store, file and check job not finished yet."""
+        workers = [w for w in (self.files, self.motion_checks) if w is not None]
+        return self.store_worker.in_flight() + [f for w in workers for f in w.in_flight()]
+
+    def close_workers(self, timeout: float | None = None) -> list[str]:
+        """Finish the queued work and end the workers; names those still hung after ``timeout`` s each."""
+        hung = [] if self.store_worker.close(timeout) else ["trial-store"]
+        for worker in (self.files, self.motion_checks):
+            if worker is not None and not worker.close(timeout):
+                hung.append(worker.name)
+        return hung
+
+    def _held(self, future: Future[T]) -> Future[T]:
+        hold = getattr(self.cell.clock, "hold", None)
+        if hold is not None and not future.done():
+            hold(future)
+        return future
 
     # -- the optimizer and the store agree (several cells may write one study) ------------------
 
@@ -77,7 +133,8 @@ class SkillContext:
 
         With one cell the tree has told every completed trial itself and this finds none. In a
         study several cells share, it tells this cell's optimizer what the other cells measured
-        since its last ask (and a trial whose tell a lost connection interrupted).
+        since its last ask (and a trial whose tell a lost connection interrupted). It reads the
+        store: call it on the store's thread (:meth:`store_job`) or outside the ticking.
         """
         fresh = [r for r in self.store.trials("completed") if r.trial not in self.told]
         for record in fresh:
@@ -91,19 +148,21 @@ class SkillContext:
         those other cells are building reach it and this cell has none of its own in progress (a
         trial it must finish after a stop). One cell: completed against planned, as always.
         """
-        done = self.store.counts()["completed"]
-        others = len(self.store.others_in_progress())
+        view = self.store_worker.view  # what the store said after its last job: the tick never waits
+        done = view.counts["completed"]
+        others = len(view.others_in_progress)
         said = f"{done}/{self.trials_planned} trials completed" + (
             f", {others} in progress on other cells" if others else ""
         )
         if done >= self.trials_planned:
             return True, said
-        return done + others >= self.trials_planned and self.store.in_progress() is None, said
+        return done + others >= self.trials_planned and view.in_progress is None, said
 
     def keep_measured_trial(self) -> int | None:
         """A trial a stop caught ``measured`` keeps its measurement: complete it and tell it (what RecordTrial does).
 
         Returns its number, or None when this cell's trial in progress (if any) is not measured.
+        It changes the store: call it on the store's thread (:meth:`store_job`) or outside the ticking.
         """
         caught = self.store.in_progress()
         if caught is None or caught.state != "measured" or caught.reward is None:
@@ -124,15 +183,15 @@ class SkillContext:
 
     # -- retry counts that outlive the process (trees.builtins.RetryMemory) ----------------------
 
-    def resume_trial(self, trial: int) -> None:
-        """Pick up a trial a stop interrupted: load the retry counts its last session left.
+    def resume_trial(self, events: list[dict[str, Any]]) -> None:
+        """Pick up a trial a stop interrupted: load the retry counts its last session left in ``events``.
 
         Each retry node still counting when the session ended starts its first run in this session
         from that count, so a trial never gets more attempts than its tree allows however often
-        the run was interrupted.
+        the run was interrupted. ``events`` are the trial's, as the store lists them.
         """
         kept: dict[str, int] = {}
-        for event in self.store.events(trial):
+        for event in events:
             if event["state"] == "retry_count":
                 kept[event["detail"]["node"]] = int(event["detail"]["failures"])
         self.carried_failures = {node: n for node, n in kept.items() if n > 0}
@@ -146,9 +205,9 @@ class SkillContext:
         if self.current_trial is None:
             return
         self.carried_failures.pop(node, None)
-        self.store.note(
-            self.current_trial, "retry_count", {"node": node, "failures": failures}, sim_time=self.sim_time
-        )
+        trial, sim_time = self.current_trial, self.sim_time
+        detail = {"node": node, "failures": failures}
+        self.store_worker.post(lambda store: store.note(trial, "retry_count", detail, sim_time=sim_time))
 
     def record_fault(self, fault: DeviceFault, node: str) -> None:
         """Remember a fault for the trial's failure reason, count it, and append it to the store's events.
@@ -163,9 +222,11 @@ class SkillContext:
             )
         faults = self.stats["faults"]
         faults[fault.kind] = faults.get(fault.kind, 0) + 1
-        self.store.note(
-            self.current_trial,
-            "fault",
-            {"kind": fault.kind, "device": fault.device, "message": fault.message, "node": node},
-            sim_time=self.sim_time,
-        )
+        trial, sim_time = self.current_trial, self.sim_time
+        detail = {"kind": fault.kind, "device": fault.device, "message": fault.message, "node": node}
+        self.store_worker.post(lambda store: store.note(trial, "fault", detail, sim_time=sim_time))
+
+
+def _run_on(worker: WorkerThread | None, job: Callable[..., T], *args: Any) -> Future[T]:
+    """``job(*args)`` on ``worker``, or at once on this thread when there is none (``inline_io``)."""
+    return worker.submit(job, *args) if worker is not None else run_now(job, *args)

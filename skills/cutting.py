@@ -1,12 +1,16 @@
 """Cut the trial's gripper design from a fresh sheet, and bring a failed cutter back (a failed cut takes a new sheet).
 
 Before cutting, the pattern is saved with the trial, as SVG (the vector path in mm) and PNG
-(what the paper's Cricut took), in ``RUN_DIR/trials/NNNN/``, so a run records exactly what was cut.
+(what the paper's Cricut took), in ``RUN_DIR/trials/NNNN/``, so a run records exactly what was cut;
+the files are written on the trial files' thread, and the cut starts once they are.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from cell.devices.cut_pattern import cut_paths, render_png, to_svg
+from cell.devices.handles import future_handle
 from skills.base import DeviceSkill, Step, expect_held
 from skills.design_ports import DESIGN_PORT
 
@@ -21,22 +25,30 @@ class Cut(DeviceSkill):
     ACTION = "cutting"
 
     def plan(self) -> list[Step]:
-        """One step: the cut (validated against the design space first)."""
-        cell = self.gripper_cell()
-        design = self.ctx.space.as_dict(self.ctx.space.validate(self.get_input("design")))
-        if self.ctx.artifacts_dir is not None and self.ctx.current_trial is not None:
-            folder = self.ctx.artifacts_dir / f"{self.ctx.current_trial:04d}"
-            folder.mkdir(parents=True, exist_ok=True)
-            pattern = cut_paths(design)
-            (folder / "cut.svg").write_text(to_svg(pattern))
-            render_png(pattern, folder / "cut.png")
-        return [
-            Step(
-                "cut the pattern",
-                lambda: cell.cutter.cut(design),
-                expect_held(cell.cutter.name, "cut_failed", "nothing cut"),
-            )
-        ]
+        """The pattern saved (when the run keeps a trial folder), then the cut (design validated first)."""
+        cell, ctx = self.gripper_cell(), self.ctx
+        design = ctx.space.as_dict(ctx.space.validate(self.get_input("design")))
+        cut = Step(
+            "cut the pattern",
+            lambda: cell.cutter.cut(design),
+            expect_held(cell.cutter.name, "cut_failed", "nothing cut"),
+        )
+        if ctx.artifacts_dir is None or ctx.current_trial is None:
+            return [cut]
+        folder = ctx.artifacts_dir / f"{ctx.current_trial:04d}"
+        save = Step(
+            "save the cut pattern",
+            lambda: future_handle("save the cut pattern", ctx.file_job(save_cut_pattern, folder, design)),
+        )
+        return [save, cut]
+
+
+def save_cut_pattern(folder: Path, design: dict[str, float]) -> None:
+    """Write ``cut.svg`` and ``cut.png`` of ``design`` into ``folder`` (a full disk raises OSError)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pattern = cut_paths(design)
+    (folder / "cut.svg").write_text(to_svg(pattern))
+    render_png(pattern, folder / "cut.png")
 
 
 class RecoverCutter(DeviceSkill):

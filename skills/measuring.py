@@ -6,7 +6,7 @@ from typing import Any
 
 from py_trees.ports import PortInformation
 
-from cell.devices.handles import DeviceFault
+from cell.devices.handles import CommandHandle, DeviceFault, future_handle
 from cell.devices.interfaces import Landing
 from skills.base import DeviceSkill, Step
 
@@ -17,7 +17,8 @@ class MeasureLanding(DeviceSkill):
     """Locate the newest plane on the runway; its distance is the trial's reward.
 
     The measurement is committed to the trial store (state ``measured``) before the node
-    succeeds, so a crash after it loses nothing. A camera miss is a fault, never a reward.
+    succeeds, so a crash after it loses nothing; the commit and the images (frames and masks,
+    ``RUN_DIR/trials/NNNN/``) are written off the tick. A camera miss is a fault, never a reward.
     """
 
     TASKS = frozenset({"airplane"})
@@ -29,7 +30,7 @@ class MeasureLanding(DeviceSkill):
     ACTION = "measuring landing"
 
     def plan(self) -> list[Step]:
-        """One step: the cameras locate the plane."""
+        """Two steps: the cameras locate the plane; the measurement is committed and its images saved."""
         cameras = self.ctx.cell.cameras
         self._landing: Landing | None = None
 
@@ -40,18 +41,31 @@ class MeasureLanding(DeviceSkill):
             self._landing = landing
             return None
 
-        return [Step("locate the plane on the runway", cameras.locate_landing, check)]
+        def record() -> list[CommandHandle]:
+            """Off the tick: the store commits the measurement, the files' thread saves what was seen."""
+            landing, ctx = self._landing, self.ctx
+            assert landing is not None
+            trial, sim_time = self.get_input("trial"), ctx.sim_time
+            measurement = {"x_m": landing.x_m, "y_m": landing.y_m, "confidence": landing.confidence}
+            commit = ctx.store_job(
+                lambda store: store.mark_measured(trial, landing.x_m, measurement, sim_time=sim_time)
+            )
+            handles = [future_handle("commit the measurement", commit)]
+            seen = getattr(cameras, "last_measurement", None)  # frames and masks, if it has them
+            if seen is not None and ctx.artifacts_dir is not None:
+                saving = ctx.file_job(seen.save, ctx.artifacts_dir / f"{trial:04d}")
+                handles.append(future_handle("save the landing images", saving))
+            return handles
+
+        return [
+            Step("locate the plane on the runway", cameras.locate_landing, check),
+            Step("record the landing", record),
+        ]
 
     def finish(self) -> None:
-        """Commit the measurement and write the distance."""
+        """Write the distance (the measurement is committed: the last step waited for it)."""
         assert self._landing is not None
         landing = self._landing
-        measurement = {"x_m": landing.x_m, "y_m": landing.y_m, "confidence": landing.confidence}
-        trial = self.get_input("trial")
-        self.ctx.store.mark_measured(trial, landing.x_m, measurement, sim_time=self.ctx.sim_time)
-        seen = getattr(self.ctx.cell.cameras, "last_measurement", None)  # frames and masks, if it has them
-        if seen is not None and self.ctx.artifacts_dir is not None:
-            seen.save(self.ctx.artifacts_dir / f"{trial:04d}")
         self._set_output("distance_m", float(landing.x_m))
         self.feedback_message = f"landed at {landing.x_m:.2f} m (lateral {landing.y_m:+.2f} m)"
 

@@ -12,6 +12,7 @@ from and ``paperbot report`` can plot them.
 from __future__ import annotations
 
 import os
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from cell.devices.force import grip_force
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import GripperCell, Pose
 from cell.devices.safety import MoveTo
+from cell.devices.worker_thread import run_now
 from skills.base import DeviceSkill, Skill, Step, expect_held
 from skills.cell_steps import above, moves
 
@@ -151,7 +153,8 @@ class MeasureForce(Skill):
     """The paper's force from the recorded traces; committed to the trial store as the measurement.
 
     The traces are saved to the trial's folder first (:func:`write_traces`, when the run has an
-    artifacts folder), so every measured trial has the traces its force came from.
+    artifacts folder), so every measured trial has the traces its force came from; the file and
+    the commit are written off the tick, one after the other.
     """
 
     TASKS = frozenset({"gripper"})
@@ -162,22 +165,40 @@ class MeasureForce(Skill):
     }
     OUTPUT_PORTS = {"force_n": PortInformation(float, required=False, description="grip force, N")}
 
+    def initialise(self) -> None:
+        """Nothing saved or committed yet."""
+        self._saving: Future[Any] | None = None
+        self._commit: Future[Any] | None = None
+
     def update(self) -> Status:
-        """Filter, take the peak, save the traces, commit; never RUNNING."""
+        """Filter and take the peak; save the traces, then commit, both off the tick (RUNNING meanwhile)."""
+        ctx = self.ctx
         traces = self.get_input("traces")
         trial = self.get_input("trial")
         force = grip_force(traces["left_n"], traces["right_n"])
-        if self.ctx.artifacts_dir is not None:
-            write_traces(
-                self.ctx.artifacts_dir / f"{trial:04d}", traces["t_s"], traces["left_n"], traces["right_n"]
+        if self._saving is None:
+            folder = ctx.artifacts_dir / f"{trial:04d}" if ctx.artifacts_dir is not None else None
+            self._saving = (
+                ctx.file_job(write_traces, folder, traces["t_s"], traces["left_n"], traces["right_n"])
+                if folder is not None
+                else run_now(lambda: None)
             )
-        measurement = {
-            "force_n": force.force_n,
-            "left_n": force.left_n,
-            "right_n": force.right_n,
-            "at_s": force.time_s,
-        }
-        self.ctx.store.mark_measured(trial, force.force_n, measurement, sim_time=self.ctx.sim_time)
+        if self._commit is None and self._saving.done():
+            self._saving.result()
+            measurement = {
+                "force_n": force.force_n,
+                "left_n": force.left_n,
+                "right_n": force.right_n,
+                "at_s": force.time_s,
+            }
+            sim_time = ctx.sim_time
+            self._commit = ctx.store_job(
+                lambda store: store.mark_measured(trial, force.force_n, measurement, sim_time=sim_time)
+            )
+        if self._commit is None or not self._commit.done():
+            self.feedback_message = f"grip force {force.force_n:.3f} N: saving the traces and committing"
+            return Status.RUNNING
+        self._commit.result()  # a store error is raised on the tick: the run ends or parks
         self._set_output("force_n", float(force.force_n))
         self.feedback_message = (
             f"grip force {force.force_n:.3f} N (left {force.left_n:.3f}, right {force.right_n:.3f})"

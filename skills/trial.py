@@ -4,16 +4,20 @@ These nodes are the only place where the tree meets the optimizer (``ask`` in
 :class:`ProposeDesign`, ``tell`` in :class:`RecordTrial`) and the trial store. The order of a
 trial is the one DESIGN.md fixes: the design is committed to the store *before* anything is
 built, the measurement is committed when it is taken, and the optimizer is told only after the
-store has the trial ``completed``.
+store has the trial ``completed``. Each store change runs on the store's own thread
+(:mod:`skills.store_worker`): the node returns RUNNING until it is committed, the tick never waits.
 """
 
 from __future__ import annotations
+
+from concurrent.futures import Future
+from typing import Any
 
 import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from optimizer.store_rules import AllTrialsStartedError
+from optimizer.store_rules import AllTrialsStartedError, TrialRecord, TrialStoreBase
 from skills.base import Skill
 from skills.context import SkillContext
 
@@ -23,8 +27,10 @@ TRIAL_PORT = PortInformation(int, required=True, description="trial number")
 class ProposeDesign(Skill):
     """Ask the optimizer for the next design, off the tick thread; commit it to the store as ``proposed``.
 
-    While the strategy thinks (a surrogate fit may take seconds) the node returns RUNNING. When
-    the store holds a trial still in progress (a resumed run), that trial and its recorded
+    While the strategy thinks (a surrogate fit may take seconds) and while the store commits the
+    proposal (on its own thread: :mod:`skills.store_worker`), the node returns RUNNING; it
+    succeeds only once the proposal is committed, so nothing is built before the store has it.
+    When the store holds a trial still in progress (a resumed run), that trial and its recorded
     design are used instead, without asking.
 
     FAILURE, with no trial, when the store refuses the proposal because the planned trials are
@@ -41,48 +47,57 @@ class ProposeDesign(Skill):
     }
 
     def initialise(self) -> None:
-        """Start thinking (or pick up a pending ask or an unfinished trial)."""
-        ctx = self.ctx
-        ctx.proposal_refused = None
-        self._since = ctx.clock.now()
-        self._resumed = ctx.store.in_progress()
-        if self._resumed is None and ctx.pending_ask is None:
-            start_thinking(ctx)
+        """Start over: what the store holds is looked at once its queued changes are in."""
+        self.ctx.proposal_refused = None
+        self._since = self.ctx.clock.now()
+        self._resumed: TrialRecord | None = None
+        self._started = False
+        self._commit: Future[Any] | None = None  # the proposal's commit, or the resumed trial's events
+        self._design: dict[str, float] = {}
 
     def update(self) -> Status:
-        """Poll the optimizer; when it answers, commit the trial and write the ports."""
+        """Poll the store and the optimizer; succeed when the trial is committed, writing the ports."""
         ctx = self.ctx
-        if self._resumed is not None:
-            trial, design = self._resumed.trial, self._resumed.design
-            ctx.redo_attempt = True  # the attempt the stop interrupted starts over under its own number
-            ctx.resume_trial(trial)  # and its retry nodes go on counting from where they were
-            self.feedback_message = f"trial {trial}: re-running its recorded design after a stop"
-        else:
+        if not self._started:
+            if not ctx.store_worker.idle():  # a change still queued (a halted build's) may be the trial
+                self.feedback_message = "waiting for the trial store"
+                return Status.RUNNING
+            self._started = True
+            self._resumed = ctx.store_worker.view.in_progress
+            if self._resumed is not None:
+                trial = self._resumed.trial
+                self._commit = ctx.store_job(lambda store: store.events(trial))
+            elif ctx.pending_ask is None:
+                start_thinking(ctx)
+        if self._commit is None:  # thinking
             future = ctx.pending_ask
             assert future is not None
             if not future.done():
                 self.feedback_message = f"thinking over {ctx.optimizer.n_observations} observations"
                 return Status.RUNNING
             ctx.pending_ask = None
-            z = future.result()  # an optimizer error is a software fault: it stops the run
-            design = ctx.space.as_dict(z)
-            now = ctx.clock.now()
-            thought, waited = ctx.ask_done_at - ctx.ask_started_at, now - self._since
-            info = {
-                **ctx.optimizer.last_ask_info,
-                "thought_s": round(thought, 3),
-                "cell_waited_s": round(waited, 3),
-            }
-            if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
-                info["observations"] = ctx.ask_observations
-                info["pending_trials"] = list(ctx.ask_pending)
+            self._design = ctx.space.as_dict(future.result())  # an optimizer error stops the run
+            self._commit = self._propose(self._design)
+        if not self._commit.done():
+            self.feedback_message = (
+                "committing the proposal" if self._resumed is None else "reading the trial"
+            )
+            return Status.RUNNING
+        if self._resumed is not None:
+            trial, design = self._resumed.trial, self._resumed.design
+            ctx.redo_attempt = True  # the attempt the stop interrupted starts over under its own number
+            ctx.resume_trial(self._commit.result())  # and its retry nodes go on counting from where they were
+            self.feedback_message = f"trial {trial}: re-running its recorded design after a stop"
+        else:
             try:
-                trial = ctx.store.propose(design, info, sim_time=ctx.sim_time, trial_limit=ctx.trials_planned)
+                trial = self._commit.result()  # a lost study or a full disk: raised, the runner handles it
             except AllTrialsStartedError as full:  # other cells of the study took the last trials meanwhile
                 self.feedback_message = ctx.proposal_refused = str(full)
                 return Status.FAILURE
+            design = self._design
             self.feedback_message = (
-                f"trial {trial}: thought {thought:.1f} s, cell waited {waited:.1f} s: "
+                f"trial {trial}: thought {ctx.ask_done_at - ctx.ask_started_at:.1f} s, "
+                f"cell waited {ctx.clock.now() - self._since:.1f} s: "
                 + ", ".join(f"{k}={v:.1f}" for k, v in design.items())
             )
         ctx.stats["optimizer_wait_s"] += ctx.clock.now() - self._since
@@ -92,24 +107,43 @@ class ProposeDesign(Skill):
         self._set_output("trial", int(trial))
         return Status.SUCCESS
 
+    def _propose(self, design: dict[str, float]) -> Future[int]:
+        """Submit the proposal's commit, with what the optimizer said about the design."""
+        ctx = self.ctx
+        info = {
+            **ctx.optimizer.last_ask_info,
+            "thought_s": round(ctx.ask_done_at - ctx.ask_started_at, 3),
+            "cell_waited_s": round(ctx.clock.now() - self._since, 3),
+        }
+        if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
+            info["observations"] = ctx.ask_observations
+            info["pending_trials"] = list(ctx.ask_pending)
+        sim_time, limit = ctx.sim_time, ctx.trials_planned
+        return ctx.store_job(lambda store: store.propose(design, info, sim_time=sim_time, trial_limit=limit))
+
 
 def start_thinking(ctx: SkillContext) -> None:
     """Submit the next ``ask`` to the optimizer's worker thread (the fit runs off the tick).
 
-    First, on the tick thread (the store's one user): the optimizer is told what other cells of
-    a shared study completed since, and asked with the designs they are building as pending, so
-    it does not propose one of them again. With one cell there are neither.
+    First, on that thread, the store is read (through the store's own thread, which the ask
+    waits for, the tick does not): the optimizer is told what other cells of a shared study
+    completed since, and asked with the designs they are building as pending, so it does not
+    propose one of them again. With one cell there are neither, and it is asked as always.
     """
-    ctx.catch_up()
-    others = ctx.store.others_in_progress()
-    ctx.ask_pending = [record.trial for record in others]
-    ctx.ask_observations = ctx.optimizer.n_observations
-    pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float) if others else None
     ctx.ask_started_at = ctx.ask_done_at = ctx.clock.now()
-    if pending is None:  # one cell: ask() exactly as before pending designs existed
-        ctx.pending_ask = ctx.thinker.submit(ctx.optimizer.ask)
-    else:
-        ctx.pending_ask = ctx.thinker.submit(ctx.optimizer.ask, pending=pending)
+    ctx.ask_pending, ctx.ask_observations = [], ctx.optimizer.n_observations
+    reading = ctx.store_job(lambda store: (ctx.catch_up(), store.others_in_progress())[1])
+
+    def think() -> np.ndarray:
+        others = reading.result()  # the store's answer (a lost study is raised to ProposeDesign)
+        ctx.ask_pending = [record.trial for record in others]
+        ctx.ask_observations = ctx.optimizer.n_observations
+        if not others:  # one cell: ask() exactly as before pending designs existed
+            return ctx.optimizer.ask()
+        pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float)
+        return ctx.optimizer.ask(pending=pending)
+
+    ctx.pending_ask = ctx.thinker.submit(think)
 
     def finished(_future: object) -> None:
         ctx.ask_done_at = ctx.clock.now()  # the runner keeps simulated time in step with wall time meanwhile
@@ -141,7 +175,32 @@ class AskNextDesign(Skill):
         return Status.SUCCESS
 
 
-class BeginAttempt(Skill):
+class _StoreStep(Skill):
+    """A bookkeeping node whose change runs on the store's thread: RUNNING until it is committed."""
+
+    def initialise(self) -> None:
+        """Nothing submitted yet."""
+        self._commit: Future[Any] | None = None
+
+    def submit(self, ctx: SkillContext) -> Future[Any]:
+        """Submit this node's store job (the subclass says which)."""
+        raise NotImplementedError
+
+    def committed(self, ctx: SkillContext, result: Any) -> Status:
+        """What the node does once its job returned ``result``."""
+        raise NotImplementedError
+
+    def update(self) -> Status:
+        """Submit once, then poll; a store error is raised on the tick (the run ends or parks)."""
+        if self._commit is None:
+            self._commit = self.submit(self.ctx)
+        if not self._commit.done():
+            self.feedback_message = "waiting for the trial store"
+            return Status.RUNNING
+        return self.committed(self.ctx, self._commit.result())
+
+
+class BeginAttempt(_StoreStep):
     """Mark the trial ``building`` and count one more build attempt."""
 
     STARTS_ATTEMPT = True
@@ -150,33 +209,44 @@ class BeginAttempt(Skill):
     INPUT_PORTS = {"trial": TRIAL_PORT}
     OUTPUT_PORTS: dict = {}
 
-    def update(self) -> Status:
-        """Commit the attempt; never RUNNING."""
-        ctx = self.ctx
-        trial = self.get_input("trial")
-        attempt = ctx.store.begin_attempt(trial, sim_time=ctx.sim_time, redo=ctx.redo_attempt)
+    def submit(self, ctx: SkillContext) -> Future[Any]:
+        """Commit the attempt."""
+        trial, sim_time, redo = self.get_input("trial"), ctx.sim_time, ctx.redo_attempt
         ctx.redo_attempt = False
-        ctx.cell.begin_attempt(
-            trial, attempt
-        )  # simulated devices key its randomness on (seed, trial, attempt)
+        return ctx.store_job(lambda store: (trial, store.begin_attempt(trial, sim_time=sim_time, redo=redo)))
+
+    def committed(self, ctx: SkillContext, result: Any) -> Status:
+        """The simulated devices key their randomness on (seed, trial, attempt)."""
+        trial, attempt = result
+        ctx.cell.begin_attempt(trial, attempt)
         self.feedback_message = f"attempt {attempt}"
         return Status.SUCCESS
 
 
-class RecordTrial(Skill):
+class RecordTrial(_StoreStep):
     """Complete the measured trial in the store, then tell the optimizer its reward."""
 
     INPUT_PORTS = {"trial": TRIAL_PORT}
     OUTPUT_PORTS = {"reward": PortInformation(float, required=False, description="the reward told")}
 
-    def update(self) -> Status:
+    def submit(self, ctx: SkillContext) -> Future[Any]:
         """Store first, then tell: the store is the source of truth for resume."""
-        ctx = self.ctx
-        record = ctx.store.get(self.get_input("trial"))
+        trial, sim_time = self.get_input("trial"), ctx.sim_time
+
+        def complete(store: TrialStoreBase) -> TrialRecord:
+            record = store.get(trial)
+            if record.state == "measured" and record.reward is not None:
+                store.complete(record.trial, sim_time=sim_time)
+            return record
+
+        return ctx.store_job(complete)
+
+    def committed(self, ctx: SkillContext, result: Any) -> Status:
+        """Tell the optimizer the completed trial."""
+        record: TrialRecord = result
         if record.state != "measured" or record.reward is None:
             self.feedback_message = f"trial {record.trial} is {record.state}, not measured: nothing to record"
             return Status.FAILURE
-        ctx.store.complete(record.trial, sim_time=ctx.sim_time)
         ctx.tell(record.trial, record.design, float(record.reward))
         ctx.trials_recorded += 1
         self._set_output("reward", float(record.reward))
@@ -184,7 +254,7 @@ class RecordTrial(Skill):
         return Status.SUCCESS
 
 
-class RecordFailedTrial(Skill):
+class RecordFailedTrial(_StoreStep):
     """Retries and recovery are exhausted: record the trial ``failed`` with the last fault as its reason.
 
     Returns FAILURE (which stops the trial loop, and the run is aborted with the arms parked)
@@ -196,20 +266,34 @@ class RecordFailedTrial(Skill):
     OUTPUT_PORTS: dict = {}
 
     def update(self) -> Status:
-        """Commit the failure and decide whether the run can go on."""
-        ctx = self.ctx
-        if ctx.proposal_refused is not None:  # no trial was proposed: the study is full
-            self.feedback_message = f"no trial to record: {ctx.proposal_refused}"
+        """No trial was proposed (the study is full): nothing to record; else commit the failure."""
+        if self.ctx.proposal_refused is not None:
+            self.feedback_message = f"no trial to record: {self.ctx.proposal_refused}"
             return Status.FAILURE
-        record = ctx.store.get(self.get_input("trial"))
+        return super().update()
+
+    def submit(self, ctx: SkillContext) -> Future[Any]:
+        """Commit the failure (unless the trial finished already) and count the failures in a row."""
+        trial, sim_time = self.get_input("trial"), ctx.sim_time
+        fault = ctx.last_fault
+        reason = f"retries exhausted; last fault {fault.kind}: {fault}" if fault else "retries exhausted"
+
+        def fail(store: TrialStoreBase) -> tuple[TrialRecord, str, int]:
+            record = store.get(trial)
+            if record.state in ("completed", "failed"):
+                return record, reason, 0
+            store.fail(record.trial, reason, sim_time=sim_time)
+            return record, reason, store.consecutive_failures()
+
+        return ctx.store_job(fail)
+
+    def committed(self, ctx: SkillContext, result: Any) -> Status:
+        """Decide whether the run can go on."""
+        record, reason, in_a_row = result
         if record.state in ("completed", "failed"):
             self.feedback_message = f"trial {record.trial} already {record.state}"
             return Status.SUCCESS
-        fault = ctx.last_fault
-        reason = f"retries exhausted; last fault {fault.kind}: {fault}" if fault else "retries exhausted"
-        ctx.store.fail(record.trial, reason, sim_time=ctx.sim_time)
         ctx.trials_recorded += 1
-        in_a_row = ctx.store.consecutive_failures()
         if in_a_row >= ctx.max_consecutive_failures:
             ctx.abort_reason = f"{in_a_row} trials failed in a row (last: {reason})"
             self.feedback_message = ctx.abort_reason

@@ -110,11 +110,17 @@ def read_output(node, port):
     return py_trees.blackboard.Blackboard.get(f"/test/{port}")
 
 
+def settle(ctx: SkillContext) -> None:
+    """Wait until the context's store and file jobs are done (what a session's end waits for)."""
+    concurrent.futures.wait(ctx.work_in_flight())
+
+
 def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> Status:
     """Tick ``node`` on the simulated clock until it leaves RUNNING (waiting, as the runner does, for held work)."""
     for _ in range(max_ticks):
         node.tick_once()
         if node.status != Status.RUNNING:
+            settle(ctx)
             return node.status
         held = ctx.cell.clock.held_work()
         if held:  # e.g. the cameras' image work: simulated time waits for it

@@ -172,8 +172,11 @@ def test_terminate_invalid_halts_the_running_motion(sim):
     ctx, world = sim
     tick_until_done(bind(LoadPaper("load", ctx)), ctx)
     node = bind(Fold("fold", ctx), side=Side.LEFT, design=GOOD_DESIGN)
-    for _ in range(3):
+    for _ in range(1000):  # until the script passed its check (off the tick) and a motion is under way
         node.tick_once()
+        if node._handles:
+            break
+        concurrent.futures.wait(ctx.cell.clock.held_work())
         ctx.cell.clock.advance(0.1)
     assert node.status == Status.RUNNING
     handles = list(node._handles)
@@ -271,7 +274,8 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     wait_for_answer(ctx)
     propose = bind(ProposeDesign("propose", ctx))
     propose.tick_once()
-    assert propose.status == Status.SUCCESS  # the answer was there: no second ask, no wait
+    assert propose.feedback_message == "committing the proposal"  # the answer was there: no second ask
+    assert tick_until_done(propose, ctx) == Status.SUCCESS
     assert len(strategy.threads) == 1 and len(strategy.answers) == 1
     design = read_output(propose, "design")
     assert design == ctx.space.as_dict(strategy.answers[0])
@@ -286,6 +290,7 @@ def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
     ctx.store.begin_attempt(trial)
     ctx.store.mark_measured(trial, 1.0, {})
     ctx.store.complete(trial)
+    ctx.store_worker.refresh()  # changed beside the store's worker: the tick's view reads it again
     node = bind(AskNextDesign("think_ahead", ctx))
     assert tick_until_done(node, ctx) == Status.SUCCESS
     assert node.feedback_message == "no trial left to think about"
@@ -296,6 +301,7 @@ def test_propose_design_reuses_the_trial_left_in_progress(sim):
     ctx, _ = sim
     trial = ctx.store.propose(GOOD_DESIGN)
     ctx.store.begin_attempt(trial)
+    ctx.store_worker.refresh()
     node = bind(ProposeDesign("propose", ctx))
     assert tick_until_done(node, ctx) == Status.SUCCESS
     assert read_output(node, "trial") == trial and read_output(node, "design") == GOOD_DESIGN
@@ -323,6 +329,7 @@ def test_begin_attempt_counts_and_trials_remaining_compares_with_the_plan(sim):
     assert tick_until_done(bind(TrialsRemaining("remaining", ctx)), ctx) == Status.SUCCESS
     ctx.store.mark_measured(trial, 1.0, {})
     ctx.store.complete(trial)
+    ctx.store_worker.refresh()
     assert tick_until_done(bind(TrialsRemaining("remaining2", ctx)), ctx) == Status.FAILURE
 
 

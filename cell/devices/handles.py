@@ -16,6 +16,7 @@ from __future__ import annotations
 import enum
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 
@@ -135,3 +136,19 @@ def failed_handle(description: str, fault: DeviceFault) -> CommandHandle:
     handle = CommandHandle(description)
     handle.fail(fault)
     return handle
+
+
+def future_handle(description: str, future: Future[Any]) -> CommandHandle:
+    """A handle that follows work running off the tick thread (a store commit, a file written).
+
+    It is done with the job's result when the job returns. A job that raised is not a cell fault
+    (a full disk, an unreachable study, a refused state change are not things a retry mends):
+    :meth:`CommandHandle.poll` raises the job's exception on the tick thread, where it ends or
+    parks the run exactly as if the tick had made the call itself.
+    """
+
+    def poll(handle: CommandHandle) -> None:
+        if future.done():
+            handle.succeed(future.result())  # raises the job's exception, if it had one
+
+    return CommandHandle(description, poll_hook=poll)

@@ -120,7 +120,7 @@ class RunProgress:
         new_trial = ctx.trials_recorded != self._recorded
         if new_trial:
             self._recorded = ctx.trials_recorded
-            counts = ctx.store.counts()
+            counts = ctx.store_worker.view.counts  # what the store said after its last change: no wait
             previous, self.counts = self.counts, (counts["completed"], counts["failed"])
             if self._first_counts is None:
                 self._first_counts = self.counts
@@ -146,7 +146,7 @@ class RunProgress:
         self._line.plain = f"  {trial}  {self.running_skill()}"[:300]
 
     def _print_trial(self, ctx: Any) -> None:
-        last = ctx.store.last_finished()
+        last = ctx.store_worker.view.last_finished
         if last is None:
             return
         what = f"{last.reward:.3f}" if last.state == "completed" else f"failed ({last.reason})"

@@ -6,10 +6,16 @@ thinking: then the runner waits for it in wall time and advances the simulated c
 wall time that passed, so simulated time stays honest about the cell standing idle.
 
 Signals (after Bluesky's RunEngine): the first SIGINT, SIGTERM or SIGHUP lets the running skill finish,
-halts the tree, parks the arms and marks the run ``paused``; a second one halts the tree and
-the arms at once. Either way ``paperbot resume RUN_DIR`` continues from the trial store. An
-emergency stop reported by an arm pauses the run at once without parking (nothing may move until
-a person releases it).
+halts the tree, parks the arms and marks the run ``paused``; a second one halts the arms at once,
+from a watcher thread of its own (:mod:`cell.runtime.stop_signals`), whatever the tick is doing,
+and the tree on the next tick. Either way ``paperbot resume RUN_DIR`` continues from the trial
+store. An emergency stop reported by an arm pauses the run at once without parking (nothing may
+move until a person releases it).
+
+Nothing on the tick waits on a disk or a network: the trial store, the trial's files and the
+motion checks run on the context's workers (:mod:`skills.context`). The runner raises, on the
+tick, the first failure of a store job nobody waited for, so a full disk or a lost study ends or
+parks the run as a failed call on the tick would.
 
 A study shared by several cells that stops answering (a dropped network, a restarted server) is
 not a failure: the runner halts the tree, parks the arms and tries the study again, with a
@@ -20,17 +26,16 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import signal
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import FrameType
 
 import py_trees
 from py_trees.common import Status
 
 from cell.devices.handles import HandleState
+from cell.runtime.stop_signals import STOP_SIGNALS, StopSignals
 from cell.runtime.ticklog import TickLog
 from optimizer.study_connection import StudyConnectionError
 from skills.base import Skill
@@ -40,8 +45,7 @@ PARK_TIMEOUT_S = 120.0
 STORE_RETRY_FIRST_S = 1.0
 STORE_RETRY_MAX_S = 30.0
 """A study that cannot be reached is tried again after 1 s, then twice as long each time, at most 30 s."""
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-"""A closed terminal or SSH session (SIGHUP) stops a run as SIGTERM does: finish the skill, park, pause."""
+__all__ = ["STOP_SIGNALS", "RunOutcome", "Runner"]
 
 
 @dataclass
@@ -55,20 +59,6 @@ class RunOutcome:
     sim_s: float
     tick_overhead_s: float = 0.0
     faults: dict[str, int] = field(default_factory=dict)
-
-
-class StopRequest:
-    """Counts stop signals; installed as the SIGINT/SIGTERM handler while a run is ticking."""
-
-    def __init__(self) -> None:
-        """No stop requested yet."""
-        self.count = 0
-        self.signal_name = ""
-
-    def __call__(self, signum: int, frame: FrameType | None) -> None:
-        """Signal handler: count one more request."""
-        self.count += 1
-        self.signal_name = signal.Signals(signum).name
 
 
 def _running_skills(root: py_trees.behaviour.Behaviour) -> set[str]:
@@ -99,7 +89,8 @@ class Runner:
         self.tick = start_tick
         self.on_tick = on_tick
         self.sim_speed = sim_speed
-        self.stop = StopRequest()
+        self.stop = StopSignals(lambda: _haltable(context.cell))
+        self.longest_tick_s = 0.0  #: the longest tick of this session, wall seconds (the tick never waits)
         tick_log.attach(root, lambda: context.current_trial)
 
     # -- clock ------------------------------------------------------------------------------------
@@ -111,7 +102,7 @@ class Runner:
             return
         pending = self.context.pending_ask
         working = [pending] if pending is not None and not pending.done() else []
-        working += clock.held_work()  # type: ignore[attr-defined]  # e.g. the cameras' image work
+        working += clock.held_work()  # type: ignore[attr-defined]  # the cameras' image work, store and file jobs
         if working:  # real computation the cell waits on: simulated time goes at wall speed meanwhile
             before = time.monotonic()
             concurrent.futures.wait(
@@ -147,7 +138,7 @@ class Runner:
     def run(self) -> RunOutcome:
         """Tick until the tree finishes or a stop signal is handled; never raises for a signal."""
         ctx = self.context
-        previous = {s: signal.signal(s, self.stop) for s in STOP_SIGNALS}
+        self.stop.__enter__()
         wall_start, sim_start = time.monotonic(), ctx.clock.now()
         overhead = 0.0
         finishing: set[str] | None = None
@@ -157,10 +148,12 @@ class Runner:
                 started = time.monotonic()
                 self.tick += 1
                 try:
+                    ctx.store_worker.raise_if_failed()  # a posted store change that failed: as if it failed here
                     self.tick_log.tick(self.tick, self.root, ctx.sim_time)
                     overhead += time.monotonic() - started
                     if self.on_tick is not None:
                         self.on_tick(self.tick)
+                    self.longest_tick_s = max(self.longest_tick_s, time.monotonic() - started)
                 except StudyConnectionError as lost:  # the shared study: park, wait for it, go on
                     stopped = self._park_until_the_study_answers(lost)
                     if stopped is not None:
@@ -185,7 +178,14 @@ class Runner:
                     break
                 if self.stop.count >= 2:
                     self.tick_log.event(
-                        "signal", tick=self.tick, signal=self.stop.signal_name, action="halt now"
+                        "signal",
+                        tick=self.tick,
+                        signal=self.stop.signal_name,
+                        action="halt now",
+                        devices_halted_s_ago=(
+                            round(time.monotonic() - self.stop.halted_at, 3) if self.stop.halted_at else None
+                        ),
+                        halts_not_confirmed=self.stop.not_confirmed,
                     )
                     self._halt_tree()
                     ctx.cell.halt()
@@ -222,8 +222,7 @@ class Runner:
             except Exception as park_exc:  # noqa: BLE001 - report, the run is failing anyway
                 reason += f"; parking failed too: {park_exc}"
         finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
+            self.stop.__exit__(None, None, None)
         with contextlib.suppress(OSError):
             self.tick_log.event("run_ended", tick=self.tick, state=outcome_state, reason=reason)
         outcome = RunOutcome(
@@ -240,10 +239,7 @@ class Runner:
     def _completion_reason(self) -> str:
         """Why the tree succeeded: every planned trial completed, or (a study) the rest are other cells'."""
         ctx = self.context
-        try:
-            done = ctx.store.counts()["completed"]
-        except StudyConnectionError:
-            return "all planned trials completed or in progress on other cells"
+        done = ctx.store_worker.view.counts["completed"]
         if done >= ctx.trials_planned:
             return "all planned trials completed"
         return (
@@ -265,19 +261,21 @@ class Runner:
         parked = self.park_arms()
         self.tick_log.event("store_wait", tick=self.tick, parked=parked)
         delay, tries = STORE_RETRY_FIRST_S, 0
+        stopped = f"stopped by {{}} while the study could not be reached; {parked}"
         while True:
             waited_until = time.monotonic() + delay
             while time.monotonic() < waited_until:
                 if self.stop.count:
-                    return (
-                        f"stopped by {self.stop.signal_name} while the study could not be reached; {parked}"
-                    )
+                    return stopped.format(self.stop.signal_name)
                 time.sleep(0.05)
             tries += 1
+            attempt = ctx.store_job(self._reconnect)  # on the store's thread: a try may wait on the network
+            while not attempt.done():
+                if self.stop.count:
+                    return stopped.format(self.stop.signal_name)
+                concurrent.futures.wait([attempt], timeout=0.05)
             try:
-                ctx.store.reconnect()
-                kept = ctx.keep_measured_trial()
-                told = ctx.catch_up()
+                kept, told = attempt.result()
             except StudyConnectionError as again:
                 if tries == 1 or tries % 10 == 0:
                     self.tick_log.event("store_still_lost", tick=self.tick, tries=tries, error=str(again))
@@ -290,6 +288,13 @@ class Runner:
             ctx.current_trial = None
             return None
 
+    def _reconnect(self, store: object) -> tuple[int | None, int]:
+        """One try at the study (a store job): reconnect, keep a measured trial, tell what others completed."""
+        ctx = self.context
+        ctx.store.reconnect()
+        ctx.store_worker.forget_failures()  # the events posted while it was lost are lost with it
+        return ctx.keep_measured_trial(), ctx.catch_up()
+
     def _halt_tree(self) -> None:
         """Halt every running node because the session ends (retry nodes keep their counts for resume)."""
         self.context.session_ending = True
@@ -301,3 +306,10 @@ class Runner:
             return "root failed"
         node = failed[-1]
         return f"{node.name}: {node.feedback_message}"
+
+
+def _haltable(cell: object) -> list[object]:
+    """The cell's devices that can be halted: every arm, and any other device with a ``halt()``."""
+    arms = list(getattr(cell, "arms", ()))
+    others = [d for d in getattr(cell, "devices", ()) if callable(getattr(d, "halt", None)) and d not in arms]
+    return arms + others

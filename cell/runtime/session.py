@@ -267,6 +267,9 @@ def plan_run(
 
 
 WEIGHTS_FILE = "surrogate.pt"
+WORKERS_CLOSE_S = 60.0
+"""How long the session's end waits for the store's and the files' queued work: longer than a
+study's statement timeout and a reconnect; a worker still hung then is left to its daemon thread."""
 
 
 def _saved_weights(run_dir: str | Path, optimizer: str) -> Path:
@@ -419,7 +422,7 @@ def _execute_session(
         artifacts_dir=run.path / "trials",
         told=told,
     )
-    kept = context.keep_measured_trial()
+    kept = context.store_job(lambda _store: context.keep_measured_trial()).result()  # before any tick
     root = tree.build(context)
     tick_log = TickLog(run.tick_log_file, session)
     start_tick = _last_tick(run)
@@ -440,6 +443,7 @@ def _execute_session(
             session, state="paused", reason=f"cell not opened: {exc}", ticks=0, last_tick=start_tick
         )
         context.thinker.shutdown(wait=False, cancel_futures=True)
+        context.close_workers(timeout=WORKERS_CLOSE_S)
         store.close()
         raise CellOpenError(str(exc)) from None
     store.set_run_state("running")
@@ -459,6 +463,10 @@ def _execute_session(
     finally:
         # a fit still running is waited for, so the weights saved below are those of one finished fit
         context.thinker.shutdown(wait=True, cancel_futures=True)
+        # the store's queued changes are committed before the session's end is read from it
+        hung = context.close_workers(timeout=WORKERS_CLOSE_S)
+        if hung:
+            tick_log.event("workers_hung", workers=hung, waited_s=WORKERS_CLOSE_S)
         close_problems = cell.close()  # on every way out: completed, paused, aborted, failed, exception
         if close_problems:
             tick_log.event("cell_close_problems", problems=close_problems)

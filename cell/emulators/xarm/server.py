@@ -94,6 +94,7 @@ class XArmEmulator:
         self._listeners: list[socket.socket] = []
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
+        self._silent = threading.Event()  # go_silent(): the link carries nothing either way
         self._t0 = time.monotonic()
         self._started = False
 
@@ -180,6 +181,19 @@ class XArmEmulator:
         with self._lock:
             self.controller.arm_fault(kind, at_fraction)
 
+    def go_silent(self) -> None:
+        """The link stops carrying anything, both ways, with the sockets left open.
+
+        A controller behind a failed switch, or with its cable pulled where no reset reaches the
+        client: frames sent to it are lost unread and it sends nothing, replies and reports alike,
+        while the arm finishes the motion it was making. :meth:`answer_again` ends it.
+        """
+        self._silent.set()
+
+    def answer_again(self) -> None:
+        """The link carries frames again (those lost meanwhile stay lost)."""
+        self._silent.clear()
+
     def drop_connection(self) -> None:
         """Close the client sockets now; the emulator keeps listening, so a later connect works."""
         with self._lock:
@@ -243,6 +257,8 @@ class XArmEmulator:
                 with self._lock:
                     self._close(conn, "disconnected")
                 return
+            if self._silent.is_set():
+                continue  # lost on the way: never read, never answered
             for frame in splitter.feed(data):
                 with self._lock:
                     if not conn.open:
@@ -271,7 +287,11 @@ class XArmEmulator:
                     self.controller.tick(now)
                     if now >= next_report:
                         next_report = max(next_report + p.RICH_REPORT_PERIOD_S, now - p.RICH_REPORT_PERIOD_S)
-                        reporters = [c for c in self._connections.values() if c.kind == "report" and c.open]
+                        reporters = (
+                            [c for c in self._connections.values() if c.kind == "report" and c.open]
+                            if not self._silent.is_set()
+                            else []
+                        )
                         if reporters:
                             packet = self.controller.rich_report(now)
                             for conn in reporters:
@@ -284,7 +304,7 @@ class XArmEmulator:
         """Send pending feedback frames and carry out the controller's requests (lock held)."""
         for client_id, frame in self.controller.take_outbox():
             conn = self._connections.get(client_id)
-            if conn is not None and conn.open:
+            if conn is not None and conn.open and not self._silent.is_set():
                 self._send(conn, frame)
         for action in self.controller.take_actions():
             if action == "drop":
