@@ -17,19 +17,22 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from py_trees.common import Status
 
 from cell.config import load_cell_config
+from cell.devices.handles import HandleState
 from cell.devices.interfaces import Pose
+from cell.devices.safety import MoveTo
 from cell.emulators.xarm import XArmEmulator
 from cell.factory import build_airplane_cell
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import CellOpenError, execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
-from skills import Fold, LoadPaper
+from skills import Fold, HomeArms, LoadPaper
 from skills.design_ports import Side
 from tests.conftest import GOOD_DESIGN, bind, context_for
 
@@ -169,6 +172,49 @@ def test_a_fold_out_of_the_workspace_is_refused_before_any_command_reaches_the_a
         new = folder.commands[sent_before:]
         assert [c for c in new if c.name in ("MOVE_LINE", "MOVE_JOINT")] == []
         assert not any("RS485" in c.name or "GRIPPER" in c.name for c in new)  # not even the gripper opened
+    finally:
+        ctx.thinker.shutdown(wait=True)
+        ctx.store.close()
+        cell.close()
+
+
+CROSSING_BASE = [151.5, 87.6, 0, 180]
+"""A folder mounted here (the example cell's arm, moved and turned) reaches every target of the
+left-wing fold, but the straight line from its park pose to the first one drives J2 to its range end."""
+
+
+def test_a_fold_whose_line_crosses_a_joint_limit_is_refused_before_any_frame_is_sent(tmp_path, emulated):
+    cell_file, folder, _presser = emulated(base=CROSSING_BASE)
+    cell, _world = build_airplane_cell(load_cell_config(cell_file), seed=0)
+    ctx = context_for(cell, tmp_path, trials=1)
+    cell.open()
+    try:
+        assert _tick_wall(bind(HomeArms("home", ctx))) == Status.SUCCESS
+        assert _tick_wall(bind(LoadPaper("load", ctx))) == Status.SUCCESS
+        node = bind(Fold("fold_left_wing", ctx), side=Side.LEFT, design=GOOD_DESIGN)
+        guard = cell.folder
+        joints = np.array(guard.joints_deg())  # where the homed arm is, read from its controller
+        for step in node.plan():  # every target on its own is reachable: a point check passes them all
+            for arm, motion in step.motions:
+                if arm is guard and isinstance(motion, MoveTo):
+                    joints = guard.mount.solve(motion.pose, joints)
+        sent_before = len(folder.commands)
+        assert _tick_wall(node) == Status.FAILURE
+        message = node.feedback_message
+        assert message.startswith("safety: fold_left_wing: step 2/9 'move above the corner': folder: "), (
+            message
+        )
+        assert re.search(r"line point \d+% of the way \(.*\): J2 = -11\d\.\d deg is within", message), message
+        assert [c for c in folder.commands[sent_before:] if c.name in ("MOVE_LINE", "MOVE_JOINT")] == []
+        # the same line sent past the guard: the controller refuses it (C23), so the refusal was due
+        first = next(m for st in node.plan() for a, m in st.motions if a is guard and isinstance(m, MoveTo))
+        unguarded = guard.arm.move_to(first.pose)
+        deadline = time.monotonic() + 60.0
+        while unguarded.poll() is HandleState.PENDING and time.monotonic() < deadline:
+            time.sleep(
+                0.01
+            )  # waits on the handle itself; the deadline only keeps a broken emulator from hanging
+        assert unguarded.state is HandleState.FAILED and "C23" in str(unguarded.fault), unguarded.fault
     finally:
         ctx.thinker.shutdown(wait=True)
         ctx.store.close()

@@ -1,6 +1,8 @@
-"""The safety guard: every arm target checked against the workspace and the joint limits before it is sent."""
+"""The safety guard: every arm target, and the path to it, checked against the workspace, the joint limits and a singularity margin before it is sent."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
@@ -9,7 +11,18 @@ from py_trees.common import Status
 from cell.config import parse_cell
 from cell.devices.handles import HandleState
 from cell.devices.interfaces import Pose
-from cell.devices.safety import ArmMount, GuardedArm, Home, MoveTo, Swing, Workspace, check_motion_script
+from cell.devices import xarm7_kinematics as kinematics
+from cell.devices.path_check import LineSpeed, sample_line
+from cell.devices.safety import (
+    NOMINAL_SEED_DEG,
+    ArmMount,
+    GuardedArm,
+    Home,
+    MoveTo,
+    Swing,
+    Workspace,
+    check_motion_script,
+)
 from cell.factory import build_airplane_cell
 from skills import Fold, LoadPaper, Throw
 from skills.design_ports import Side
@@ -183,3 +196,63 @@ def test_mounted_simulated_arms_reach_every_target_of_the_airplane_skills(mounte
     assert ctx.cell.folder.refusals == [] and ctx.cell.presser.refusals == []
     q = ctx.cell.folder._last_solution
     assert q is not None and np.all(np.isfinite(q))
+
+
+# -- paths, not only targets -------------------------------------------------------------------------
+
+BASE_MOUNT = ArmMount(base=(150, 100, 0, 0), tcp_offset_mm=0.0)
+WIDE = Workspace(x=(-700, 900), y=(-700, 700), z=(-5, 700))
+
+
+def test_a_line_is_sampled_on_the_controllers_grid():
+    start = BASE_MOUNT.solve(Pose(450, 100, 200), NOMINAL_SEED_DEG)
+    position, rpy = BASE_MOUNT.to_base(Pose(550, 100, 200))
+    samples = sample_line(start, position, rpy, 0.0, LineSpeed(100, 2000))
+    assert samples is not None and samples.unreachable is None
+    steps = np.linalg.norm(np.diff(samples.positions_mm, axis=0), axis=1)
+    assert (
+        len(steps) in (20, 21) and np.all(steps <= 5.0) and np.all(steps > 4.7)
+    )  # 100 mm at most 5 mm apart
+    tool, _ = kinematics.forward(samples.end_joints, 0.0)
+    assert np.allclose(tool, position, atol=0.1)  # the last sample is the target
+    turned = sample_line(start, *BASE_MOUNT.to_base(Pose(450, 100, 200, yaw=30)), 0.0, LineSpeed())
+    assert turned is not None and len(turned.fractions) - 1 in (10, 11)  # 30 deg of turn in 3 deg steps
+
+
+def test_a_line_between_two_reachable_targets_that_crosses_a_joint_limit_is_refused():
+    above, beyond = Pose(30, 410, 166), Pose(153, -179, 213)
+    arm, inner = guarded(BASE_MOUNT, WIDE)
+    first = BASE_MOUNT.solve(above, arm._seed())
+    BASE_MOUNT.solve(beyond, first)  # each target on its own is inside every joint range
+    refusal = arm.first_refusal([MoveTo(above), MoveTo(beyond)])
+    assert refusal is not None and refusal[0] == 1
+    assert re.fullmatch(
+        r"line point \d+% of the way \(.+\): J4 = -1\d\.\d deg is within 0\.5 deg of its range \[-11, 225\]",
+        refusal[1],
+    ), refusal[1]
+    assert arm.move_to(above).state is HandleState.DONE
+    handle = arm.move_to(beyond)
+    assert handle.state is HandleState.FAILED and handle.fault.kind == "safety"
+    assert inner.sent == [("move_to", above)]  # the refused line never reached the arm
+
+
+def test_a_line_near_a_singularity_is_refused_at_speed_and_passed_slowly():
+    script = [MoveTo(Pose(373, -51, 464)), MoveTo(Pose(303, -232, 94))]
+    fast = GuardedArm(RecordingArm(), WIDE, Pose(200, 250, 300), BASE_MOUNT, speed=LineSpeed(150, 2000))
+    refusal = fast.first_refusal(script)
+    assert refusal is not None and refusal[0] == 1
+    assert "J5 would need" in refusal[1] and "at 150 mm/s, over the 144 deg/s margin" in refusal[1]
+    slow = GuardedArm(RecordingArm(), WIDE, Pose(200, 250, 300), BASE_MOUNT, speed=LineSpeed(20, 2000))
+    assert slow.first_refusal(script) is None
+    assert (
+        fast.first_refusal([script[0], MoveTo(script[1].pose, speed_mm_s=20)]) is None
+    )  # the move's own speed
+
+
+def test_homing_is_checked_along_its_joint_path():
+    arm, _inner = guarded(BASE_MOUNT, WIDE)
+    assert arm.first_refusal([MoveTo(Pose(500, -200, 100)), Home()]) is None
+    low = Workspace(x=(-700, 900), y=(-700, 700), z=(-5, 320))  # park at z 300; the way there rises above 320
+    arm, _inner = guarded(BASE_MOUNT, low)
+    refusal = arm.first_refusal([MoveTo(Pose(500, -200, 100)), Home()])
+    assert refusal is not None and refusal[0] == 1 and refusal[1].startswith("the joint move "), refusal

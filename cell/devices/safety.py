@@ -1,21 +1,42 @@
-"""Safety before motion: every arm target is checked against its limits before it is sent.
+"""Safety before motion: every arm target, and the path to it, is checked before it is sent.
 
 :class:`GuardedArm` wraps any :class:`~cell.devices.interfaces.Arm`, simulated or real, and checks
-each target before the command reaches the arm: the tool must stay inside the arm's workspace box
-(cell frame), and, for an arm whose mount in the cell is known (:class:`ArmMount`), the joint
-configuration that reaches the target must lie inside the joint limits (xArm 7 kinematics,
-:mod:`cell.devices.xarm7_kinematics`). A refused target fails its command with a ``safety``
-fault and nothing is sent.
+each motion before the command reaches the arm: the tool must stay inside the arm's workspace box
+(cell frame), and, for an arm whose mount in the cell is known (:class:`ArmMount`), the joints
+that carry it there must stay inside the joint limits and away from singularities (xArm 7
+kinematics, :mod:`cell.devices.xarm7_kinematics`). A refused motion fails its command with a
+``safety`` fault and nothing is sent.
 
-Skills check a whole motion script when it starts (:meth:`GuardedArm.check`), before its first
+What is checked, motion by motion, from the joints the previous one left:
+
+- a linear move (:class:`MoveTo`): the straight tool line to the target, sampled on the xArm
+  controller's own grid (every 5 mm and 3 degrees, each sample solved from the previous one:
+  :func:`cell.devices.path_check.sample_line`). Every sample's tool position must be inside the
+  workspace box, every joint at least :data:`LIMIT_MARGIN_DEG` inside its range, no joint may step
+  more than :data:`MAX_JOINT_STEP_DEG` between two samples (the controller refuses 20: a branch
+  switch at a range end or a singularity), and no joint may need more than
+  :data:`JOINT_SPEED_LIMIT_DEG_S` at the move's top speed (:data:`SINGULARITY_SPEED_MARGIN` of the
+  xArm 7's 180 deg/s, which the controller refuses near a singularity). The top speed is the
+  move's own (``MoveTo.speed_mm_s``) or the arm's configured one (:class:`LineSpeed`);
+- homing (:class:`Home`): the joint move to the park configuration, interpolated every degree, the
+  tool inside the box all the way and the joints inside their ranges;
+- the throwing swing (:class:`Swing`): the release angle inside the swing, and the swing joint's
+  whole travel, every degree, inside its range with the tool inside the box.
+
+A refusal names the sample and the limit: ``line point 40% of the way (312, 48, 120): J2 =
+-117.6 deg is within 1 deg of its range [-118, 120]``.
+
+Skills check a whole motion script when it starts (:func:`check_motion_script`), before its first
 move, so a design that would take an arm out of bounds half-way through a fold is refused
-before the fold begins. The check chains the joint solutions from one target to the next, as
-the arm would travel them.
+before the fold begins. The check chains the joints from one motion to the next, as the arm
+would travel them.
 """
 
 from __future__ import annotations
 
 import math
+import threading
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,6 +46,7 @@ import numpy as np
 from cell.devices import xarm7_kinematics as kinematics
 from cell.devices.handles import CommandHandle, DeviceFault, failed_handle
 from cell.devices.interfaces import Arm, Pose
+from cell.devices.path_check import LINE_STEP_MM, LineSamples, LineSpeed, sample_joint_move, sample_line
 
 TOOL_DOWN_ROLL_DEG = 180.0
 """Every target of the cell's skills has the tool pointing straight down (roll 180, pitch 0)."""
@@ -32,6 +54,22 @@ TOOL_DOWN_ROLL_DEG = 180.0
 NOMINAL_SEED_DEG = np.array([0.0, -20.0, 0.0, 60.0, 0.0, 80.0, 0.0])
 """A tool-down, elbow-up configuration of the xArm 7 to solve from when nothing better is known
 (and the configuration family the park pose is always solved in, so homing is repeatable)."""
+
+LIMIT_MARGIN_DEG = 0.5
+"""Every joint of a line's samples stays at least this far inside its range."""
+MAX_JOINT_STEP_DEG = 10.0
+"""No joint may step more than this between two line samples (the controller refuses 20 deg)."""
+XARM7_JOINT_SPEED_DEG_S = 180.0
+"""The xArm 7's joint speed limit: a line that needs more, near a singularity, is refused (C24)."""
+SINGULARITY_SPEED_MARGIN = 0.8
+"""The guard allows a line this share of the joint speed limit at the move's top speed..."""
+JOINT_SPEED_LIMIT_DEG_S = SINGULARITY_SPEED_MARGIN * XARM7_JOINT_SPEED_DEG_S
+"""...144 deg/s: the singularity margin."""
+RANGE_END_DEG = 5.0
+"""A joint this close to its range end when the joints jump is said to have run into it."""
+SAME_START_DEG = 0.05
+"""A line checked from joints this close (each joint) to the arm's present ones needs no new check."""
+CHECKED_LINES_KEPT = 64
 
 
 @dataclass(frozen=True)
@@ -133,11 +171,42 @@ def _at(pose: Pose) -> str:
     return f"({pose.x:.0f}, {pose.y:.0f}, {pose.z:.0f})"
 
 
+def _range_refusal(
+    joints_deg: np.ndarray, limits: Sequence[tuple[float, float]], margin: float
+) -> str | None:
+    """Which joint is outside its range, or within ``margin`` of its end; None when all are clear."""
+    outside = kinematics.joint_limit_violations(joints_deg, limits)
+    if outside:
+        return outside[0]
+    for k, (value, (low, high)) in enumerate(zip(joints_deg, limits, strict=True), start=1):
+        if value < low + margin or value > high - margin:
+            return f"J{k} = {value:.1f} deg is within {margin:g} deg of its range [{low:g}, {high:g}]"
+    return None
+
+
+def configured_speed(arm: Arm) -> LineSpeed:
+    """The linear speed and acceleration ``arm`` runs its moves at, as its cell file configured them.
+
+    An xArm driver carries them in its ``settings`` (``speed_mm_s``, ``acceleration_mm_s2``); a
+    simulated arm has a ``speed_mm_s``; whatever is missing is the cell file's default.
+    """
+    settings = getattr(arm, "settings", None)
+    default = LineSpeed()
+    speed = getattr(settings, "speed_mm_s", None) or getattr(arm, "speed_mm_s", None)
+    acceleration = getattr(settings, "acceleration_mm_s2", None)
+    return LineSpeed(
+        float(speed) if isinstance(speed, int | float) else default.speed_mm_s,
+        float(acceleration) if isinstance(acceleration, int | float) else default.acceleration_mm_s2,
+    )
+
+
 class GuardedArm:
-    """An arm whose every target is checked before it is sent (the :class:`Arm` protocol, and :meth:`check`).
+    """An arm whose every motion, and the path to it, is checked before it is sent (the :class:`Arm` protocol, and :meth:`check`).
 
     ``joints`` reads the arm's present joint angles (a real arm's controller report), the seed of
     the first joint solution; without it the guard keeps its own from the last target it passed.
+    ``speed`` is how fast the arm runs a linear move that names no speed of its own (default: what
+    the arm says it is configured to, :func:`configured_speed`).
     """
 
     def __init__(
@@ -147,15 +216,23 @@ class GuardedArm:
         park: Pose,
         mount: ArmMount | None = None,
         joints: Callable[[], Sequence[float] | None] | None = None,
+        speed: LineSpeed | None = None,
     ) -> None:
-        """Guard ``arm``; with ``mount`` the joint limits are checked too."""
+        """Guard ``arm``; with ``mount`` the joint limits and the paths' joints are checked too."""
         self.arm = arm
         self.name = arm.name
         self.workspace = workspace
         self.park = park
         self.mount = mount
+        self.speed = speed or configured_speed(arm)
         self._joints = joints
         self._last_solution: np.ndarray | None = None
+        # lines already checked (start joints, move, verdict): a script's check, made off the tick,
+        # makes each of its moves' own check at send time a lookup
+        self._checked: deque[tuple[np.ndarray, tuple[Any, ...], tuple[str | None, np.ndarray]]] = deque(
+            maxlen=CHECKED_LINES_KEPT
+        )
+        self._checked_lock = threading.Lock()
         self.refusals: list[str] = []  #: every refused target, for the record
 
     def __getattr__(self, attribute: str) -> Any:
@@ -183,7 +260,7 @@ class GuardedArm:
         return self._walk(motions)[0]
 
     def _walk(self, motions: Sequence[Motion]) -> tuple[tuple[int, str] | None, np.ndarray | None]:
-        """Check ``motions`` in order, chaining joint solutions; (first refusal or None, last joints)."""
+        """Check ``motions`` in order, chaining the joints; (first refusal or None, last joints)."""
         joints: np.ndarray | None = None
         for index, motion in enumerate(motions):
             pose = (
@@ -196,20 +273,116 @@ class GuardedArm:
             if self.mount is None:
                 continue
             try:
-                joints = self._seed() if joints is None else joints
-                if isinstance(motion, Home):
-                    joints = self.mount.park_joints(self.park)  # homing is a joint move to this configuration
-                elif pose is not None:
-                    joints = self.mount.solve(pose, joints)
+                start = self._seed() if joints is None else joints
+                if isinstance(motion, MoveTo):
+                    refusal, end = self._check_line(start, motion)
+                elif isinstance(motion, Home):  # homing is a joint move to the park configuration
+                    refusal, end = self._check_joint_move(start, self.mount.park_joints(self.park))
                 else:
-                    assert isinstance(motion, Swing)
-                    refusal = self._check_swing(motion.release_deg, joints)
-                    if refusal:
-                        return (index, refusal), joints
+                    refusal, end = self._check_swing(motion.release_deg, start), start
             except kinematics.Unreachable as exc:
                 where = f"target {_at(pose)}" if pose is not None else "the swing"
                 return (index, f"{where} refused: {exc}"), joints
+            if refusal:
+                return (index, refusal), joints
+            joints = end
         return None, joints
+
+    def _check_line(self, start: np.ndarray, move: MoveTo) -> tuple[str | None, np.ndarray]:
+        """The linear move from ``start``: (refusal or None, the joints it ends at); remembered."""
+        limits = (move, self.workspace, self.mount, self.speed)
+        with self._checked_lock:
+            for checked_start, checked_limits, verdict in self._checked:
+                if checked_limits == limits and np.all(np.abs(checked_start - start) <= SAME_START_DEG):
+                    return verdict
+        verdict = self._sample_line(start, move)
+        with self._checked_lock:
+            self._checked.append((np.array(start, dtype=float), limits, verdict))
+        return verdict
+
+    def _sample_line(self, start: np.ndarray, move: MoveTo) -> tuple[str | None, np.ndarray]:
+        """The linear move's samples against the box, the joint ranges and the singularity margin."""
+        assert self.mount is not None
+        position, rpy = self.mount.to_base(move.pose)
+        speed = LineSpeed(move.speed_mm_s, self.speed.acceleration_mm_s2) if move.speed_mm_s else self.speed
+        samples = sample_line(start, position, rpy, self.mount.tcp_offset_mm, speed)
+        if samples is None:  # too short to plan: the arm stays where it is
+            return None, start
+        target = f"target {_at(move.pose)}"
+        solved, last = len(samples.joints_deg), len(samples.fractions) - 1
+        inside = [self.workspace.refuses(self._cell(samples, i)) is None for i in range(solved)]
+        problem = next(
+            (
+                (i, refusal)
+                for i in range(1, solved)
+                if (refusal := self._sample_refusal(samples, i, speed, any(inside[:i])))
+            ),
+            None,
+        )
+        if problem is None and samples.unreachable is None:
+            return None, samples.end_joints
+        try:  # a target out of reach is named as such, not by where its line first meets trouble
+            self.mount.solve(move.pose, start)
+        except kinematics.Unreachable as exc:
+            return f"{target} refused: {exc}", start
+        i, refusal = problem if problem is not None else (solved, f"unreachable: {samples.unreachable}")
+        if i == last:
+            return f"{target} refused: {refusal}", start
+        where = f"line point {samples.fractions[i]:.0%} of the way {_at(self._cell(samples, i))}"
+        return f"{where}: {refusal}", start
+
+    def _cell(self, samples: LineSamples, i: int) -> Pose:
+        assert self.mount is not None
+        return self.mount.to_cell(samples.positions_mm[i], 0.0)
+
+    def _sample_refusal(self, samples: LineSamples, i: int, speed: LineSpeed, entered: bool) -> str | None:
+        """Why line sample ``i`` (solved) is refused, or None; the box counts once the tool has ``entered`` it."""
+        assert self.mount is not None
+        outside = self.workspace.refuses(self._cell(samples, i)) if entered else None
+        if outside:
+            return outside
+        joints, previous = samples.joints_deg[i], samples.joints_deg[i - 1]
+        limits = self.mount.joint_limits_deg
+        out_of_range = _range_refusal(joints, limits, LIMIT_MARGIN_DEG)
+        if out_of_range:
+            return out_of_range
+        step = np.abs(joints - previous)
+        k = int(np.argmax(step))
+        if step[k] > MAX_JOINT_STEP_DEG:
+            at_end = [
+                j + 1
+                for j, (value, (low, high)) in enumerate(zip(previous, limits, strict=True))
+                if min(value - low, high - value) < RANGE_END_DEG
+            ]
+            cause = f"J{at_end[0]} is at its range end" if at_end else "a singularity"
+            return (
+                f"J{k + 1} would jump {step[k]:.0f} deg within {LINE_STEP_MM:g} mm "
+                f"(over {MAX_JOINT_STEP_DEG:g}): {cause}"
+            )
+        joint_speed = step[k] / samples.interval_s
+        if joint_speed > JOINT_SPEED_LIMIT_DEG_S:
+            return (
+                f"J{k + 1} would need {joint_speed:.0f} deg/s at {speed.speed_mm_s:g} mm/s, over the "
+                f"{JOINT_SPEED_LIMIT_DEG_S:.0f} deg/s margin of the xArm 7's "
+                f"{XARM7_JOINT_SPEED_DEG_S:.0f}: too close to a singularity"
+            )
+        return None
+
+    def _check_joint_move(self, start: np.ndarray, target: np.ndarray) -> tuple[str | None, np.ndarray]:
+        """A joint-space move's samples: the tool inside the box, the joints inside their ranges."""
+        assert self.mount is not None
+        samples = sample_joint_move(start, target)
+        entered = self.workspace.refuses(self.mount.tool_position(start)) is None
+        for i in range(1, len(samples)):
+            tool = self.mount.tool_position(samples[i])
+            outside = self.workspace.refuses(tool)
+            problem = (outside if entered else None) or _range_refusal(
+                samples[i], self.mount.joint_limits_deg, 0.0
+            )
+            if problem:
+                return f"the joint move {i / (len(samples) - 1):.0%} of the way {_at(tool)}: {problem}", start
+            entered = entered or outside is None
+        return None, target
 
     def _check_swing(self, release_deg: float, joints: np.ndarray) -> str | None:
         assert self.mount is not None
@@ -219,14 +392,13 @@ class GuardedArm:
                 f"release angle {release_deg:g} deg is outside the swing "
                 f"[{-swing.windup_deg:g}, {swing.end_deg:g}]"
             )
-        index = swing.joint - 1
-        for fraction in np.linspace(0.0, 1.0, 7):
-            swept = joints.copy()
-            swept[index] += fraction * swing.joint_travel_deg(swing.end_deg)
-            violations = kinematics.joint_limit_violations(swept, self.mount.joint_limits_deg)
+        swept = joints.copy()
+        swept[swing.joint - 1] += swing.joint_travel_deg(swing.end_deg)
+        for sample in sample_joint_move(joints, swept):
+            violations = kinematics.joint_limit_violations(sample, self.mount.joint_limits_deg)
             if violations:
                 return f"the swing would reach {violations[0]}"
-            outside = self.workspace.refuses(self.mount.tool_position(swept))
+            outside = self.workspace.refuses(self.mount.tool_position(sample))
             if outside:
                 return f"the swing would take the tool out: {outside}"
         return None
