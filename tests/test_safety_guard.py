@@ -9,9 +9,9 @@ import pytest
 from py_trees.common import Status
 
 from cell.config import parse_cell
+from cell.devices import xarm7_kinematics as kinematics
 from cell.devices.handles import HandleState
 from cell.devices.interfaces import Pose
-from cell.devices import xarm7_kinematics as kinematics
 from cell.devices.path_check import LineSpeed, sample_line
 from cell.devices.safety import (
     NOMINAL_SEED_DEG,
