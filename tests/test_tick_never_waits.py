@@ -125,7 +125,7 @@ def _stops(emulator) -> list:
     return [c for c in emulator.commands if c.name == "SET_STATE" and tuple(c.params)[:1] == (4,)]
 
 
-@pytest.mark.parametrize("second", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("second", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_second_signal_halts_the_arms_while_the_tick_thread_is_stuck(
     tmp_path, monkeypatch, xarm_emulator, second
 ):
