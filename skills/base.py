@@ -115,6 +115,36 @@ class DeviceSkill(Skill):
         started = self._steps[self._index].start()
         self._handles = list(started) if isinstance(started, Sequence) else [started]
 
+    def _step_needs_check(self) -> bool:
+        """Start checking the step's motions on the checks worker if an arm has no verdict for them from where it is.
+
+        The script's check (in :meth:`initialise`) chained each arm's joints through the script; an
+        arm that is not where that chain put it (it stopped short, another skill moved it) needs its
+        path sampled again, and that must not happen on the tick (:meth:`GuardedArm.knows`).
+        """
+        step = self._steps[self._index]
+        per_arm: dict[int, tuple[Arm, list[Motion]]] = {}
+        for arm, motion in step.motions:
+            per_arm.setdefault(id(arm), (arm, []))[1].append(motion)
+        unknown = [
+            (arm, motions)
+            for arm, motions in per_arm.values()
+            if callable(getattr(arm, "knows", None)) and not arm.knows(motions)  # type: ignore[attr-defined]
+        ]
+        if not unknown:
+            return False
+        label = f"step {self._index + 1}/{len(self._steps)} '{step.label}'"
+
+        def check() -> str | None:
+            for arm, motions in unknown:
+                refusal = arm.check(motions)  # type: ignore[attr-defined]
+                if refusal:
+                    return f"{label}: {arm.name}: {refusal}"
+            return None
+
+        self._check = self.ctx.check_job(check)
+        return True
+
     def update(self) -> Status:
         """Poll the current step; move on when it is done; never waits."""
         if self._check is not None:
@@ -127,6 +157,9 @@ class DeviceSkill(Skill):
             self._check = None
         while self._index < len(self._steps):
             if not self._handles:
+                if self._step_needs_check():
+                    self.feedback_message = f"{self.ACTION}: checking step {self._index + 1}'s motions"
+                    return Status.RUNNING
                 self._start_step()
             states = [h.poll() for h in self._handles]
             failed = next(

@@ -113,6 +113,19 @@ class SkillContext:
                 hung.append(worker.name)
         return hung
 
+    def close(self, timeout: float | None = None) -> list[str]:
+        """End the thinker and the workers (queued store changes are made first), then close the store.
+
+        The store is closed only once its worker has ended: closing a connection another thread is
+        using can crash the interpreter. Returns the names of the workers still hung after
+        ``timeout`` s each (the store is left open if its own worker is one of them).
+        """
+        self.thinker.shutdown(wait=True)
+        hung = self.close_workers(timeout)
+        if "trial-store" not in hung:
+            self.store.close()
+        return hung
+
     def _held(self, future: Future[T]) -> Future[T]:
         hold = getattr(self.cell.clock, "hold", None)
         if hold is not None and not future.done():

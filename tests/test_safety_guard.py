@@ -149,8 +149,7 @@ def mounted(tmp_path):
     cell, world = build_airplane_cell(config, seed=0)
     ctx = context_for(cell, tmp_path, trials=1)
     yield ctx, world
-    ctx.thinker.shutdown(wait=True)
-    ctx.store.close()
+    ctx.close()
 
 
 def test_a_fold_that_would_leave_the_workspace_is_refused_before_its_first_move(mounted):

@@ -68,7 +68,9 @@ JOINT_SPEED_LIMIT_DEG_S = SINGULARITY_SPEED_MARGIN * XARM7_JOINT_SPEED_DEG_S
 RANGE_END_DEG = 5.0
 """A joint this close to its range end when the joints jump is said to have run into it."""
 SAME_START_DEG = 0.05
-"""A line checked from joints this close (each joint) to the arm's present ones needs no new check."""
+"""A motion checked from joints this close (each joint) to where it starts now needs no new check."""
+REACHED_DEG = 1.0
+"""A controller reading this close (each joint) to where the last motion sent ends means the arm is there."""
 CHECKED_LINES_KEPT = 64
 
 
@@ -242,9 +244,19 @@ class GuardedArm:
     # -- checking -----------------------------------------------------------------------------
 
     def _seed(self) -> np.ndarray:
+        """Where the arm's next motion starts: its controller's reading, or the joints its last motion ends at.
+
+        When the reading is within :data:`REACHED_DEG` of where the last motion sent ends, the arm is
+        taken to be there: the controller's report lags its motion by a report period, and the end
+        joints are what the controller's own plan of that motion ends at.
+        """
         reading = self._joints() if self._joints is not None else None
         if reading is not None:
-            return np.asarray(reading, dtype=float)
+            present = np.asarray(reading, dtype=float)
+            last = self._last_solution
+            if last is not None and np.all(np.abs(present - last) <= REACHED_DEG):
+                return last
+            return present
         if self._last_solution is not None:
             return self._last_solution
         assert self.mount is not None
@@ -254,6 +266,28 @@ class GuardedArm:
         """None if every motion, travelled in order from where the arm is, stays in bounds; else why not."""
         refusal, _ = self._walk(motions)
         return refusal[1] if refusal else None
+
+    def knows(self, motions: Sequence[Motion]) -> bool:
+        """Whether every one of ``motions``, from where the arm is now, has a kept verdict (no path to sample).
+
+        A step whose motions are known is sent at once; otherwise (the arm is not where the script's
+        check left it: a retry, a recovery) the skill checks the step on its checks worker first, so
+        that sampling a path never stretches a tick.
+        """
+        if self.mount is None:
+            return True
+        try:
+            start = self._seed()
+        except kinematics.Unreachable:
+            return True  # refused at once when sent
+        for motion in motions:
+            verdict = self._kept(start, motion)
+            if verdict is None:
+                return False
+            if verdict[0] is not None:
+                return True
+            start = verdict[1]
+        return True
 
     def first_refusal(self, motions: Sequence[Motion]) -> tuple[int, str] | None:
         """The index of the first motion refused and why, or None when all pass."""
@@ -274,12 +308,7 @@ class GuardedArm:
                 continue
             try:
                 start = self._seed() if joints is None else joints
-                if isinstance(motion, MoveTo):
-                    refusal, end = self._check_line(start, motion)
-                elif isinstance(motion, Home):  # homing is a joint move to the park configuration
-                    refusal, end = self._check_joint_move(start, self.mount.park_joints(self.park))
-                else:
-                    refusal, end = self._check_swing(motion.release_deg, start), start
+                refusal, end = self._remembered(start, motion)
             except kinematics.Unreachable as exc:
                 where = f"target {_at(pose)}" if pose is not None else "the swing"
                 return (index, f"{where} refused: {exc}"), joints
@@ -288,17 +317,38 @@ class GuardedArm:
             joints = end
         return None, joints
 
-    def _check_line(self, start: np.ndarray, move: MoveTo) -> tuple[str | None, np.ndarray]:
-        """The linear move from ``start``: (refusal or None, the joints it ends at); remembered."""
-        limits = (move, self.workspace, self.mount, self.speed)
+    def _remembered(self, start: np.ndarray, motion: Motion) -> tuple[str | None, np.ndarray]:
+        """The motion from ``start``: (refusal or None, the joints it ends at), each verdict kept.
+
+        A skill's script is checked on a worker before its first step; the check of each motion
+        as it is sent then finds that verdict (same motion, limits and start) instead of sampling
+        the path again on the tick thread.
+        """
+        kept = self._kept(start, motion)
+        if kept is not None:
+            return kept
+        assert self.mount is not None
+        if isinstance(motion, MoveTo):
+            verdict = self._sample_line(start, motion)
+        elif isinstance(motion, Home):  # homing is a joint move to the park configuration
+            verdict = self._check_joint_move(start, self.mount.park_joints(self.park))
+        else:
+            verdict = self._check_swing(motion.release_deg, start), start
+        with self._checked_lock:
+            self._checked.append((np.array(start, dtype=float), self._limits(motion), verdict))
+        return verdict
+
+    def _limits(self, motion: Motion) -> tuple[Any, ...]:
+        return (motion, self.workspace, self.mount, self.speed, self.park)
+
+    def _kept(self, start: np.ndarray, motion: Motion) -> tuple[str | None, np.ndarray] | None:
+        """The verdict kept for ``motion`` from ``start`` (within :data:`SAME_START_DEG`), or None."""
+        limits = self._limits(motion)
         with self._checked_lock:
             for checked_start, checked_limits, verdict in self._checked:
                 if checked_limits == limits and np.all(np.abs(checked_start - start) <= SAME_START_DEG):
                     return verdict
-        verdict = self._sample_line(start, move)
-        with self._checked_lock:
-            self._checked.append((np.array(start, dtype=float), limits, verdict))
-        return verdict
+        return None
 
     def _sample_line(self, start: np.ndarray, move: MoveTo) -> tuple[str | None, np.ndarray]:
         """The linear move's samples against the box, the joint ranges and the singularity margin."""
