@@ -90,8 +90,7 @@ def make_context(
 def sim(tmp_path):
     ctx, world = make_context(tmp_path)
     yield ctx, world
-    ctx.thinker.shutdown(wait=True)
-    ctx.store.close()
+    ctx.close()
 
 
 def bind(node, **values):
@@ -141,6 +140,7 @@ DEVICE_FILES = (
     "test_load_cell_driver.py",
     "test_grbl_firmware.py",
     "test_grbl_error_codes.py",
+    "test_emulate_cli.py",
 )
 #: Then the files that take longest, longest first; the many short files even out the end.
 SLOWEST_FILES = (

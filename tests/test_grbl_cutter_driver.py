@@ -11,8 +11,8 @@ import pytest
 from cell.devices.handles import DeviceFault, HandleState
 from cell.drivers.grbl_cutter import UNLOCK_MESSAGE, GrblCutter, parse_status_report
 from cell.drivers.grbl_gcode import GcodeError, prepare_gcode
-from tests.emulators import wait_for
-from tests.emulators.grbl_firmware import GrblFirmware
+from cell.emulators.grbl import GrblFirmware
+from tests.handle_wait import wait_for
 
 # a job shaped like cell.devices.cut_pattern.to_gcode's: a long lower-case comment first, then moves
 JOB = [

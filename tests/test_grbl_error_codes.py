@@ -12,7 +12,8 @@ from __future__ import annotations
 import pytest
 
 from cell.drivers.grbl_gcode import GcodeError, GcodeState, check_gcode_line, prepare_gcode
-from tests.emulators.grbl_firmware import GrblFirmware, GrblTerminal
+from cell.emulators.grbl import GrblFirmware
+from tests.grbl_terminal import GrblTerminal
 
 # (lines before, the line, the code GRBL answers it with)
 CASES: list[tuple[tuple[str, ...], str, int]] = [

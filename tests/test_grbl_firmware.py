@@ -10,8 +10,12 @@ from __future__ import annotations
 import contextlib
 import time
 
+import pytest
+import serial
+
 from cell.drivers.grbl_cutter import parse_status_report
-from tests.emulators.grbl_firmware import BANNER, GrblFirmware, GrblTerminal
+from cell.emulators.grbl import BANNER, GrblFirmware
+from tests.grbl_terminal import GrblTerminal
 
 UNLOCK = "[MSG:'$H'|'$X' to unlock]"
 
@@ -61,6 +65,36 @@ def test_homing_needs_homing_enabled_and_an_idle_or_locked_machine():
         assert term.send("G0 X5") == ["ok"]
         assert term.send("$H") == ["error:8"]  # not idle: it is still moving
         assert term.send("$Q") == ["error:8"]  # the idle check comes first
+
+
+def test_build_info_is_each_emulators_own_and_dollar_i_equals_stores_it_as_the_line_reader_left_it():
+    with grbl_terminal() as (grbl, term), grbl_terminal() as (other, _):
+        term.read_until("Grbl ")
+        number = grbl.port.rsplit("/", 1)[1]
+        assert term.send("$I") == [f"[VER:1.1h.20190830:GRBLEMU{number:0>3}]", "[OPT:V,15,128]", "ok"]
+        assert other.build_info != grbl.build_info  # two boards, two EEPROMs
+        assert term.send("$I=cutter two") == ["ok"]  # upper-cased, spaces dropped
+        assert term.reset()[-1] == BANNER  # kept in EEPROM through a reset
+        assert term.send("$I") == ["[VER:1.1h.20190830:CUTTERTWO]", "[OPT:V,15,128]", "ok"]
+        assert term.send("$IX") == ["error:3"]  # '=' expected
+        assert term.send("G0 X5") == ["ok"]
+    with grbl_terminal(motion_s=0.3, build_info="") as (_, term):
+        term.read_until("Grbl ")
+        assert term.send("$I") == ["[VER:1.1h.20190830:]", "[OPT:V,15,128]", "ok"]  # a fresh EEPROM
+        assert term.send("G0 X5") == ["ok"]
+        assert term.send("$I") == ["error:8"]  # [IDLE/ALARM] only
+
+
+def test_a_cable_pulled_as_a_line_arrives_leaves_that_line_unanswered_and_the_port_dead():
+    with grbl_terminal(unplug_from_line=2) as (grbl, term):
+        term.read_until("Grbl ")
+        assert term.send("G0 X1") == ["ok"]
+        term.write(b"G0 X2\n")
+        # the host's read fails: pyserial says "disconnected", or EIO if the pty closed mid-ioctl
+        with pytest.raises((serial.SerialException, OSError), match="disconnected|Input/output error"):
+            term.read_until("ok")
+        assert grbl.received() == ["G0 X1", "G0 X2"]  # ...with the line received, never answered
+        assert grbl.said_so_far()[-1] == "ok"  # nothing after the first line's ok went out
 
 
 def test_a_failed_homing_cycle_alarms_and_resets():

@@ -18,8 +18,8 @@ from cell.drivers.load_cells import (
     parse_sample_line,
 )
 from cell.drivers.serial_lines import LineAssembler
-from tests.emulators import wait_for
-from tests.emulators.hx711_firmware import HX711Firmware
+from cell.emulators.hx711 import HX711Firmware
+from tests.handle_wait import wait_for
 
 # the board's true calibration: the right cell is mounted reversed, both sit off zero
 BOARD = LoadCellCalibration(21000.0, -19500.0, offset_left=123456.0, offset_right=-65432.0)

@@ -27,6 +27,7 @@ from cell.devices.handles import HandleState
 from cell.devices.interfaces import Pose
 from cell.devices.safety import MoveTo
 from cell.emulators.xarm import XArmEmulator
+from cell.emulators.xarm.controller import serial_numbers_for
 from cell.factory import build_airplane_cell
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import CellOpenError, execute, plan_run
@@ -135,6 +136,9 @@ def test_cell_check_connect_reports_what_each_emulator_answered(tmp_path, emulat
     out = result.stdout
     assert f"folder     xarm at {folder.host}: connected, firmware" in out
     assert f"presser    xarm at {presser.host}: connected, firmware" in out
+    folder_sn, presser_sn = (serial_numbers_for(arm.host)[0] for arm in (folder, presser))
+    assert folder_sn != presser_sn  # each emulator its own
+    assert f"SN {folder_sn}," in out and f"SN {presser_sn}," in out
     assert out.count("no error") == 2 and "feeder     sim_feeder: simulated" in out
 
 
@@ -173,8 +177,7 @@ def test_a_fold_out_of_the_workspace_is_refused_before_any_command_reaches_the_a
         assert [c for c in new if c.name in ("MOVE_LINE", "MOVE_JOINT")] == []
         assert not any("RS485" in c.name or "GRIPPER" in c.name for c in new)  # not even the gripper opened
     finally:
-        ctx.thinker.shutdown(wait=True)
-        ctx.store.close()
+        ctx.close()
         cell.close()
 
 
@@ -216,8 +219,7 @@ def test_a_fold_whose_line_crosses_a_joint_limit_is_refused_before_any_frame_is_
             )  # waits on the handle itself; the deadline only keeps a broken emulator from hanging
         assert unguarded.state is HandleState.FAILED and "C23" in str(unguarded.fault), unguarded.fault
     finally:
-        ctx.thinker.shutdown(wait=True)
-        ctx.store.close()
+        ctx.close()
         cell.close()
 
 

@@ -34,13 +34,13 @@ from cell.devices.force import grip_force
 from cell.devices.handles import HandleState
 from cell.drivers.grbl_gcode import prepare_gcode
 from cell.drivers.load_cells import LoadCellCalibration
+from cell.emulators.grbl import GrblFirmware
+from cell.emulators.hx711 import HX711Firmware
 from cell.factory import build_gripper_cell
 from cell.runtime.session import CellOpenError, execute, plan_run
 from optimizer.gripper_space import gripper4
 from optimizer.store import TrialStore
-from tests.emulators import wait_for
-from tests.emulators.grbl_firmware import GrblFirmware
-from tests.emulators.hx711_firmware import HX711Firmware
+from tests.handle_wait import wait_for
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "gripper-real.yaml"

@@ -26,7 +26,7 @@ from cell.devices import xarm7_kinematics as kin
 from cell.devices.motion_profile import profile_progress
 from cell.emulators.xarm import FaultPlan, XArmEmulator
 from cell.emulators.xarm import protocol as proto
-from cell.emulators.xarm.controller import XArmController
+from cell.emulators.xarm.controller import XArmController, serial_numbers_for
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
 
@@ -138,8 +138,10 @@ def test_sdk_connects_and_reads_identity_state_and_pose(emu, arm):
     assert arm.connected
     assert arm.version_number == (2, 6, 0)
     code, version = arm.get_version()
-    assert code == 0 and version.startswith("7,7,XI1303") and version.endswith("v2.6.0")
-    assert arm.get_robot_sn() == (0, "XI1303EMU001")
+    own = f"XI1303EMU{int(emu.host.rsplit('.', 1)[1]):03d}"  # this emulator's own, from its address
+    assert code == 0 and version.startswith(f"7,7,{own},AC1303EMU") and version.endswith("v2.6.0")
+    assert arm.get_robot_sn() == (0, own)
+    assert arm.control_box_sn == own.replace("XI", "AC")
     assert arm.axis == 7 and arm.device_type == 7
     assert arm.get_state() == (0, 4)  # powered, motors not enabled yet
     assert arm.get_err_warn_code() == (0, [0, 0])
@@ -586,6 +588,21 @@ def test_commands_records_every_frame_decoded(emu, arm):
     assert times == sorted(times) and times[0] >= 0
 
 
+def test_two_emulators_report_serial_numbers_of_their_own(emu_with):
+    first, second = emu_with(), emu_with()
+    numbers = {connect(first).get_robot_sn()[1], connect(second).get_robot_sn()[1]}
+    assert numbers == {serial_numbers_for(first.host)[0], serial_numbers_for(second.host)[0]}
+    assert len(numbers) == 2
+
+
+def test_serial_numbers_come_from_the_address_in_the_form_the_sdk_reads():
+    assert serial_numbers_for("127.0.0.21") == ("XI1303EMU021", "AC1303EMU021")
+    assert serial_numbers_for("127.0.1.7") == ("XI1303EMU007", "AC1303EMU007")
+    robot, box = serial_numbers_for("localhost")  # not an address: three digits of a checksum
+    assert robot[:9] == "XI1303EMU" and robot[9:].isdigit() and len(robot) == 12
+    assert box == "AC" + robot[2:]
+
+
 def test_stop_closes_quickly_with_clients_connected():
     emulator = XArmEmulator(next_host(), time_scale=SCALE).start()
     sdk = connect(emulator)
@@ -607,7 +624,8 @@ def test_serve_runs_until_sigint_and_prints_connections_and_faults():
     )
     try:
         banner = proc.stdout.readline()
-        assert f"xArm 7 emulator (firmware v2.6.0) on {host}" in banner and "collision@1" in banner
+        sn = serial_numbers_for(host)[0]
+        assert f"xArm 7 emulator (firmware v2.6.0, SN {sn}) on {host}" in banner and "collision@1" in banner
         arm = connect(host)  # the emulator runs in the child process
         make_ready(arm)
         # Slow enough (4 s on the real arm, 0.8 s scaled; the collision at half of it) that

@@ -9,7 +9,8 @@ connects (a behaviour's ``setup()``), ``close()`` disconnects.
   (:mod:`cell.drivers.load_cells`).
 - :class:`GrblCutter`: a GRBL drag-knife cutter streaming G-code (:mod:`cell.drivers.grbl_cutter`).
 
-Both are tested against firmware emulators on real pseudo-terminals (``tests/emulators``).
+Both are tested against firmware emulators on real pseudo-terminals (:mod:`cell.emulators.hx711`,
+:mod:`cell.emulators.grbl`).
 """
 
 from cell.drivers.grbl_cutter import GrblCutter, GrblStatus

@@ -316,6 +316,22 @@ def cmd_emulate_xarm(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_emulate_grbl(args: argparse.Namespace) -> int:
+    """``paperbot emulate grbl``: an emulated GRBL cutter on a pseudo-terminal until stopped."""
+    from cell.emulators.grbl import serve
+
+    serve(faults=args.faults)
+    return EXIT_OK
+
+
+def cmd_emulate_hx711(args: argparse.Namespace) -> int:
+    """``paperbot emulate hx711``: an emulated load-cell board on a pseudo-terminal until stopped."""
+    from cell.emulators.hx711 import serve
+
+    serve(faults=args.faults)
+    return EXIT_OK
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """``paperbot bench``: the defaults of --spaces, --trials and --optimizers depend on --suite."""
     from cell.runtime.bench import bench, get_suite
@@ -368,6 +384,8 @@ COMMANDS = {
         "cmd_tree_show",
         "cmd_cell_check",
         "cmd_emulate_xarm",
+        "cmd_emulate_grbl",
+        "cmd_emulate_hx711",
     )
 }
 """Every command's handler by name, for :func:`cell.runtime.cli_parser.build_parser`."""

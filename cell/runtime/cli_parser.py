@@ -274,4 +274,42 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         "--time-scale", type=float, default=1.0, help="motions run this many times faster than the real arm"
     )
     xarm.set_defaults(func=commands["cmd_emulate_xarm"])
+    grbl = emulate.add_parser(
+        "grbl",
+        help="a GRBL 1.1h cutter on a pseudo-terminal whose path it prints; runs until Ctrl-C",
+        description="A GRBL 1.1h drag-knife cutter, answering as the stock firmware does, on a pseudo-terminal: "
+        "put the path it prints in the cell file's cutter port. It boots when the host first writes, as an "
+        "Arduino GRBL that opening the port resets does; $I reports its own build info (GRBLEMU and the pty's "
+        "number).",
+    )
+    grbl.add_argument(
+        "--faults",
+        default=None,
+        metavar="SPEC",
+        help="faults to inject, comma-separated; lines count from 1, the non-empty ones received: "
+        "error:CODE@N (line N answered error:CODE), alarm:CODE@N (ALARM:CODE on line N: 1 hard limit, "
+        "2 soft limit, 4 or 5 probe), slow:S@N (line N's ok S seconds late, the machine running), "
+        "silent@N (nothing more from line N on), unplug@N (the cable pulled as line N arrives), "
+        "error:CODE=P, alarm:CODE=P, slow:S=P (probability per line), locked (boots in alarm lock); "
+        "e.g. --faults error:33@12,locked",
+    )
+    grbl.set_defaults(func=commands["cmd_emulate_grbl"])
+    hx711 = emulate.add_parser(
+        "hx711",
+        help="an HX711 load-cell board on a pseudo-terminal whose path it prints; runs until Ctrl-C",
+        description="The pull-test fixture's board: two HX711 load cells printed as millis,left,right at 80 Hz "
+        "on a pseudo-terminal (put the path it prints in the cell file's load_cells port). Its cells rest at "
+        "0 N: the example cell file's calibration (42800 and 43150 counts/N), zero offsets, 20 counts of noise.",
+    )
+    hx711.add_argument(
+        "--faults",
+        default=None,
+        metavar="SPEC",
+        help="faults to inject, comma-separated; samples count from 1 at the board's start: garbage@N "
+        "(line noise spoils sample N), silence:S@N (the board hangs S seconds from sample N; silence@N for "
+        "good), reboot@N (it resets before sample N), unplug@N (the cable pulled before sample N), garbage=P, "
+        "silence:S=P, reboot=P (probability per sample), split (each line in two writes), rate:HZ (samples "
+        "at HZ, e.g. rate:10 for a board whose RATE pin is low); e.g. --faults garbage@200,silence:1@400",
+    )
+    hx711.set_defaults(func=commands["cmd_emulate_hx711"])
     return parser

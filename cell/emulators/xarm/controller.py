@@ -35,10 +35,12 @@ calls it under one lock. Behaviour follows what the unmodified SDK (1.18.4) expe
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import math
 import random
 import struct
+import zlib
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -75,7 +77,6 @@ ARM_TYPE = 7  # XCONF.Robot.Type.XARM7_X4: the joint ranges of JOINT_LIMITS_DEG
 ROBOT_SN = "XI1303EMU001"  # digits 2..6 (1303): the pre-1305 joint ranges; short enough for the NUL
 CONTROL_BOX_SN = "AC1303EMU001"
 FIRMWARE = "v{}.{}.{}".format(*FIRMWARE_VERSION)
-VERSION_STRING = f"7,{ARM_TYPE},{ROBOT_SN},{CONTROL_BOX_SN},{FIRMWARE}"  # axis, type, SNs, firmware
 
 STOP_SETTLE_S = 0.3  # protective stop after a controller error: state reads 1 while braking
 MAX_TCP_SPEED = 1000.0  # mm/s
@@ -85,6 +86,24 @@ ALL_MOTORS = 0x7F
 _LINE_REGISTERS = {Reg.MOVE_LINE, Reg.MOVE_LINEB, Reg.MOVE_LINE_TOOL, Reg.MOVE_LINE_AA}
 _JOINT_REGISTERS = {Reg.MOVE_JOINT, Reg.MOVE_JOINTB, Reg.MOVE_HOME}
 MOTION_REGISTERS = frozenset(_LINE_REGISTERS | _JOINT_REGISTERS | {Reg.MOVE_RELATIVE})
+
+
+def serial_numbers_for(host: str) -> tuple[str, str]:
+    """The robot's and the control box's serial numbers of the emulator serving on ``host``.
+
+    Each emulator reports its own, as two real arms do: ``XI1303EMU`` and ``AC1303EMU`` with the
+    address's last octet in three digits (127.0.0.21: ``XI1303EMU021``), so a cell's arms on
+    127.0.0.21 and 127.0.0.22 tell themselves apart in ``cell check --connect``. The form is
+    :data:`ROBOT_SN`'s: digits 2..6 keep the SDK on the pre-1305 joint ranges, and both numbers
+    with the NUL between them fit the 40-byte reply. A host name, not an IPv4 address, gets
+    three digits of its CRC-32.
+    """
+    try:
+        number = int(ipaddress.IPv4Address(host).packed[-1])
+    except ValueError:
+        number = zlib.crc32(host.encode()) % 1000
+    return f"{ROBOT_SN[:-3]}{number:03d}", f"{CONTROL_BOX_SN[:-3]}{number:03d}"
+
 
 # Getters the emulator does not model: answered with zeros of the length the SDK parses, since an
 # empty reply would make the SDK index past the end (core/wrapper/uxbus_cmd.py).
@@ -232,14 +251,21 @@ class XArmController:
         seed: int = 0,
         estop_hold_s: float | None = 2.0,
         initial_joints_deg: Sequence[float] | None = None,
+        *,
+        serial_numbers: tuple[str, str] = (ROBOT_SN, CONTROL_BOX_SN),
     ) -> None:
-        """A powered controller with its motors off (state 4), at ``initial_joints_deg`` (default all 0)."""
+        """A powered controller with its motors off (state 4), at ``initial_joints_deg`` (default all 0).
+
+        ``serial_numbers``: the robot's and the control box's, as ``get_version`` and
+        ``get_robot_sn`` report them (:func:`serial_numbers_for` gives an emulator its own).
+        """
         if time_scale <= 0:
             raise ValueError(f"time_scale must be positive, got {time_scale}")
         self.time_scale = float(time_scale)
         self.faults = faults or FaultPlan()
         self._rng = random.Random(seed)
         self.estop_hold_s = estop_hold_s
+        self.robot_sn, self.control_box_sn = serial_numbers
         self.limits_deg = kin.JOINT_LIMITS_DEG
         q0 = np.zeros(7) if initial_joints_deg is None else np.asarray(initial_joints_deg, dtype=float)
         problems = kin.joint_limit_violations(q0)
@@ -269,6 +295,10 @@ class XArmController:
         self._task_ids = 0
         self._last_tick: float | None = None
         self._handlers: dict[int, Callable[[int, p.Frame, float], bytes]] = self._build_handlers()
+
+    def version_string(self) -> str:
+        """What ``get_version`` answers: axes, arm type, both serial numbers, firmware."""
+        return f"7,{ARM_TYPE},{self.robot_sn},{self.control_box_sn},{FIRMWARE}"
 
     # ----------------------------------------------------------------- pose and readiness
 
@@ -530,8 +560,8 @@ class XArmController:
 
     def _build_handlers(self) -> dict[int, Callable[[int, p.Frame, float], bytes]]:
         h: dict[int, Callable[[int, p.Frame, float], bytes]] = {
-            Reg.GET_VERSION: lambda c, f, t: p.padded_ascii(VERSION_STRING, 40),
-            Reg.GET_ROBOT_SN: lambda c, f, t: p.padded_ascii(ROBOT_SN + "\0" + CONTROL_BOX_SN, 40),
+            Reg.GET_VERSION: lambda c, f, t: p.padded_ascii(self.version_string(), 40),
+            Reg.GET_ROBOT_SN: lambda c, f, t: p.padded_ascii(self.robot_sn + "\0" + self.control_box_sn, 40),
             Reg.MOTION_EN: self._on_motion_enable,
             Reg.SET_STATE: self._on_set_state,
             Reg.GET_STATE: lambda c, f, t: bytes([self.state]),

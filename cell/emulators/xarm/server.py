@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from types import TracebackType
 
 from cell.emulators.xarm import protocol as p
-from cell.emulators.xarm.controller import FIRMWARE, ControllerSnapshot, XArmController
+from cell.emulators.xarm.controller import FIRMWARE, ControllerSnapshot, XArmController, serial_numbers_for
 from cell.emulators.xarm.faults import DEFAULT_AT_FRACTION, FaultPlan
 
 log = logging.getLogger("cell.emulators.xarm")
@@ -82,11 +82,15 @@ class XArmEmulator:
         (default: all joints 0, the xArm 7's zero pose, tool down at (206, 0, 120.5) mm).
         ``keep_commands``: keep only the latest this many frames in :attr:`commands` (None: all;
         the SDK polls the state at 20 Hz while it waits, so a long-running server bounds it).
+        The controller reports serial numbers of its own, from ``host``'s last octet
+        (:func:`~cell.emulators.xarm.controller.serial_numbers_for`: 127.0.0.21 is ``XI1303EMU021``).
         """
         self.host = host
         self.ports = (command_port, report_port)
         plan = FaultPlan.parse(faults) if isinstance(faults, str) or faults is None else faults
-        self.controller = XArmController(plan, time_scale, seed, estop_hold_s, initial_joints_deg)
+        self.controller = XArmController(
+            plan, time_scale, seed, estop_hold_s, initial_joints_deg, serial_numbers=serial_numbers_for(host)
+        )
         self._lock = threading.RLock()
         self._commands: deque[ReceivedCommand] = deque(maxlen=keep_commands)
         self._connections: dict[int, _Connection] = {}
@@ -349,9 +353,10 @@ def serve(host: str, faults: str | None = None, time_scale: float = 1.0) -> None
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: done.set())
     try:
-        with XArmEmulator(host, plan, time_scale, keep_commands=10_000):
+        with XArmEmulator(host, plan, time_scale, keep_commands=10_000) as emulator:
             print(
-                f"xArm 7 emulator (firmware {FIRMWARE}) on {host}: commands :{p.COMMAND_PORT}, "
+                f"xArm 7 emulator (firmware {FIRMWARE}, SN {emulator.controller.robot_sn}) on {host}: "
+                f"commands :{p.COMMAND_PORT}, "
                 f"reports :{p.REPORT_RICH_PORT}; faults {plan.describe()}; time scale {time_scale:g}",
                 flush=True,
             )

@@ -4,7 +4,8 @@ One module on purpose (over 600 lines): it is one firmware state machine, the li
 G-code parser, the planner's timing and the alarms all reading and changing the same state, each
 part kept in the order of the grbl source file it ports so that the two read side by side.
 
-Use :class:`GrblFirmware` wherever a test needs the drag-knife cutter. It is a port of the parts
+Use :class:`GrblFirmware` wherever a test or a dry run needs the drag-knife cutter (``paperbot
+emulate grbl`` serves one: :mod:`cell.emulators.grbl.serve`). It is a port of the parts
 of grbl 1.1h (gnea/grbl: ``protocol.c``, ``gcode.c``, ``system.c``, ``report.c``,
 ``motion_control.c``, ``limits.c``) that a host sees over the serial line:
 
@@ -33,32 +34,39 @@ of grbl 1.1h (gnea/grbl: ``protocol.c``, ``gcode.c``, ``system.c``, ``report.c``
   (``ALARM:6`` while homing) and locks; a line whose execution a reset cuts short still gets
   its ``ok`` before the banner, as in the firmware.
 
+- its identity: ``$I`` answers ``[VER:1.1h.20190830:INFO]`` and the stock build's
+  ``[OPT:V,15,128]``, where INFO is the build info string kept in EEPROM, which ``$I=INFO``
+  stores (upper-cased, without spaces, as the line reader leaves it). An emulator's INFO is its
+  own by default, ``GRBLEMU`` and its pty's number (``GRBLEMU005`` on ``/dev/pts/5``), so two
+  cutters emulated at once tell themselves apart as two boards with their own EEPROM would.
+
 Misbehaviour on request, by line number (1-based, counting the non-empty lines received):
-``error:N`` or ``ALARM:N`` on a chosen line, a slow reply (a full planner), silence.
-What arrived is logged in order: :attr:`GrblFirmware.lines` (non-empty lines) and
-:attr:`GrblFirmware.realtime` (the realtime bytes), and both together in :attr:`GrblFirmware.log`;
-what it said is in :attr:`GrblFirmware.said`. The ``$`` commands played are ``$``, ``$$``,
-``$#``, ``$G``, ``$X`` and ``$H``. Not played: jogging (``$J=``), check mode (``$C``), sleep,
-``$I``, ``$N``, ``$RST=`` and settings writes (all answered ``error:3``), the safety door, the
-override commands, the 128-byte receive buffer, a probe that ever touches (``G38.x`` fails as
-without a probe), arcs as segments (only the end point is checked against soft limits).
+``error:N`` or ``ALARM:N`` on a chosen line, a slow reply (a full planner), silence, the cable
+pulled as a line arrives. What arrived is logged in order: :attr:`GrblFirmware.lines` (non-empty
+lines) and :attr:`GrblFirmware.realtime` (the realtime bytes), and both together in
+:attr:`GrblFirmware.log`; what it said is in :attr:`GrblFirmware.said`. The ``$`` commands played
+are ``$``, ``$$``, ``$#``, ``$G``, ``$I``, ``$X`` and ``$H``. Not played: jogging (``$J=``), check
+mode (``$C``), sleep, ``$N``, ``$RST=`` and settings writes (all answered ``error:3``), the safety
+door, the override commands, the 128-byte receive buffer, a probe that ever touches (``G38.x``
+fails as without a probe), arcs as segments (only the end point is checked against soft limits).
+:class:`~cell.emulators.grbl.terminal.GrblTerminal` is the host end for reading its answers.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import threading
 import time
 from collections import deque
 from collections.abc import Generator, Iterator, Mapping
 
-import serial
-
-from cell.drivers.serial_lines import LineAssembler
-from tests.emulators import PtyDevice
+from cell.emulators.pty_device import PtyDevice
 
 BANNER = "Grbl 1.1h ['$' for help]"
+VERSION_BUILD = "1.1h.20190830"  # grbl.h GRBL_VERSION "." GRBL_VERSION_BUILD, as $I reports it
+BUILD_OPTIONS = "V,15,128"  # report.c's [OPT:]: VARIABLE_SPINDLE; BLOCK_BUFFER_SIZE-1; RX_BUFFER_SIZE
 REALTIME = {0x3F: "?", 0x21: "!", 0x7E: "~", 0x18: "\x18"}
 LINE_BUFFER_SIZE = 80  # protocol.h: 79 characters and the terminating zero
 STEPS_PER_MM = 250.0  # defaults.h DEFAULT_X/Y/Z_STEPS_PER_MM
@@ -188,6 +196,8 @@ class GrblFirmware(PtyDevice):
         max_travel_mm: tuple[float, float, float] = (200.0, 200.0, 200.0),
         work_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
         reboot_on_open: bool = False,
+        unplug_from_line: int | None = None,
+        build_info: str | None = None,
         name: str = "grbl",
     ) -> None:
         """Configure the machine and the misbehaviour.
@@ -208,7 +218,10 @@ class GrblFirmware(PtyDevice):
         ``reboot_on_open``: boot (print the banner) only when the host first writes, and lose what
         it wrote, as an Arduino that the host's opening of the port resets (DTR) does; otherwise
         it boots at :meth:`start`, and a host opening the port later misses the banner (pyserial
-        flushes what arrived before it opened).
+        flushes what arrived before it opened). ``unplug_from_line``: the cable is pulled as that
+        line arrives (it gets no answer; the host's reads and writes fail from then on).
+        ``build_info``: what ``$I`` reports as stored in EEPROM (default ``GRBLEMU`` and the pty's
+        number, this emulator's own).
         """
         super().__init__(name)
         for code in (alarms or {}).values():
@@ -227,6 +240,8 @@ class GrblFirmware(PtyDevice):
         self.homing_s = homing_s
         self.homing_fails = homing_fails
         self.reboot_on_open = reboot_on_open
+        self.unplug_from_line = unplug_from_line
+        self.build_info = default_build_info(self.port) if build_info is None else build_info
         self.settings: dict[int, float] = {
             0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: 0.010, 12: 0.002, 13: 0,
             20: int(soft_limits), 21: int(hard_limits), 22: int(homing), 23: 0, 24: 25.0, 25: 500.0,
@@ -371,6 +386,9 @@ class GrblFirmware(PtyDevice):
                     number = len(self.lines)
                     if self.silent_from_line is not None and number >= self.silent_from_line:
                         self._silent = True
+                    if self.unplug_from_line is not None and number >= self.unplug_from_line:
+                        self.unplug()  # nothing more goes out; the loop ends with the thread
+                        return
                 else:
                     self.empty_lines += 1
                 self._rx.append((raw, number))
@@ -601,8 +619,17 @@ class GrblFirmware(PtyDevice):
             self._say(f"[TLO:{_coord(self._gc.tool_length_offset)}]")
             self._say(f"[PRB:{_axes(self._probe_position)}:0]")
             return 0
-        if command in "ISNRJ":
-            return 3  # $I, $SLP, $N, $RST=, $J=: not played
+        if command == "I":
+            if len(line) == 2:
+                self._say(f"[VER:{VERSION_BUILD}:{self.build_info}]")
+                self._say(f"[OPT:{BUILD_OPTIONS}]")
+            elif line[2] != "=":
+                return 3
+            else:
+                self.build_info = line[3:]  # settings_store_build_info(): the line as the reader left it
+            return 0
+        if command in "SNRJ":
+            return 3  # $SLP, $N, $RST=, $J=: not played
         if command != "H":  # a setting ($n=value): not played beyond its syntax
             return 2 if _read_float(line, 1)[0] is None else 3
         if not self.settings[22]:
@@ -1039,6 +1066,16 @@ class GrblFirmware(PtyDevice):
         return any(v > 0 or v < -limit for v, limit in zip(target, travel, strict=True))
 
 
+def default_build_info(port: str) -> str:
+    """An emulator's own build info string: ``GRBLEMU`` and the number of its pty (``/dev/pts/5``: ``GRBLEMU005``).
+
+    Two emulators alive at once never share a pty, so their ``$I`` lines differ, as two boards'
+    EEPROMs would; the string is what ``$I=`` could have stored (upper case, no spaces).
+    """
+    tail = "".join(ch for ch in os.path.basename(port) if ch.isalnum()).upper()
+    return f"GRBLEMU{tail:0>3}"
+
+
 def _read_float(line: str, i: int) -> tuple[float | None, int]:
     """nuts_bolts.c read_float(): a sign, digits and one '.', no exponent; None if no digit."""
     start = i
@@ -1076,91 +1113,3 @@ def _rate(value: float) -> str:
 def _lround(value: float) -> int:
     """C's lround(): halves away from zero (Python's round() goes to even)."""
     return int(math.copysign(math.floor(abs(value) + 0.5), value))
-
-
-class GrblTerminal:
-    """The host end of a :class:`GrblFirmware` for tests that check its answers line by line.
-
-    Open it before starting the firmware to read its boot banner: pyserial flushes what arrived
-    before the port was opened.
-    """
-
-    def __init__(self, firmware: GrblFirmware) -> None:
-        """Open the firmware's pty as a serial port."""
-        self.port = serial.serial_for_url(firmware.port, baudrate=115200, timeout=0.005)
-        self._lines = LineAssembler()
-        self._ready: deque[str] = deque()
-
-    def close(self) -> None:
-        """Close the port."""
-        self.port.close()
-
-    def __enter__(self) -> GrblTerminal:
-        """Use in a ``with`` block."""
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        """Close on leaving it."""
-        self.close()
-
-    def write(self, data: bytes) -> None:
-        """Send raw bytes (realtime commands, partial lines)."""
-        self.port.write(data)
-
-    def read_until(self, last: str | tuple[str, ...], timeout_s: float = 2.0) -> list[str]:
-        """The non-empty lines received up to and including one that starts with ``last``.
-
-        Raises ``AssertionError`` (with what came) if none does within ``timeout_s``.
-        """
-        prefixes = (last,) if isinstance(last, str) else last
-        got: list[str] = []
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            while self._ready:
-                line = self._ready.popleft()
-                if line:
-                    got.append(line)
-                    if line.startswith(prefixes):
-                        return got
-            data = self.port.read(self.port.in_waiting or 1)
-            self._ready.extend(text.strip() for text in self._lines.feed(data))
-        raise AssertionError(f"no line starting with {prefixes} within {timeout_s:g} s; got {got}")
-
-    def read_for(self, seconds: float) -> list[str]:
-        """Every non-empty line received within ``seconds``."""
-        got: list[str] = []
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline or self._ready:
-            while self._ready:
-                line = self._ready.popleft()
-                if line:
-                    got.append(line)
-            if time.monotonic() < deadline:
-                data = self.port.read(self.port.in_waiting or 1)
-                self._ready.extend(text.strip() for text in self._lines.feed(data))
-        return got
-
-    def send(self, line: str, timeout_s: float = 2.0) -> list[str]:
-        """Send one line; return what came up to its ``ok`` or ``error:N`` (messages included)."""
-        self.port.write(line.encode("ascii") + b"\n")
-        return self.read_until(("ok", "error:"), timeout_s)
-
-    def status(self, timeout_s: float = 2.0) -> str:
-        """Send ``?`` and return the status report."""
-        self.port.write(b"?")
-        return self.read_until("<", timeout_s)[-1]
-
-    def wait_until_still(self, timeout_s: float = 2.0) -> str:
-        """Poll ``?`` until the machine is not moving; return that status report."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            report = self.status(timeout_s)
-            if not report.startswith(("<Run", "<Hold:1", "<Home", "<Jog")) or time.monotonic() > deadline:
-                return report
-            time.sleep(0.005)
-
-    def reset(self, timeout_s: float = 2.0, settle_s: float = 0.03) -> list[str]:
-        """Send a soft reset; return what came up to the banner and within ``settle_s`` after it."""
-        self.port.write(b"\x18")
-        got = self.read_until("Grbl ", timeout_s)
-        return got + self.read_for(settle_s)

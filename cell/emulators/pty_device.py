@@ -1,15 +1,10 @@
-"""Firmware emulators on real pseudo-terminals, for testing the serial drivers without hardware.
+"""A pseudo-terminal that a firmware thread drives: the serial port of an emulated board.
 
-Each emulator owns a pty pair: its thread plays the firmware on the master end, and
-:attr:`PtyDevice.port` is the slave's device path (``/dev/pts/N``), which a driver opens with
-pyserial exactly as it would open ``/dev/ttyACM0``. So a test runs the real driver code (termios,
-``select``, partial reads, flushing) against scripted firmware: split lines, garbage, silence.
-
-- :class:`tests.emulators.hx711_firmware.HX711Firmware`: the load-cell board.
-- :class:`tests.emulators.grbl_firmware.GrblFirmware`: the GRBL cutter.
-
-Both are context managers (``with HX711Firmware(...) as board: ...``) with ``start()`` and
-``stop()``; :func:`wait_for` polls a command handle until it is resolved.
+Each firmware emulator (:mod:`cell.emulators.grbl`, :mod:`cell.emulators.hx711`) owns a pty
+pair: its thread plays the firmware on the master end, and :attr:`PtyDevice.port` is the slave's
+device path (``/dev/pts/N``), which a driver opens with pyserial exactly as it would open
+``/dev/ttyACM0``. So the real driver code (termios, ``select``, partial reads, flushing) runs
+against scripted firmware: split lines, garbage, silence, a pulled cable.
 """
 
 from __future__ import annotations
@@ -18,11 +13,8 @@ import errno
 import os
 import select
 import threading
-import time
 import tty
 from typing import Self
-
-from cell.devices.handles import CommandHandle, HandleState
 
 
 class PtyDevice:
@@ -128,13 +120,3 @@ class PtyDevice:
                     os.close(fd)
                 except OSError:
                     pass
-
-
-def wait_for(handle: CommandHandle, timeout_s: float = 5.0) -> HandleState:
-    """Poll ``handle`` until it leaves PENDING; raise ``AssertionError`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while handle.poll() is HandleState.PENDING:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{handle!r} still pending after {timeout_s:g} s")
-        time.sleep(0.002)
-    return handle.state

@@ -1,11 +1,15 @@
 """An emulated load-cell board: two HX711s read by a microcontroller printing ``millis,left,right``.
 
-Use :class:`HX711Firmware` wherever a test needs the gripper fixture's serial board: it prints
+Use :class:`HX711Firmware` wherever a test or a dry run needs the gripper fixture's serial board
+(``paperbot emulate hx711`` serves one: :mod:`cell.emulators.hx711.serve`): it prints
 one line per sample on a pty at ``rate_hz`` (80, or 10 for a board whose RATE pin is low), the
 forces of a profile in newtons turned into raw counts with a
 :class:`~cell.drivers.load_cells.LoadCellCalibration`, the way the real firmware prints the
 HX711's readings. It can misbehave on purpose: a boot banner after reset garbage, lines split
-across writes, injected malformed lines, silence, a reboot mid-stream.
+across writes, injected malformed lines, silence, a reboot mid-stream, a pulled cable; a
+``script`` plays these by sample number (the faults of ``paperbot emulate hx711 --faults``).
+The board has no identity to report: its firmware prints no serial number or ID line, only
+the banner (a real board's identity is its USB serial number, which a pty has none of).
 
 ``millis`` is the emulated board's clock: ``boot_ms + round(i * 1000 / rate_hz)`` for sample
 ``i``. ``speedup`` makes the emulator print faster than that clock says (``speedup=8`` prints
@@ -20,16 +24,43 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from cell.drivers.load_cells import HX711_MAX, HX711_MIN, MILLIS_WRAP, LoadCellCalibration
-from tests.emulators import PtyDevice
+from cell.emulators.pty_device import PtyDevice
+
+HX711_MIN = -(2**23)  #: the HX711's smallest count: its output is signed 24-bit (datasheet)
+HX711_MAX = 2**23 - 1  #: its largest
+MILLIS_WRAP = 2**32  #: the board's Arduino ``millis()`` is an unsigned 32-bit counter
+
+
+class CellResponse(Protocol):
+    """How the two cells turn force into counts: ``counts = offset + force * counts_per_newton``."""
+
+    counts_per_newton_left: float
+    counts_per_newton_right: float
+    offset_left: float
+    offset_right: float
+
+
+@dataclass(frozen=True)
+class LoadCells:
+    """The two load cells of the board (a :class:`CellResponse`): what a person calibrating them would find."""
+
+    counts_per_newton_left: float
+    counts_per_newton_right: float
+    offset_left: float = 0.0
+    offset_right: float = 0.0
+
 
 DEFAULT_BANNER = ("HX711 dual load cell v1.3", "gain 128, RATE=80Hz", "columns: millis,left,right")
 RESET_GARBAGE = b"\xff\xfe\x00\xff\xf0"
+#: What a ``script`` may have the board do before a sample: line noise that spoils that sample's
+#: line (:data:`RESET_GARBAGE`), hang (its clock runs on), print again, reset, lose its cable.
+SCRIPT_ACTIONS = ("garbage", "silence", "resume", "reboot", "unplug")
 
 
 @dataclass(frozen=True)
@@ -50,7 +81,7 @@ class HX711Firmware(PtyDevice):
 
     def __init__(
         self,
-        calibration: LoadCellCalibration,
+        calibration: CellResponse,
         rate_hz: float = 80.0,
         *,
         speedup: float = 1.0,
@@ -62,6 +93,7 @@ class HX711Firmware(PtyDevice):
         noise_counts: float = 0.0,
         idle_n: tuple[float, float] = (0.0, 0.0),
         force_source: Callable[[], tuple[float, float]] | None = None,
+        script: Callable[[int], Iterable[str]] | None = None,
         seed: int = 0,
         name: str = "hx711",
     ) -> None:
@@ -74,7 +106,9 @@ class HX711Firmware(PtyDevice):
         moves from line to line). ``noise_counts`` is the standard deviation of white noise
         added to each count. ``force_source``, when given, is asked for the forces (N) of each
         sample while no profile plays, instead of ``idle_n``: the physics the cells stand under
-        (a test ties it to a simulated pull test).
+        (a test ties it to a simulated pull test). ``script``, when given, is asked before each
+        sample slot ``n`` (1-based, counted from :meth:`start` on, through reboots and silence)
+        which of :data:`SCRIPT_ACTIONS` the board takes then, in order.
         """
         super().__init__(name)
         if rate_hz <= 0 or speedup <= 0:
@@ -90,6 +124,7 @@ class HX711Firmware(PtyDevice):
         self.noise_counts = noise_counts
         self.idle_n = idle_n
         self.force_source = force_source
+        self.script = script
         self.sent: deque[SentSample] = deque(maxlen=200_000)  #: every sample printed, oldest first
         self.boots = 0  #: times the board booted (start, :meth:`reboot`)
         self._rng = np.random.default_rng(seed)
@@ -172,6 +207,7 @@ class HX711Firmware(PtyDevice):
             self._boot()
         period = 1.0 / (self.rate_hz * self.speedup)
         next_t = time.monotonic()
+        slot = 0
         while not self._stopping.is_set():
             delay = next_t - time.monotonic()
             if delay > 0 and self._stopping.wait(delay):
@@ -179,7 +215,13 @@ class HX711Firmware(PtyDevice):
             next_t += period
             if time.monotonic() - next_t > 0.5:  # far behind (a loaded machine): do not burst
                 next_t = time.monotonic()
+            slot += 1
             with self._lock:
+                if self.script is not None:
+                    self._act(self.script(slot))
+                    if self._closed:  # unplugged: whoever waits for samples gives up
+                        self._printed.notify_all()
+                        return
                 if self._reboot:
                     self._reboot = False
                     self._boot()
@@ -201,6 +243,20 @@ class HX711Firmware(PtyDevice):
                 self.write(line[cut:])
             else:
                 self.write(line)
+
+    def _act(self, actions: Iterable[str]) -> None:
+        """Take the script's actions before a sample (lock held)."""
+        for action in actions:
+            if action == "garbage":
+                self._injections.append(RESET_GARBAGE)
+            elif action in ("silence", "resume"):
+                self._silent = action == "silence"
+            elif action == "reboot":
+                self._reboot = True
+            elif action == "unplug":
+                self.unplug()
+            else:
+                raise ValueError(f"unknown script action {action!r}; known: {', '.join(SCRIPT_ACTIONS)}")
 
     def _next_sample(self) -> tuple[bytes | None, SentSample | None]:
         millis = (self.boot_ms + round(self._index * 1000.0 / self.rate_hz)) % MILLIS_WRAP
