@@ -155,8 +155,10 @@ def quick_xarm_cell(workdir: Path, hosts: tuple[str, str]) -> Path:
     example = Path(__file__).resolve().parents[2] / "cell" / "examples" / "two-xarms.yaml"
     data = yaml.safe_load(example.read_text())
     data["tick_hz"] = 50
+    # 300 mm/s, as the tests' quick cell: at 600 the presser's line down to the table would need
+    # 154 deg/s of J3, over the safety guard's singularity margin (144 deg/s), and is refused
     for role, host in zip(("folder", "presser"), hosts, strict=True):
-        data["devices"][role].update(host=host, speed_mm_s=600, acceleration_mm_s2=20000)
+        data["devices"][role].update(host=host, speed_mm_s=300, acceleration_mm_s2=20000)
     data["devices"]["feeder"]["feed_s"] = 0.3
     data["devices"]["cameras"].update(background_s=0.1, locate_s=0.1)
     path = workdir / "two-xarms-quick.yaml"
