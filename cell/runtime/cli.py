@@ -30,12 +30,12 @@ class CliError(Exception):
 # -- run and resume -------------------------------------------------------------------------------
 
 
-def _execute(run: RunDirectory, quiet: bool) -> int:
+def _execute(run: RunDirectory, quiet: bool, skill_lines: bool | None = None) -> int:
     from cell.runtime.progress import RunProgress
     from cell.runtime.session import CellOpenError, execute
 
     config = run.read()
-    progress = RunProgress(int(config["trials_planned"]), quiet)
+    progress = RunProgress(int(config["trials_planned"]), quiet, skill_lines=skill_lines)
     try:
         outcome = execute(run, on_tick=progress, on_tree=progress.watch)
     except CellOpenError as exc:
@@ -77,7 +77,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         cell_name=args.cell_name,
     )
     print(f"run directory: {run.path}", file=sys.stderr)
-    return _execute(run, args.quiet)
+    return _execute(run, args.quiet, args.skill_lines)
 
 
 def cmd_resume(args: argparse.Namespace) -> int:
@@ -88,7 +88,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
         print(format_status(status))
         print(f"{run.path}: run already completed; nothing to resume", file=sys.stderr)
         return EXIT_OK
-    return _execute(run, args.quiet)
+    return _execute(run, args.quiet, args.skill_lines)
 
 
 # -- inspecting runs --------------------------------------------------------------------------------

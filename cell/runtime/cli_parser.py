@@ -13,6 +13,18 @@ Command = Callable[[argparse.Namespace], int]
 """A command's handler: the parsed arguments in, the exit code out."""
 
 
+def _skill_lines_option(parser: argparse.ArgumentParser) -> None:
+    """``--skill-lines``/``--no-skill-lines`` of ``run`` and ``resume`` (default: chosen by the cell's clock)."""
+    parser.add_argument(
+        "--skill-lines",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="a line on stderr as each skill starts and ends ('trial 3: fold_left_wing done in 7.6 s'); "
+        "default: on for a cell on the wall clock (real devices) when stderr is not a terminal, "
+        "off on the simulated cell and under the live display",
+    )
+
+
 def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     """The argument parser of every command; ``commands`` maps each handler's name (``cmd_run``...) to it."""
     parser = argparse.ArgumentParser(
@@ -96,6 +108,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         help="simulated cell: at most this many times real time (default: flat out)",
     )
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    _skill_lines_option(run)
     run.set_defaults(func=commands["cmd_run"])
 
     resume = sub.add_parser(
@@ -105,6 +118,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     )
     resume.add_argument("run_dir")
     resume.add_argument("--quiet", action="store_true")
+    _skill_lines_option(resume)
     resume.set_defaults(func=commands["cmd_resume"])
 
     status = sub.add_parser(

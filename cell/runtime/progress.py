@@ -3,8 +3,10 @@
 On a terminal, a live display (rich) on stderr: trial k of N, the best reward so far, the skill
 running now and its feedback, the faults met so far, and an estimate of the time left from the
 wall time the trials of this session took. When stderr is not a terminal (``nohup``, systemd,
-a pipe) there is nothing to redraw: one plain line per finished trial, which a journal keeps.
-The bench shows its runs the same way.
+a pipe) there is nothing to redraw: one plain line per finished trial, which a journal keeps,
+and on a cell on the wall clock (real devices, where a trial takes minutes) one line as each
+skill starts and ends (:class:`SkillLines`; ``--skill-lines``/``--no-skill-lines`` choose). The
+bench shows its runs the same way.
 
 The display reads the run as it is: the run context's counters (which the skills keep), the
 store's counts (asked only when a trial was recorded, so a long run stays cheap) and the tip of
@@ -18,8 +20,16 @@ import time
 from typing import IO, Any
 
 import py_trees
+from py_trees.common import Status
+
+from skills.base import Skill
 
 REFRESH_S = 0.25  #: the live display is brought up to date at most this often
+SKILL_LINE_CHARS = 400  #: a skill line longer than this (a long fault message) is cut
+
+
+def _short(name: str) -> str:
+    return name.rsplit(".", 1)[-1]
 
 
 def _clock(seconds: float) -> str:
@@ -45,16 +55,102 @@ def _live_console(console: Any | None, stream: IO[str]) -> Any | None:
     return console
 
 
+class SkillLines:
+    """When each skill of a tree starts and ends, told by comparing statuses between ticks.
+
+    The skills are the tree's :class:`~skills.base.Skill` nodes but its conditions (a check such
+    as ``trials_remaining`` is not something the cell is doing). After each tick,
+    :meth:`changes` compares every skill's status with the one it had after the tick before
+    (cheap: a tree has tens of nodes) and says, as lines::
+
+        trial 3: fold_left_wing started
+        trial 3: fold_left_wing done in 7.6 s
+        trial 3: fold_left_wing failed after 2.1 s: fold_slip: folder: sheet corner slipped ...
+        trial 3: fold_left_wing halted after 60.0 s
+
+    (``halted``: stopped while running, by a timeout above it or the run stopping). A success
+    shows its feedback when it says more than ``done`` (``landed at 1.75 m``). A skill that
+    started and ended within one tick has only its end line (``done in 0.0 s``); one that ended
+    and started again within one tick with the same status (not seen in between) has none. The
+    trial of both lines is the one under way when the skill started (``between trials`` before
+    the first trial's design is proposed).
+    """
+
+    def __init__(self, root: py_trees.behaviour.Behaviour) -> None:
+        """Watch the skills of ``root``, all of them not yet started."""
+        self.skills = [
+            node
+            for node in root.iterate()
+            if isinstance(node, Skill) and getattr(node, "BT_KIND", "Action") != "Condition"
+        ]
+        self._last: dict[Any, Status] = {}
+        #: the running skills: when each started, and in which trial
+        self._since: dict[Any, tuple[float, int | None]] = {}
+
+    @staticmethod
+    def _prefix(trial: int | None) -> str:
+        return f"trial {trial}" if trial is not None else "between trials"
+
+    def changes(self, now: float, trial: int | None) -> list[str]:
+        """The lines since the last call: skills that ended, then skills that started.
+
+        ``now`` is the cell's clock (seconds), ``trial`` the trial under way (None between trials).
+        """
+        ended: list[str] = []
+        started: list[str] = []
+        for node in self.skills:
+            status = node.status
+            before = self._last.get(node.id, Status.INVALID)
+            if status is before:
+                continue
+            self._last[node.id] = status
+            if status is Status.RUNNING:
+                self._since[node.id] = (now, trial)
+                started.append(f"{self._prefix(trial)}: {_short(node.name)} started")
+                continue
+            began, began_in = self._since.pop(node.id, (now, trial))
+            what = f"{self._prefix(began_in)}: {_short(node.name)}"
+            feedback = node.feedback_message or ""
+            if status is Status.SUCCESS:
+                plain = feedback in ("", "done", f"{getattr(node, 'ACTION', '')}: done")
+                ended.append(f"{what} done in {now - began:.1f} s" + ("" if plain else f": {feedback}"))
+            elif status is Status.FAILURE:
+                ended.append(
+                    f"{what} failed after {now - began:.1f} s" + (f": {feedback}" if feedback else "")
+                )
+            elif before is Status.RUNNING:  # INVALID: halted while running
+                ended.append(f"{what} halted after {now - began:.1f} s")
+        return [
+            line if len(line) <= SKILL_LINE_CHARS else line[: SKILL_LINE_CHARS - 3] + "..."
+            for line in ended + started
+        ]
+
+
 class RunProgress:
     """The progress of one session of a run; pass it as ``on_tick`` and ``on_tree`` to ``execute``."""
 
     def __init__(
-        self, planned: int, quiet: bool = False, console: Any | None = None, stream: IO[str] | None = None
+        self,
+        planned: int,
+        quiet: bool = False,
+        console: Any | None = None,
+        stream: IO[str] | None = None,
+        skill_lines: bool | None = None,
     ) -> None:
-        """Show ``planned`` trials; ``console`` (a rich Console) forces the live display, else it is used on a terminal."""
+        """Show ``planned`` trials; ``console`` (a rich Console) forces the live display, else it is used on a terminal.
+
+        ``skill_lines`` True prints a line as each skill starts and ends (:class:`SkillLines`;
+        above the live display on a terminal), False never; None (the default) prints them
+        when there is no live display and the cell runs on the wall clock (real devices; on the
+        simulated cell they would be thousands a minute).
+        """
         self.planned = planned
         self.quiet = quiet
         self.stream = stream if stream is not None else sys.stderr
+        self.skill_lines = skill_lines
+        self._skills: SkillLines | None = None
+        self._skills_decided = False
+        self._last_ctx: Any = None
         self.root: py_trees.behaviour.Behaviour | None = None
         self.counts = (0, 0)  # completed, failed, as the store last said
         self._recorded = -1
@@ -90,8 +186,28 @@ class RunProgress:
         self._live.start()
 
     def watch(self, root: py_trees.behaviour.Behaviour) -> None:
-        """The tree being run (its tip is the skill shown as running)."""
+        """The tree being run (its tip is the skill shown as running; its skills the skill lines')."""
         self.root = root
+        self._skills, self._skills_decided = None, False
+
+    def _skill_lines_on(self, ctx: Any) -> bool:
+        """Whether this session prints skill lines: as asked, else without a live display on the wall clock."""
+        if self.skill_lines is not None:
+            return self.skill_lines
+        return self._live is None and not getattr(ctx.clock, "simulated", False)
+
+    def _show_skills(self, ctx: Any) -> None:
+        """Print the skills that ended or started since the last tick (once decided that this session does)."""
+        if not self._skills_decided and self.root is not None:
+            self._skills_decided = True
+            self._skills = SkillLines(self.root) if self._skill_lines_on(ctx) else None
+        if self._skills is None:
+            return
+        for line in self._skills.changes(ctx.clock.now(), ctx.current_trial):
+            if self._live is not None:
+                self._live.console.print(line, markup=False, highlight=False)
+            else:
+                print(line, file=self.stream, flush=True)
 
     def eta_s(self) -> float | None:
         """Wall seconds left at this session's pace (None before its first trial ends)."""
@@ -117,6 +233,8 @@ class RunProgress:
         """Bring the display up to date after tick ``tick`` (cheap: most ticks change nothing shown)."""
         if self.quiet:
             return
+        self._last_ctx = ctx
+        self._show_skills(ctx)
         new_trial = ctx.trials_recorded != self._recorded
         if new_trial:
             self._recorded = ctx.trials_recorded
@@ -162,7 +280,9 @@ class RunProgress:
         )
 
     def close(self) -> None:
-        """Stop the live display (the last state stays on the terminal)."""
+        """Stop the live display (the last state stays on the terminal), after the skills the session's end halted."""
+        if self._last_ctx is not None and self._skills is not None:
+            self._show_skills(self._last_ctx)
         if self._live is not None:
             self._live.stop()
             self._live = None

@@ -15,6 +15,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -29,6 +30,7 @@ import py_trees
 
 from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
+from cell.drivers.xarm_sdk_import import SdkLogRoute, sdk_log_fields
 from cell.factory import build_cell
 from cell.runtime.run_answer import ANSWER_FILE, describe_answer, save_answer
 from cell.runtime.run_store import (
@@ -355,6 +357,10 @@ def execute(
     ``on_tick(context, tick)`` is called after every tick, ``on_tree(root)`` once with the tree
     before the first (progress displays use both; neither may change the run).
 
+    What the xArm SDK logs during the session (its ``[SDK][ERROR]...`` lines, from its own
+    threads) goes to the tick log as ``sdk_log`` events, not to the terminal
+    (:class:`~cell.drivers.xarm_sdk_import.SdkLogRoute`); its handlers are back afterwards.
+
     The session holds the run's lock throughout (RunLockedError, naming the holder, if another
     process drives it), and refuses a run whose store is missing or damaged, or whose tree copy
     was changed, before anything is built.
@@ -363,9 +369,18 @@ def execute(
     kind = "run" if not run.read().get("sessions") else "resume"
     lock = run.lock(kind)
     try:
-        return _execute_session(run, kind, on_tick, on_tree)
+        with SdkLogRoute() as sdk_log:
+            return _execute_session(run, kind, on_tick, on_tree, sdk_log)
     finally:
         lock.release()
+
+
+def _write_sdk_log(tick_log: TickLog, sdk_log: SdkLogRoute | None, tick: int, trial: int | None) -> None:
+    """What the SDK logged since the last call, as ``sdk_log`` events (on the tick's thread, the log's only writer)."""
+    if sdk_log is None or not sdk_log.records:
+        return
+    for record in sdk_log.drain():
+        tick_log.event("sdk_log", tick=tick, trial=trial, **sdk_log_fields(record))
 
 
 def _execute_session(
@@ -373,8 +388,9 @@ def _execute_session(
     kind: str,
     on_tick: Callable[[SkillContext, int], None] | None,
     on_tree: Callable[[py_trees.behaviour.Behaviour], None] | None = None,
+    sdk_log: SdkLogRoute | None = None,
 ) -> RunOutcome:
-    """One session of a run, under its lock."""
+    """One session of a run, under its lock; ``sdk_log`` holds what the xArm SDK logs meanwhile."""
     run.check_store(clear_unborn=True)
     config = run.read()
     tree_file = (
@@ -437,6 +453,8 @@ def _execute_session(
     try:
         cell.open()  # connects the real devices; a device that cannot be opened stops the run here
     except DeviceOpenError as exc:
+        with contextlib.suppress(OSError):
+            _write_sdk_log(tick_log, sdk_log, start_tick, None)
         tick_log.event("cell_not_opened", device=exc.device, address=exc.address, answer=exc.answer)
         tick_log.close()
         run.end_session(
@@ -446,14 +464,22 @@ def _execute_session(
         context.close_workers(timeout=WORKERS_CLOSE_S)
         store.close()
         raise CellOpenError(str(exc)) from None
+    with contextlib.suppress(OSError):  # kept in write_error: the session ends failed, its cell closed
+        _write_sdk_log(tick_log, sdk_log, start_tick, None)
     store.set_run_state("running")
+
+    def after_tick(tick: int) -> None:
+        _write_sdk_log(tick_log, sdk_log, tick, context.current_trial)
+        if on_tick is not None:
+            on_tick(context, tick)
+
     runner = Runner(
         root,
         context,
         tick_log,
         tick_period_s=1.0 / cell_config.tick_hz,
         start_tick=start_tick,
-        on_tick=(lambda tick: on_tick(context, tick)) if on_tick else None,
+        on_tick=after_tick,
         sim_speed=config.get("sim_speed"),
     )
     if on_tree is not None:
@@ -470,6 +496,8 @@ def _execute_session(
         close_problems = cell.close()  # on every way out: completed, paused, aborted, failed, exception
         if close_problems:
             tick_log.event("cell_close_problems", problems=close_problems)
+        with contextlib.suppress(OSError):  # a failed write is kept in write_error; the way out goes on
+            _write_sdk_log(tick_log, sdk_log, runner.tick, context.current_trial)
     # The end of the session is recorded step by step, each on its own: a full disk that stopped
     # the run may refuse these writes too, and the run's record must not be left half-written
     # because one of them failed. The store, written last before closing, says how it ended.
@@ -511,6 +539,8 @@ def _execute_session(
         ),
     )
     record("recording the run state", lambda: store.set_run_state(outcome.state, outcome.reason))
+    with contextlib.suppress(OSError):  # what the SDK logged while the session was recorded
+        _write_sdk_log(tick_log, sdk_log, runner.tick, None)
     tick_log.close()
     store.close()
     if problems:
