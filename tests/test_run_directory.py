@@ -203,6 +203,31 @@ def test_bad_run_options_give_one_line_and_create_nothing(tmp_path, options, mes
     assert not run_dir.exists()
 
 
+def test_faults_on_a_cell_with_real_devices_are_refused_naming_them_and_the_emulators(tmp_path):
+    run_dir = tmp_path / "run"
+    cell_file = Path(__file__).resolve().parents[1] / "cell" / "examples" / "two-xarms.yaml"
+    line = one_line_error(
+        cli(
+            "run",
+            "airplane",
+            "--trials",
+            "1",
+            "--cell",
+            str(cell_file),
+            "--faults",
+            "0.1",
+            "--run-dir",
+            str(run_dir),
+        )
+    )
+    assert "--faults injects faults into simulated devices" in line
+    assert (
+        "folder (xarm), presser (xarm)" in line and "feeder" not in line
+    )  # the example's feeder is simulated
+    assert "paperbot emulate xarm|grbl|hx711 --faults" in line
+    assert not run_dir.exists()
+
+
 def test_a_run_dir_that_is_a_file_is_refused_and_left_alone(tmp_path):
     target = tmp_path / "notes.txt"
     target.write_text("my notes")

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
+from cell.config import AnyCellConfig, GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.xarm_sdk_import import SdkLogRoute, sdk_log_fields
 from cell.factory import build_cell
@@ -139,6 +139,17 @@ def _bad_option(
     return f"--optimizer-option: {error}"
 
 
+def real_devices(cell_config: AnyCellConfig) -> list[str]:
+    """The cell's devices that are not simulated, as ``role (type)``."""
+    devices = cell_config.devices
+    found = []
+    for role in type(devices).model_fields:
+        kind = getattr(getattr(devices, role), "type", "")
+        if not kind.startswith("sim_"):
+            found.append(f"{role} ({kind})")
+    return found
+
+
 def plan_run(
     task: str,
     *,
@@ -199,6 +210,12 @@ def plan_run(
             raise PlanError(f"--object-size must be in (0, 20] cm, got {object_size_cm}")
         cell_config = cell_config.model_copy(update={"object_size_cm": float(object_size_cm)})
     if faults is not None:
+        real = real_devices(cell_config)
+        if real:
+            raise PlanError(
+                f"--faults injects faults into simulated devices; {cell} has real ones ({', '.join(real)}): "
+                "inject them at the emulators instead (paperbot emulate xarm|grbl|hx711 --faults ...)"
+            )
         try:
             cell_config = cell_config.model_copy(update={"faults": FaultRates.parse_shorthand(faults)})
         except ValueError as exc:
