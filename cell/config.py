@@ -417,6 +417,18 @@ class _CellBase(_Strict):
         """Whether every device is simulated (so the cell runs on a simulated clock)."""
         return all(d.type.startswith("sim_") for d in self.devices.__dict__.values())  # type: ignore[attr-defined]
 
+    @property
+    def real_devices(self) -> list[str]:
+        """The devices that are not simulated, as ``role (type)``, in the file's order."""
+        devices = self.devices.__dict__.items()  # type: ignore[attr-defined]
+        return [f"{role} ({d.type})" for role, d in devices if not d.type.startswith("sim_")]
+
+    @property
+    def cell_kind(self) -> str:
+        """``simulated`` (every device), ``real`` (none simulated) or ``mixed`` (real and simulated devices)."""
+        real = len(self.real_devices)
+        return "simulated" if real == 0 else "real" if real == len(self.devices.__dict__) else "mixed"  # type: ignore[attr-defined]
+
 
 class CellConfig(_CellBase):
     """A whole airplane cell file (``task: airplane``, the default)."""

@@ -232,3 +232,16 @@ def test_a_bad_serial_device_entry_is_refused_naming_its_line_and_field(tmp_path
     with pytest.raises(CellConfigError) as err:
         load_cell_config(path)
     assert expected in str(err.value), str(err.value)
+
+
+def test_a_cell_says_whether_it_is_simulated_real_or_mixed():
+    from pathlib import Path
+
+    import cell
+
+    examples = Path(cell.__file__).parent / "examples"
+    assert load_cell_config("sim").cell_kind == "simulated" and load_cell_config("sim").real_devices == []
+    mixed = load_cell_config(examples / "two-xarms.yaml")
+    assert mixed.cell_kind == "mixed" and mixed.real_devices == ["folder (xarm)", "presser (xarm)"]
+    gripper = load_cell_config(examples / "gripper-real.yaml")
+    assert gripper.cell_kind == "real" and len(gripper.real_devices) == 4

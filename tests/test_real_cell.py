@@ -112,6 +112,9 @@ def test_the_airplane_tree_completes_trials_on_two_emulated_xarms(tmp_path, emul
     assert status_lines and all(line["sim_time"] is None and line["wall"] > 0 for line in status_lines)
     status = run_status(run)
     assert status["clock"] == "wall" and status["started_at"] and status["state"] == "completed"
+    assert (
+        status["cell_kind"] == "mixed" and run.read()["cell_kind"] == "mixed"
+    )  # two xArms, the rest simulated
     log = subprocess.run(
         CLI + ["log", str(run.path), "--trial", "1"], capture_output=True, text=True, timeout=60
     )

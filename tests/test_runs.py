@@ -20,7 +20,7 @@ def test_a_short_run_completes_and_status_reports_it(tmp_path, capsys):
     outcome = execute(run)
     assert outcome.state == "completed", outcome.reason
     status = run_status(run)
-    assert status["state"] == "completed"
+    assert status["state"] == "completed" and status["cell_kind"] == "simulated"
     assert (status["trials_planned"], status["trials_completed"], status["trials_failed"]) == (3, 3, 0)
     assert status["best"]["reward"] == max(t.reward for t in TrialStore(run.store_file).trials("completed"))
     assert set(status["best"]["design"]) == {

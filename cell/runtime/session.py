@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from cell.config import AnyCellConfig, GripperCellConfig, cell_config_from_record, load_cell_config
+from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.xarm_sdk_import import SdkLogRoute, sdk_log_fields
 from cell.factory import build_cell
@@ -139,17 +139,6 @@ def _bad_option(
     return f"--optimizer-option: {error}"
 
 
-def real_devices(cell_config: AnyCellConfig) -> list[str]:
-    """The cell's devices that are not simulated, as ``role (type)``."""
-    devices = cell_config.devices
-    found = []
-    for role in type(devices).model_fields:
-        kind = getattr(getattr(devices, role), "type", "")
-        if not kind.startswith("sim_"):
-            found.append(f"{role} ({kind})")
-    return found
-
-
 def plan_run(
     task: str,
     *,
@@ -210,7 +199,7 @@ def plan_run(
             raise PlanError(f"--object-size must be in (0, 20] cm, got {object_size_cm}")
         cell_config = cell_config.model_copy(update={"object_size_cm": float(object_size_cm)})
     if faults is not None:
-        real = real_devices(cell_config)
+        real = cell_config.real_devices
         if real:
             raise PlanError(
                 f"--faults injects faults into simulated devices; {cell} has real ones ({', '.join(real)}): "
@@ -266,6 +255,7 @@ def plan_run(
         "tree_sha256": file_sha256(tree_file),
         "cell_spec": str(cell),
         "cell": cell_config.model_dump(mode="json"),
+        "cell_kind": cell_config.cell_kind,
         "optimizer": optimizer,
         "seed": int(seed),
         "space": space_name,

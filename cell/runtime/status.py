@@ -87,6 +87,7 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         "optimizer_wait_s": sum(s.get("optimizer_wait_s", 0.0) for s in sessions),
         "faults": last.get("faults", {}),
         "clock": "simulated" if _simulated(config["cell"]) else "wall",
+        "cell_kind": _cell_kind(config["cell"]),
         "started_at": _iso(first.get("started")),
         "last_tick_at": _iso(last_tick_wall),
         "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
@@ -155,6 +156,13 @@ def format_status(status: dict[str, Any]) -> str:
             f"{status['wall_s']:.0f} s of wall time ({status['clock']} clock)"
         )
     return "\n".join(lines)
+
+
+def _cell_kind(cell: dict[str, Any]) -> str:
+    """``simulated``, ``real`` or ``mixed``: the run's cell by its devices (its run.json record)."""
+    from cell.config import cell_config_from_record
+
+    return cell_config_from_record(cell).cell_kind
 
 
 def _simulated(cell: dict[str, Any]) -> bool:
