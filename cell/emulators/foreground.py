@@ -1,7 +1,7 @@
 """Running an emulator in the foreground of a shell: announce it, then serve until SIGINT or SIGTERM.
 
-``paperbot emulate grbl`` and ``paperbot emulate hx711`` start their firmware on a pty, print one
-line naming the pty (a script reads the path from it, so it is flushed at once), and serve until
+``paperbot emulate xarm``, ``grbl`` and ``hx711`` start their emulator (on loopback, on a pty), print one
+line naming where it listens (a script reads the path from it, so it is flushed at once), and serve until
 Ctrl-C or ``kill``; either is a normal end, and the command exits 0.
 """
 

@@ -17,7 +17,6 @@ import contextlib
 import itertools
 import logging
 import select
-import signal
 import socket
 import sys
 import threading
@@ -27,6 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 
+from cell.emulators.foreground import serve_until_signalled
 from cell.emulators.xarm import protocol as p
 from cell.emulators.xarm.controller import FIRMWARE, ControllerSnapshot, XArmController, serial_numbers_for
 from cell.emulators.xarm.faults import DEFAULT_AT_FRACTION, FaultPlan
@@ -347,23 +347,13 @@ def serve(host: str, faults: str | None = None, time_scale: float = 1.0) -> None
     old_level = log.level
     log.addHandler(handler)
     log.setLevel(logging.INFO)
-    done = threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: done.set())
     try:
         with XArmEmulator(host, plan, time_scale, keep_commands=10_000) as emulator:
-            print(
+            serve_until_signalled(
                 f"xArm 7 emulator (firmware {FIRMWARE}, SN {emulator.controller.robot_sn}) on {host}: "
                 f"commands :{p.COMMAND_PORT}, "
-                f"reports :{p.REPORT_RICH_PORT}; faults {plan.describe()}; time scale {time_scale:g}",
-                flush=True,
+                f"reports :{p.REPORT_RICH_PORT}; faults {plan.describe()}; time scale {time_scale:g}"
             )
-            while not done.wait(0.2):
-                pass
     finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
         log.removeHandler(handler)
         log.setLevel(old_level)
