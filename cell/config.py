@@ -21,7 +21,7 @@ from __future__ import annotations
 import ipaddress
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, Union, get_args
 
 import serial
 import yaml
@@ -31,13 +31,15 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
 
+from cell.device_types import DeviceType, DeviceTypeError, DeviceTypeTable
 from cell.devices import xarm7_kinematics as kinematics
+from cell.devices.fault_rates import FaultRates
 from cell.drivers.ipp_protocol import split_printer_uri
-from cell.sim.faults import FaultRates
 
 Vec3 = tuple[float, float, float]
 Pose4 = tuple[float, float, float, float]
@@ -196,11 +198,23 @@ class IppFeederConfig(_Strict):
 
 
 class SimHolderRackConfig(_Strict):
-    """The simulated rack of sticky holders."""
+    """The simulated rack of sticky holders (the simulated world takes them from it)."""
 
     type: Literal["sim_holder_rack"]
     count: int = Field(500, ge=0)
     slot: Vec3 = (600.0, 150.0, 40.0)
+
+
+class HolderRackConfig(_Strict):
+    """The real rack of sticky holders: a counted fixture the presser picks from (nothing to drive).
+
+    ``count`` is what the rack holds when the run, or a resume, starts; the run pauses for a
+    person when the last one is gone (refill it, set ``count``, ``paperbot resume``).
+    """
+
+    type: Literal["holder_rack"]
+    count: int = Field(ge=0, description="holders in the rack when the run (or a resume) starts")
+    slot: Vec3 = Field(description="where the suction cup picks the next holder (cell frame, mm)")
 
 
 class SimCamerasConfig(_Strict):
@@ -252,14 +266,6 @@ class RealSenseCamerasConfig(_RunwayCamerasConfig):
     width: int = Field(1280, ge=320, le=1920, description="colour frame width (px)")
     height: int = Field(720, ge=240, le=1080, description="colour frame height (px)")
     fps: int = Field(30, ge=6, le=60, description="colour frames a second")
-
-
-ArmConfig = Annotated[SimArmConfig | XArmConfig, Field(discriminator="type")]
-FeederConfig = Annotated[SimFeederConfig | IppFeederConfig, Field(discriminator="type")]
-RackConfig = Annotated[SimHolderRackConfig, Field(discriminator="type")]
-CamerasConfig = Annotated[
-    SimCamerasConfig | OpenCVCamerasConfig | RealSenseCamerasConfig, Field(discriminator="type")
-]
 
 
 class SimCutterConfig(_Strict):
@@ -383,27 +389,66 @@ class Hx711LoadCellsConfig(_Strict):
     )
 
 
-CutterConfig = Annotated[SimCutterConfig | GrblCutterConfig, Field(discriminator="type")]
-LoadCellsConfig = Annotated[SimLoadCellsConfig | Hx711LoadCellsConfig, Field(discriminator="type")]
+_SIM = "cell.factory.simulated"
+_REAL = "cell.factory.real"
+
+DEVICE_TYPES = DeviceTypeTable(
+    [
+        DeviceType("sim_arm", "arm", SimArmConfig, f"{_SIM}:build_sim_arm", simulated=True),
+        DeviceType("xarm", "arm", XArmConfig, f"{_REAL}:build_xarm"),
+        DeviceType("sim_feeder", "feeder", SimFeederConfig, f"{_SIM}:build_sim_feeder", simulated=True),
+        DeviceType("ipp_feeder", "feeder", IppFeederConfig, f"{_REAL}:build_ipp_feeder"),
+        DeviceType(
+            "sim_holder_rack",
+            "holder_rack",
+            SimHolderRackConfig,
+            f"{_REAL}:build_holder_rack",
+            simulated=True,
+        ),
+        DeviceType("holder_rack", "holder_rack", HolderRackConfig, f"{_REAL}:build_holder_rack"),
+        DeviceType("sim_cameras", "cameras", SimCamerasConfig, f"{_SIM}:build_sim_cameras", simulated=True),
+        DeviceType("opencv_cameras", "cameras", OpenCVCamerasConfig, f"{_REAL}:build_opencv_cameras"),
+        DeviceType(
+            "realsense_cameras", "cameras", RealSenseCamerasConfig, f"{_REAL}:build_realsense_cameras"
+        ),
+        DeviceType("sim_cutter", "cutter", SimCutterConfig, f"{_SIM}:build_sim_cutter", simulated=True),
+        DeviceType("grbl_cutter", "cutter", GrblCutterConfig, f"{_REAL}:build_grbl_cutter"),
+        DeviceType(
+            "sim_load_cells", "load_cells", SimLoadCellsConfig, f"{_SIM}:build_sim_load_cells", simulated=True
+        ),
+        DeviceType("hx711_load_cells", "load_cells", Hx711LoadCellsConfig, f"{_REAL}:build_hx711_load_cells"),
+    ]
+)
+"""Every built-in device type a cell file may name: its kind, its entry's model, its builder.
+
+This is the one table to add a row to for a new device type (plug-ins add theirs through entry
+points, :mod:`cell.device_types`); the cell files' schemas below and the factory read it."""
+
+AIRPLANE_ROLES = {
+    "folder": "arm",
+    "presser": "arm",
+    "feeder": "feeder",
+    "holders": "holder_rack",
+    "cameras": "cameras",
+}
+"""The airplane cell's roles and the kind of device each one is."""
+GRIPPER_ROLES = {"left_arm": "arm", "right_arm": "arm", "cutter": "cutter", "load_cells": "load_cells"}
+"""The gripper cell's roles and the kind of device each one is."""
 
 
-class AirplaneDevices(_Strict):
-    """The devices of the airplane cell, by role."""
+def _devices_model(name: str, roles: dict[str, str], extra: tuple[DeviceType, ...] = ()) -> type[BaseModel]:
+    """The ``devices:`` section's model: each role one of the types of its kind (tagged by ``type``)."""
+    fields: dict[str, Any] = {}
+    for role, kind in roles.items():
+        models = [row.config for row in (*DEVICE_TYPES.builtin(kind), *extra) if row.kind == kind]
+        union = models[0] if len(models) == 1 else Union[tuple(models)]  # noqa: UP007 - built at run time
+        fields[role] = (Annotated[union, Field(discriminator="type")], ...)
+    doc = f"The devices of the {name.removesuffix('Devices').lower()} cell, by role."
+    return create_model(name, __base__=_Strict, __doc__=doc, **fields)
 
-    folder: ArmConfig
-    presser: ArmConfig
-    feeder: FeederConfig
-    holders: RackConfig
-    cameras: CamerasConfig
 
-
-class GripperDevices(_Strict):
-    """The devices of the kirigami gripper cell, by role."""
-
-    left_arm: ArmConfig
-    right_arm: ArmConfig
-    cutter: CutterConfig
-    load_cells: LoadCellsConfig
+AirplaneDevices = _devices_model("AirplaneDevices", AIRPLANE_ROLES)
+GripperDevices = _devices_model("GripperDevices", GRIPPER_ROLES)
 
 
 class _CellBase(_Strict):
@@ -412,16 +457,35 @@ class _CellBase(_Strict):
     bin: Vec3 = (150.0, -350.0, 120.0)
     faults: FaultRates = FaultRates()
 
+    @model_validator(mode="after")
+    def _faults_need_a_simulated_device(self) -> _CellBase:
+        if self.faults != FaultRates() and self.real_devices:
+            raise ValueError(
+                f"faults: simulated faults are for simulated devices, and this cell has real ones "
+                f"({', '.join(self.real_devices)}); "
+                "inject them on the wire with the emulators' --faults (paperbot emulate ... --faults)"
+            )
+        return self
+
+    def device_types(self) -> dict[str, DeviceType]:
+        """Each role's device type row (:data:`DEVICE_TYPES`), in the file's order."""
+        devices = self.devices.__dict__.items()  # type: ignore[attr-defined]
+        return {role: DEVICE_TYPES[d.type] for role, d in devices}
+
     @property
     def simulated(self) -> bool:
         """Whether every device is simulated (so the cell runs on a simulated clock)."""
-        return all(d.type.startswith("sim_") for d in self.devices.__dict__.values())  # type: ignore[attr-defined]
+        return all(row.simulated for row in self.device_types().values())
+
+    @property
+    def has_simulated_device(self) -> bool:
+        """Whether any device is simulated (so the cell builds the task's simulated world)."""
+        return any(row.simulated for row in self.device_types().values())
 
     @property
     def real_devices(self) -> list[str]:
         """The devices that are not simulated, as ``role (type)``, in the file's order."""
-        devices = self.devices.__dict__.items()  # type: ignore[attr-defined]
-        return [f"{role} ({d.type})" for role, d in devices if not d.type.startswith("sim_")]
+        return [f"{role} ({row.name})" for role, row in self.device_types().items() if not row.simulated]
 
     @property
     def cell_kind(self) -> str:
@@ -453,51 +517,10 @@ class GripperCellConfig(_CellBase):
 AnyCellConfig = CellConfig | GripperCellConfig
 
 
-SIM_CELLS: dict[str, dict] = {
-    "airplane": {
-        "name": "sim",
-        "task": "airplane",
-        "devices": {
-            "folder": {"type": "sim_arm", "tool": "gripper", "park": [200.0, 250.0, 300.0]},
-            "presser": {"type": "sim_arm", "tool": "presser", "park": [450.0, 250.0, 300.0]},
-            "feeder": {"type": "sim_feeder"},
-            "holders": {"type": "sim_holder_rack"},
-            "cameras": {"type": "sim_cameras"},
-        },
-    },
-    "gripper": {
-        "name": "sim",
-        "task": "gripper",
-        "devices": {
-            "left_arm": {"type": "sim_arm", "tool": "gripper", "park": [250.0, 150.0, 250.0]},
-            "right_arm": {"type": "sim_arm", "tool": "gripper", "park": [650.0, 150.0, 250.0]},
-            "cutter": {"type": "sim_cutter"},
-            "load_cells": {"type": "sim_load_cells"},
-        },
-    },
+_CELL_CLASSES: dict[str, type[_CellBase]] = {
+    get_args(model.model_fields["task"].annotation)[0]: model for model in get_args(AnyCellConfig)
 }
-SIM_CELL = SIM_CELLS["airplane"]
-
-_DEVICE_TYPES = frozenset(
-    model.model_fields["type"].annotation.__args__[0]  # type: ignore[union-attr]
-    for model in (
-        SimArmConfig,
-        XArmConfig,
-        SimFeederConfig,
-        IppFeederConfig,
-        SimHolderRackConfig,
-        SimCamerasConfig,
-        OpenCVCamerasConfig,
-        RealSenseCamerasConfig,
-        SimCutterConfig,
-        GrblCutterConfig,
-        SimLoadCellsConfig,
-        Hx711LoadCellsConfig,
-    )
-)
-"""Every device ``type`` a cell file may name."""
-
-_CELL_CLASSES: dict[str, type[_CellBase]] = {"airplane": CellConfig, "gripper": GripperCellConfig}
+"""Each cell model by the task its ``task`` field admits (the other facts of a task: :mod:`cell.tasks`)."""
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -539,10 +562,16 @@ def _line_of(node: yaml.Node | None, path: tuple) -> int | None:
     return line
 
 
-def _explain(error: ValidationError, source: str, root: yaml.Node | None) -> CellConfigError:
+def _explain(
+    error: ValidationError, source: str, root: yaml.Node | None, tags: frozenset[str]
+) -> CellConfigError:
     lines = []
     for item in error.errors():
-        path = tuple(p for p in item["loc"] if p not in _DEVICE_TYPES)  # drop the union's tag
+        path = tuple(p for p in item["loc"] if p not in tags)  # drop the union's tag
+        if item["type"] == "value_error" and not path:  # a whole-cell check names its field first
+            head, colon, rest = item["msg"].removeprefix("Value error, ").partition(": ")
+            if colon and head.isidentifier():
+                path, item["msg"] = (head,), rest
         field = ".".join(str(p) for p in path) or "(top level)"
         line = _line_of(root, path)
         where = f"{source}:{line}" if line else source
@@ -566,10 +595,53 @@ def parse_cell(data: object, source: str = "<cell>", root: yaml.Node | None = No
         raise CellConfigError(
             f"{where}: task: unknown task {task!r}; expected one of {', '.join(_CELL_CLASSES)}"
         )
+    model, plugins = _with_plugins(_CELL_CLASSES[task], data, source, root)
+    tags = frozenset(row.name for row in (*DEVICE_TYPES.builtin(), *plugins))
     try:
-        return _CELL_CLASSES[task].model_validate(data)  # type: ignore[return-value]
+        return model.model_validate(data)  # type: ignore[return-value]
     except ValidationError as exc:
-        raise _explain(exc, source, root) from None
+        raise _explain(exc, source, root, tags) from None
+
+
+_PLUGIN_MODELS: dict[tuple[str, tuple[str, ...]], type[_CellBase]] = {}
+
+
+def _with_plugins(
+    model: type[_CellBase], data: dict, source: str, root: yaml.Node | None
+) -> tuple[type[_CellBase], tuple[DeviceType, ...]]:
+    """The cell model whose roles also take the plug-in types ``data`` names (loaded now), and those types.
+
+    Without plug-in types this is ``model`` itself; with them, a subclass of it (so ``isinstance``
+    holds) whose ``devices`` unions include them. A plug-in that cannot be used is a CellConfigError
+    at the entry naming it.
+    """
+    devices = data.get("devices")
+    plugins: list[DeviceType] = []
+    for role, entry in devices.items() if isinstance(devices, dict) else ():
+        name = entry.get("type") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or any(row.name == name for row in DEVICE_TYPES.builtin()):
+            continue
+        try:
+            row = DEVICE_TYPES.get(name)
+        except DeviceTypeError as exc:
+            line = _line_of(root, ("devices", role, "type"))
+            raise CellConfigError(
+                f"{source}:{line}: devices.{role}.type: {exc}" if line else f"{source}: {exc}"
+            ) from None
+        if row is not None and row not in plugins:
+            plugins.append(row)
+    if not plugins:
+        return model, ()
+    key = (model.__name__, tuple(row.name for row in plugins))
+    if key not in _PLUGIN_MODELS:
+        roles = (
+            AIRPLANE_ROLES if model.model_fields["devices"].annotation is AirplaneDevices else GRIPPER_ROLES
+        )
+        devices_model = _devices_model(
+            model.model_fields["devices"].annotation.__name__, roles, tuple(plugins)
+        )  # type: ignore[union-attr]
+        _PLUGIN_MODELS[key] = create_model(model.__name__, __base__=model, devices=(devices_model, ...))
+    return _PLUGIN_MODELS[key], tuple(plugins)
 
 
 def cell_config_from_record(data: dict) -> AnyCellConfig:
@@ -577,13 +649,12 @@ def cell_config_from_record(data: dict) -> AnyCellConfig:
     return parse_cell(data, "run.json cell")
 
 
-def load_cell_config(spec: str | Path, task: str = "airplane") -> AnyCellConfig:
-    """``"sim"`` for the built-in simulated cell of ``task``, else the path of a cell YAML file."""
-    if str(spec) == "sim":
-        if task not in SIM_CELLS:
-            raise CellConfigError(f"no simulated cell for task {task!r}; known: {', '.join(SIM_CELLS)}")
-        return parse_cell(SIM_CELLS[task], "sim")
-    path = Path(spec)
+def load_cell_file(path: str | Path) -> AnyCellConfig:
+    """A cell YAML file, validated; its ``task`` picks the schema.
+
+    ``--cell sim``, the built-in simulated cell of a task, is :func:`cell.tasks.load_cell_config`'s.
+    """
+    path = Path(path)
     if not path.is_file():
         raise CellConfigError(f"{path}: no such cell file (use --cell sim for the simulated cell)")
     try:

@@ -38,6 +38,7 @@ STOP_THE_RUN = {
     "paper_out": "refill the paper tray",
     "cutter_disconnected": "reconnect the cutter's serial cable",
     "loadcell_disconnected": "reconnect the load cells' serial cable",
+    "holders_out": "refill the holder rack (set its count in the cell file)",
 }
 """Fault kinds after which nothing may move until a person acts (and what they must do): the run
 pauses at once, arms untouched, and ``paperbot resume`` goes on once it is done."""

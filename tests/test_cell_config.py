@@ -4,8 +4,9 @@ import textwrap
 
 import pytest
 
-from cell.config import CellConfigError, load_cell_config
+from cell.config import CellConfigError
 from cell.sim.faults import FaultRates
+from cell.tasks import load_cell_config
 
 GOOD = """\
 name: lab-sim

@@ -1,6 +1,6 @@
 # The whole real airplane cell of the paper: two xArm 7 arms, the inkjet printer that feeds a
-# sheet by printing a blank page, and two ceiling cameras over the runway. Only the holder rack
-# is simulated (a rack is a slot the presser picks from: nothing to drive). Put your addresses
+# sheet by printing a blank page, and two ceiling cameras over the runway; the holder rack is a
+# counted fixture (a slot the presser picks from: nothing to drive). Put your addresses
 # in, tape the floor markers (README, "Running on a real cell"), then:
 #
 #   paperbot cell check cell/examples/airplane-real.yaml --connect
@@ -33,7 +33,7 @@ devices:
     type: ipp_feeder
     uri: ipp://192.168.1.40/ipp/print   # the inkjet printer; one blank page loads one sheet
     timeout_s: 25
-  holders: {type: sim_holder_rack, count: 200, slot: [600, 150, 40]}
+  holders: {type: holder_rack, count: 200, slot: [600, 150, 40]}   # refill it and set count before a resume
   cameras:
     type: opencv_cameras
     near: 0                              # /dev/video0: the camera over the first half of the runway

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle, DeviceFault
-from cell.devices.interfaces import Pose
 from cell.sim.faults import FaultInjector
 from cell.sim.timing import TimedCommand
 from cell.sim.world import AirplaneWorld
@@ -57,26 +56,3 @@ class SimFeeder:
             return True
 
         return TimedCommand(self.clock, description, self.feed_s, deliver, fail_at).handle
-
-
-class SimHolderRack:
-    """The rack of sticky holders."""
-
-    def __init__(self, name: str, slot: Pose, count: int) -> None:
-        """A rack with ``count`` holders picked at ``slot``."""
-        self.name = name
-        self._slot = slot
-        self._left = count
-
-    @property
-    def holders_left(self) -> int:
-        """Holders still in the rack."""
-        return self._left
-
-    def slot_pose(self) -> Pose:
-        """Where the suction cup picks the next holder."""
-        return self._slot
-
-    def take_one(self) -> None:
-        """A holder left the rack (picked or dropped)."""
-        self._left = max(self._left - 1, 0)

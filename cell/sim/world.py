@@ -103,7 +103,7 @@ class AirplaneWorld:
         faults: FaultInjector,
         rack_pose: Pose,
         bin_pose: Pose,
-        on_holder_taken: Callable[[], None],
+        on_holder_taken: Callable[[], None] | None = None,
     ) -> None:
         """A world with an empty table; flight noise drawn from a stream derived from ``seed``."""
         self.faults = faults
@@ -291,7 +291,8 @@ class AirplaneWorld:
         """Pick a holder at the rack (it may be lost) or the sheet on the table; release over the plane or bin."""
         if on:
             if arm.pose.distance_to(self.rack_pose) < 5.0:
-                self.on_holder_taken()
+                if self.on_holder_taken is not None:  # the attaching skill counts the rack's holders
+                    self.on_holder_taken()
                 if self.faults.happens("holder_miss"):
                     return False  # the holder fell back into the rack's tray: lost
                 self.cup = "holder"
