@@ -1,9 +1,12 @@
 """Skills: one py_trees behaviour per cell skill, each non-blocking, with typed ports.
 
-:data:`AIRPLANE_SKILLS` and :data:`GRIPPER_SKILLS` list the node classes of each task's trees by
-XML tag; :data:`SKILLS` is both (a tree file may use any of them, the registry checks the ports).
+:data:`SKILLS` lists every node class by XML tag: a tree file may use any of them, the registry
+checks the ports. Which task's cell a skill drives is the class's own ``TASKS`` (every task's, by
+default); :mod:`trees.cell_tasks` reads it to tell which cells can run a tree, and the names it
+holds must be tasks of :data:`cell.tasks.TASKS` (checked here, at import).
 """
 
+from cell.tasks import TASKS
 from skills.arms import HomeArms
 from skills.cutting import Cut, RecoverCutter
 from skills.folding import Fold, PressCrease
@@ -23,7 +26,7 @@ from skills.trial import (
     TrialsRemaining,
 )
 
-AIRPLANE_SKILLS: dict[str, type] = {
+SKILLS: dict[str, type] = {
     cls.__name__: cls
     for cls in (
         LoadPaper,
@@ -42,22 +45,6 @@ AIRPLANE_SKILLS: dict[str, type] = {
         RecordFailedTrial,
         TrialsRemaining,
         AllTrialsDone,
-    )
-}
-
-TRIAL_NODES = (
-    ProposeDesign,
-    AskNextDesign,
-    BeginAttempt,
-    RecordTrial,
-    RecordFailedTrial,
-    TrialsRemaining,
-    AllTrialsDone,
-)
-
-GRIPPER_SKILLS: dict[str, type] = {
-    cls.__name__: cls
-    for cls in (
         Cut,
         RecoverCutter,
         PickSheet,
@@ -68,11 +55,16 @@ GRIPPER_SKILLS: dict[str, type] = {
         MeasureForce,
         ReleaseCorners,
         DiscardCutSheet,
-        HomeArms,
-        *TRIAL_NODES,
     )
 }
+"""Every skill by XML tag: the airplane cell's, the trials' bookkeeping (every cell's), the gripper's."""
 
-SKILLS: dict[str, type] = {**AIRPLANE_SKILLS, **GRIPPER_SKILLS}
+_strangers = {
+    name: sorted(set(cls.TASKS) - set(TASKS)) for name, cls in SKILLS.items() if set(cls.TASKS) - set(TASKS)
+}
+if _strangers:
+    raise RuntimeError(
+        f"skills name tasks that cell.tasks does not know: {_strangers}; known: {', '.join(TASKS)}"
+    )
 
-__all__ = ["AIRPLANE_SKILLS", "GRIPPER_SKILLS", "SKILLS"]
+__all__ = ["SKILLS"]

@@ -17,6 +17,7 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
+from cell.tasks import format_reward, task_of_space
 from optimizer.store_rules import AllTrialsStartedError, TrialRecord, TrialStoreBase
 from skills.base import Skill
 from skills.context import SkillContext
@@ -250,7 +251,8 @@ class RecordTrial(_StoreStep):
         ctx.tell(record.trial, record.design, float(record.reward))
         ctx.trials_recorded += 1
         self._set_output("reward", float(record.reward))
-        self.feedback_message = f"trial {record.trial}: reward {record.reward:.3f}"
+        reward = format_reward(task_of_space(ctx.space_name), float(record.reward))
+        self.feedback_message = f"trial {record.trial}: reward {reward}"
         return Status.SUCCESS
 
 

@@ -11,10 +11,10 @@ import torch
 from py_trees.common import Status
 
 import cell.emulators.xarm.pytest_plugin as xarm_plugin
-from cell.config import load_cell_config
 from cell.drivers.xarm_sdk_import import prepare_sdk_import
 from cell.factory import build_airplane_cell
 from cell.sim.faults import FaultRates
+from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
@@ -134,6 +134,7 @@ def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> St
 #: one worker waits through them while the other runs the files that keep a CPU busy, and no
 #: driver can open a pty that another worker's emulator took over.
 DEVICE_FILES = (
+    "test_all_real_cells.py",
     "test_real_cell.py",
     "test_real_gripper_cell.py",
     "test_grbl_cutter_driver.py",

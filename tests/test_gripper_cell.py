@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from py_trees.common import Status
 
-from cell.config import load_cell_config
 from cell.devices.force import grip_force
 from cell.factory import build_gripper_cell
 from cell.runtime.session import PlanError, execute, plan_run
 from cell.sim.faults import FaultRates
+from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore

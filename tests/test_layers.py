@@ -22,11 +22,14 @@ LAYERS = {
     "cell.sim": 3,  # simulated devices and physics
     "cell.drivers": 3,  # real drivers
     "cell.emulators": 3,  # device emulators for dry runs
+    "cell.device_types": 3.5,  # the device-type table's rows and the plug-ins' entry points
     "cell.config": 4,  # the cell file's schema (names the drivers' and simulator's settings)
+    "cell.tasks": 4.5,  # the tasks, each once: cell model, simulated cell, spaces, tree file, reward
     "cell.factory": 5,  # the only module that knows every device type
     "skills": 6,
     "trees": 7,
     "cell.runtime": 8,
+    "cell.examples": 9,  # the example plug-in package: over what it plugs into; nothing imports it
 }
 
 

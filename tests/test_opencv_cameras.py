@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from cell.config import load_cell_config
 from cell.devices.clock import WallClock
 from cell.devices.handles import CommandHandle, HandleState
 from cell.devices.lifecycle import DeviceOpenError
@@ -17,6 +16,7 @@ from cell.drivers.opencv_cameras import OpenCVCameras
 from cell.factory import build_airplane_cell
 from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, person_outline, plane_outline
+from cell.tasks import load_cell_config
 from cell.vision.runway import standard_layout
 
 LAYOUT = standard_layout()

@@ -27,7 +27,7 @@ def test_without_a_terminal_each_finished_trial_is_one_plain_line(tmp_path):
     assert result.returncode == 0, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("trial ")]
     assert [line.split(":")[0] for line in lines] == ["trial 1", "trial 2", "trial 3"]
-    pattern = r"trial \d: ([\d.]+|failed \(.*\))  \(\d/3 completed, \d failed, best [\d.]+, (no faults|\d+ faults? \(.*\)), ETA \d:\d\d:\d\d\)"
+    pattern = r"trial \d: ([\d.]+ m|failed \(.*\))  \(\d/3 completed, \d failed, best [\d.]+ m, (no faults|\d+ faults? \(.*\)), ETA \d:\d\d:\d\d\)"
     assert all(re.fullmatch(pattern, line) for line in lines), lines
     assert "\x1b[" not in result.stderr  # no terminal codes in a journal
     assert lines[-1].startswith("trial 3:") and "(3/3 completed" in lines[-1]
@@ -44,14 +44,14 @@ def test_on_a_terminal_the_live_display_shows_trials_best_faults_eta_and_the_run
         run_dir=tmp_path / "run",
     )
     screen = io.StringIO()
-    progress = RunProgress(3, console=Console(file=screen, force_terminal=True, width=200))
+    progress = RunProgress(3, console=Console(file=screen, force_terminal=True, width=200), task="airplane")
     try:
         outcome = execute(run, on_tick=progress, on_tree=progress.watch)
     finally:
         progress.close()
     assert outcome.state == "completed"
     shown = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", screen.getvalue())
-    assert "3/3" in shown and "best " in shown and "ETA 0:00:" in shown
+    assert "3/3" in shown and re.search(r"best [\d.]+ m, ", shown) and "ETA 0:00:" in shown
     assert re.search(r"\d+ faults? \((fold_slip|misfeed|holder_miss|camera_miss|arm_error) \d", shown), shown[
         -500:
     ]

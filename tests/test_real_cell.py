@@ -22,7 +22,6 @@ import pytest
 import yaml
 from py_trees.common import Status
 
-from cell.config import load_cell_config
 from cell.devices.handles import HandleState
 from cell.devices.interfaces import Pose
 from cell.devices.safety import MoveTo
@@ -32,6 +31,7 @@ from cell.factory import build_airplane_cell
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import CellOpenError, execute, plan_run
 from cell.runtime.status import run_status
+from cell.tasks import load_cell_config
 from optimizer.store import TrialStore
 from skills import Fold, HomeArms, LoadPaper
 from skills.design_ports import Side

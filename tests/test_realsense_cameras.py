@@ -144,8 +144,9 @@ def test_a_missing_library_is_one_line_saying_what_to_install(monkeypatch):
 
 
 def test_a_cell_file_names_realsense_cameras_by_serial_number(tmp_path):
-    from cell.config import CellConfigError, load_cell_config
+    from cell.config import CellConfigError
     from cell.factory import build_airplane_cell
+    from cell.tasks import load_cell_config
 
     cell_file = tmp_path / "cell.yaml"
     cell_file.write_text(

@@ -11,11 +11,13 @@ run`` infers from :func:`able_tasks` which task a tree file of any name runs.
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 
+from cell.tasks import TASKS
 from trees.errors import TreeError
 from trees.xml_source import TreeDocument
 
-EVERY_TASK = frozenset({"airplane", "gripper"})
-"""The tasks of the cells this package drives; a skill serving all of them constrains nothing."""
+EVERY_TASK = frozenset(TASKS)
+"""The tasks of the cells this package drives (:data:`cell.tasks.TASKS`); a skill serving all of them
+constrains nothing."""
 
 SkillUse = tuple[ET.Element, frozenset[str]]
 """A skill element of a tree, with the tasks its class serves."""

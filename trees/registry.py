@@ -1,6 +1,6 @@
 """The cell's own nodes a tree file may use, by XML tag, and the task trees shipped with the package.
 
-The loader (:mod:`trees.loader`) adds BT.CPP's built-ins (:mod:`trees.builtins`) and binds the
+Other packages add skills through entry points (:mod:`skills.plugins`). The loader (:mod:`trees.loader`) adds BT.CPP's built-ins (:mod:`trees.builtins`) and binds the
 run context into every node; without a context (``paperbot tree check`` / ``show``) the nodes
 are built offline and touch no device.
 """
@@ -9,19 +9,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from cell.tasks import TASKS
 from skills import SKILLS
+from skills.plugins import plugin_skills
 from trees.builtins import BUILTIN_NODES
 
-TREES_DIR = Path(__file__).resolve().parent
-TASK_TREES = {"airplane": TREES_DIR / "airplane.xml", "gripper": TREES_DIR / "gripper.xml"}
+TASK_TREES: dict[str, Path] = {name: task.tree_file for name, task in TASKS.items()}
+"""Each task's packaged tree file (:attr:`cell.tasks.Task.tree_file`), by task name."""
 
 
 def skill_nodes() -> dict[str, type]:
-    """The cell's skills by tag (a skill may not shadow a BT.CPP built-in)."""
+    """The cell's skills by tag, with the installed plug-ins' (``paperbot.skills``, :mod:`skills.plugins`).
+
+    A skill may not shadow a BT.CPP built-in; a plug-in may shadow neither (a bad plug-in raises
+    :class:`~skills.plugins.SkillPluginError`, one line naming its package and entry point).
+    """
     clash = sorted(set(BUILTIN_NODES) & set(SKILLS))
     if clash:
         raise RuntimeError(f"skills shadow BT.CPP built-in nodes: {clash}")
-    return dict(SKILLS)
+    return {**SKILLS, **plugin_skills(taken=set(BUILTIN_NODES) | set(SKILLS))}
 
 
 def resolve_tree_file(task_or_path: str | Path) -> Path:

@@ -60,7 +60,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
@@ -73,6 +73,9 @@ from cell.runtime.function_suite import (
 )
 from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
 from optimizer.confirmation import ConfirmationPhase, check_confirm
+
+if TYPE_CHECKING:  # the cell models (pydantic) are imported where a unit is needed
+    from cell.tasks import Task
 
 
 @dataclass(frozen=True)
@@ -271,6 +274,17 @@ def _quantiles(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray, np.nd
     return np.percentile(a, 25, axis=0), np.median(a, axis=0), np.percentile(a, 75, axis=0)
 
 
+def _task_of(space: str) -> Task:
+    """The task whose design space ``space`` is (its reward's name and unit label the tables and plots)."""
+    from cell.tasks import TASKS, task_of_space
+
+    task = task_of_space(space)
+    if task is None:
+        known = ", ".join(name for t in TASKS.values() for name in t.spaces)
+        raise ValueError(f"{space!r} is the design space of no task (known: {known})")
+    return task
+
+
 def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (space, strategy): median and IQR of the best-so-far at the last trial, and more."""
     rows = []
@@ -305,7 +319,7 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                         float(np.median(answer_expected)) if len(answer_expected) == len(group) else None
                     ),
                     "think_median_s": float(np.median(think)),
-                    "unit": "N" if space.startswith("gripper") else "m",
+                    "unit": _task_of(space).reward_unit,
                 }
             )
     return rows
@@ -362,8 +376,8 @@ def plot(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
             x = np.arange(1, len(mid) + 1)
             ax.plot(x, mid, color=colours[name], label=f"{name} (n={len(curves)})")
             ax.fill_between(x, lo, hi, color=colours[name], alpha=0.2)
-        ylabel = "best grip force so far (N)" if space.startswith("gripper") else "best distance so far (m)"
-        ax.set(title=space, xlabel="trial", ylabel=ylabel)
+        task = _task_of(space)
+        ax.set(title=space, xlabel="trial", ylabel=f"best {task.reward_name} so far ({task.reward_unit})")
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right")
     fig.suptitle("Best-so-far reward: median and interquartile band across seeds")
@@ -387,7 +401,8 @@ def plot(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
             ax.set(title=name, xlabel="trial")
             ax.grid(alpha=0.3)
             ax.legend(loc="lower right")
-        axes[0][0].set_ylabel("best distance so far (m)")
+        airplane = _task_of("airplane5")
+        axes[0][0].set_ylabel(f"best {airplane.reward_name} so far ({airplane.reward_unit})")
         fig.suptitle("3 against 5 design parameters")
         fig.tight_layout()
         path = out_dir / "fig6.png"

@@ -35,7 +35,7 @@ def _execute(run: RunDirectory, quiet: bool, skill_lines: bool | None = None) ->
     from cell.runtime.session import CellOpenError, execute
 
     config = run.read()
-    progress = RunProgress(int(config["trials_planned"]), quiet, skill_lines=skill_lines)
+    progress = RunProgress(int(config["trials_planned"]), quiet, skill_lines=skill_lines, task=config["task"])
     try:
         outcome = execute(run, on_tick=progress, on_tree=progress.watch)
     except CellOpenError as exc:
@@ -189,10 +189,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     from cell.runtime.run_store import open_run_store, study_entry
 
     run = RunDirectory.open(args.run_dir)
-    print(format_status(run_status(run)))
+    status = run_status(run)
+    print(format_status(status))
     print()
     if run.store_file.exists() or study_entry(run.read()):
-        _print_trials(open_run_store(run, readonly=True))
+        _print_trials(open_run_store(run, readonly=True), status.get("reward_unit"))
     if args.out is None:  # a report only reads the run: a run directory may be read-only, or in use
         return EXIT_OK
     from cell.runtime.report import write_report
@@ -208,16 +209,20 @@ def cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _print_trials(store: TrialStoreBase) -> None:
-    """One line per trial: state, attempts, reward, design, reason (and the cell that ran it, in a study)."""
+def _print_trials(store: TrialStoreBase, unit: str | None = None) -> None:
+    """One line per trial: state, attempts, reward, design, reason (and the cell that ran it, in a study).
+
+    ``unit`` is the rewards' (the task's, :mod:`cell.tasks`), shown in the column's heading.
+    """
     try:
         trials = store.trials()
         width = max((max(len(t.cell), 4) for t in trials if t.cell), default=0)
         cell_head = f"{'cell':<{width}}  " if width else ""
-        print(f"{'trial':>5}  {cell_head}{'state':<10} {'tries':>5} {'reward':>8}  design / reason")
+        heading = f"reward ({unit})" if unit else "reward"
+        print(f"{'trial':>5}  {cell_head}{'state':<10} {'tries':>5} {heading:>10}  design / reason")
         for t in trials:
             design = ", ".join(f"{k}={v:.1f}" for k, v in t.design.items())
-            reward = f"{t.reward:8.3f}" if t.reward is not None else f"{'-':>8}"
+            reward = f"{t.reward:10.3f}" if t.reward is not None else f"{'-':>10}"
             cell = f"{t.cell or '':<{width}}  " if width else ""
             print(
                 f"{t.trial:>5}  {cell}{t.state:<10} {t.attempts:>5} {reward}  {design}"
@@ -262,10 +267,14 @@ def cmd_tree_show(args: argparse.Namespace) -> int:
 
 def cmd_cell_check(args: argparse.Namespace) -> int:
     """``paperbot cell check [--connect]``: validate the file; with --connect, ask each device."""
-    from cell.config import load_cell_config
+    from cell.tasks import load_cell_config
 
     config = load_cell_config(args.cell)
-    devices = ", ".join(f"{role}={dev.type}" for role, dev in config.devices)
+    rows = config.device_types()
+    devices = ", ".join(
+        f"{role}={row.name}" + ("" if row.origin == "paperbot" else f" ({row.origin.split(',')[0]})")
+        for role, row in rows.items()
+    )
     print(f"{args.cell}: ok ({config.name}: {devices}; tick {config.tick_hz:g} Hz)")
     if not args.connect:
         return EXIT_OK
@@ -276,7 +285,11 @@ def cmd_cell_check(args: argparse.Namespace) -> int:
     failures = 0
     for (role, entry), device in zip(config.devices, cell.devices, strict=True):
         if not callable(getattr(device, "open", None)):
-            print(f"  {role:<10} {entry.type}: simulated, nothing to connect")
+            row = rows[role]
+            what = (
+                "simulated" if row.simulated else "a fixture" if row.kind == "holder_rack" else "no hardware"
+            )
+            print(f"  {role:<10} {entry.type}: {what}, nothing to connect")
             continue
         try:
             device.open()
@@ -312,7 +325,13 @@ def cmd_emulate_xarm(args: argparse.Namespace) -> int:
     """``paperbot emulate xarm``: serve an xArm controller's protocol on loopback until stopped."""
     from cell.emulators.xarm import serve
 
-    serve(args.host, faults=args.faults, time_scale=args.time_scale)
+    serve(
+        args.host,
+        faults=args.faults,
+        time_scale=args.time_scale,
+        gripper_object_mm=args.gripper_object_mm,
+        cup_object=args.cup_object,
+    )
     return EXIT_OK
 
 

@@ -22,6 +22,7 @@ from typing import IO, Any
 import py_trees
 from py_trees.common import Status
 
+from cell.tasks import format_reward
 from skills.base import Skill
 
 REFRESH_S = 0.25  #: the live display is brought up to date at most this often
@@ -136,8 +137,11 @@ class RunProgress:
         console: Any | None = None,
         stream: IO[str] | None = None,
         skill_lines: bool | None = None,
+        task: str | None = None,
     ) -> None:
         """Show ``planned`` trials; ``console`` (a rich Console) forces the live display, else it is used on a terminal.
+
+        ``task`` (the run's) gives the rewards shown their unit (``best 6.456 m``; :mod:`cell.tasks`).
 
         ``skill_lines`` True prints a line as each skill starts and ends (:class:`SkillLines`;
         above the live display on a terminal), False never; None (the default) prints them
@@ -148,6 +152,7 @@ class RunProgress:
         self.quiet = quiet
         self.stream = stream if stream is not None else sys.stderr
         self.skill_lines = skill_lines
+        self.task = task
         self._skills: SkillLines | None = None
         self._skills_decided = False
         self._last_ctx: Any = None
@@ -254,7 +259,7 @@ class RunProgress:
         best = ctx.optimizer.best()
         eta = self.eta_s()
         summary = [
-            f"best {best[1]:.3f}" if best else "best -",
+            f"best {format_reward(self.task, best[1])}" if best else "best -",
             f"{self.counts[1]} failed",
             _faults_text(ctx.stats.get("faults", {})),
             f"ETA {_clock(eta)}" if eta is not None else "ETA -",
@@ -267,12 +272,15 @@ class RunProgress:
         last = ctx.store_worker.view.last_finished
         if last is None:
             return
-        what = f"{last.reward:.3f}" if last.state == "completed" else f"failed ({last.reason})"
+        what = (
+            format_reward(self.task, last.reward) if last.state == "completed" else f"failed ({last.reason})"
+        )
         best = ctx.optimizer.best()
         eta = self.eta_s()
         print(
             f"trial {last.trial}: {what}  ({self.counts[0]}/{self.planned} completed, {self.counts[1]} failed, "
-            f"{'best ' + format(best[1], '.3f') if best else 'best -'}, {_faults_text(ctx.stats.get('faults', {}))}"
+            f"{'best ' + format_reward(self.task, best[1]) if best else 'best -'}, "
+            f"{_faults_text(ctx.stats.get('faults', {}))}"
             + (f", ETA {_clock(eta)}" if eta is not None else "")
             + ")",
             file=self.stream,

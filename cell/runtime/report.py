@@ -45,6 +45,7 @@ from cell.runtime.report_data import (
 )
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.status import format_status
+from cell.tasks import TASKS, format_reward
 from optimizer.airplane_spaces import airplane_fold_parameters
 from optimizer.spaces import get_space
 from optimizer.store import IN_PROGRESS
@@ -60,9 +61,6 @@ PLOT_FILES = {
     "best_design": "best_design.png",
 }
 """Every figure a report can hold, by name, and its file in the output folder."""
-
-REWARD = {"airplane": ("landing distance", "m"), "gripper": ("grip force", "N")}
-"""What the reward is on each task, and its unit."""
 
 
 @dataclass(frozen=True)
@@ -99,8 +97,14 @@ class _Section:
 # -- sections ------------------------------------------------------------------------------------------
 
 
+def _reward_of(task: str) -> tuple[str, str]:
+    """What ``task``'s reward measures, and its unit (:class:`cell.tasks.Task`); "reward" if unknown."""
+    record = TASKS.get(task)
+    return (record.reward_name, record.reward_unit) if record is not None else ("reward", "")
+
+
 def _reward_section(data: RunData, points: list[plots.TrialPoint], out: Path) -> _Section:
-    name, unit = REWARD.get(data.task, ("reward", ""))
+    name, unit = _reward_of(data.task)
     section = _Section("Reward per trial")
     if not data.trials:
         section.notes.append("No trial has been proposed yet, so there is no reward to plot.")
@@ -290,8 +294,9 @@ def _design_section(data: RunData, out: Path) -> _Section:
     if best is None:
         section.notes.append("No trial has completed yet, so there is no best design.")
         return section
-    name, unit = REWARD.get(data.task, ("reward", ""))
-    title = f"best design: trial {best.trial}, {name} {best.reward:.3f} {unit}"
+    title = (
+        f"best design: trial {best.trial}, {_reward_of(data.task)[0]} {format_reward(data.task, best.reward)}"
+    )
     path = out / PLOT_FILES["best_design"]
     try:
         if data.task == "airplane":
@@ -335,7 +340,7 @@ def _trial_table(data: RunData) -> list[str]:
     if not data.trials:
         return ["No trials yet."]
     rows = [
-        f"| trial | state | attempts | reward ({REWARD.get(data.task, ('', '-'))[1]}) | design | reason |",
+        f"| trial | state | attempts | reward ({_reward_of(data.task)[1] or '-'}) | design | reason |",
         "|---:|---|---:|---:|---|---|",
     ]
     for t in data.trials:

@@ -114,16 +114,23 @@ def read_answer(run_dir: Path) -> dict[str, Any] | None:
     return answer if isinstance(answer, dict) and "design" in answer else None
 
 
-def format_answer(answer: dict[str, Any]) -> list[str]:
-    """The answer as status and report print it: the design, its rule and the best single trial."""
+def format_answer(answer: dict[str, Any], task: str | None = None) -> list[str]:
+    """The answer as status and report print it: the design, its rule and the best single trial.
+
+    ``task`` (the run's) gives the expected reward and the means their unit (:func:`cell.tasks.format_reward`).
+    """
+    from cell.tasks import format_reward  # the cell models (pydantic): only when an answer is printed
+
     design = ", ".join(f"{k}={v:.2f}" for k, v in answer["design"].items())
     lines = [
-        f"answer     {design}  expected {answer['expected_reward']:.3f}"
+        f"answer     {design}  expected {format_reward(task, answer['expected_reward'])}"
         + (f"  (trial {answer['trial']})" if answer.get("trial") is not None else ""),
         f"           by {RULES.get(answer['rule'], answer['rule'])}, after {answer['after_trials']} trials",
     ]
     for m in answer.get("measurements", []):
         shown = ", ".join(f"{r:.3f}" for r in m["rewards"])
         values = ", ".join(f"{v:.2f}" for v in m["design"].values())
-        lines.append(f"           ({values}): mean {m['mean']:.3f} of {len(m['rewards'])} [{shown}]")
+        lines.append(
+            f"           ({values}): mean {format_reward(task, m['mean'])} of {len(m['rewards'])} [{shown}]"
+        )
     return lines

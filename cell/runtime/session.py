@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from cell.config import GripperCellConfig, cell_config_from_record, load_cell_config
+from cell.config import GripperCellConfig, cell_config_from_record
+from cell.devices.fault_rates import FaultRates
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.xarm_sdk_import import SdkLogRoute, sdk_log_fields
 from cell.factory import build_cell
@@ -43,7 +44,7 @@ from cell.runtime.run_store import (
 from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.ticklog import TickLog
-from cell.sim.faults import FaultRates
+from cell.tasks import DEFAULT_TASK, TASKS, load_cell_config, task_named, task_of_space
 from optimizer import make_optimizer
 from optimizer.base import Optimizer
 from optimizer.confirmation import ConfirmationPhase
@@ -52,11 +53,9 @@ from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from optimizer.store_rules import StoreError, TrialStoreBase
 from skills.context import SkillContext
+from skills.plugins import SkillPluginError
 from trees.loader import TreeError, ValidatedTree, validate_tree
 from trees.registry import resolve_tree_file, skill_nodes
-
-DEFAULT_SPACE = {"airplane": "airplane5", "gripper": "gripper4"}
-TASK_OF_SPACE = {"airplane5": "airplane", "airplane3": "airplane", "gripper4": "gripper"}
 
 
 class PlanError(ValueError):
@@ -87,20 +86,17 @@ def _task_of(tree_file: Path, able: frozenset[str], space: str | None) -> str:
     ``able`` is the tasks whose cell can run every skill of the tree (:attr:`ValidatedTree.tasks`).
     Raises PlanError when the tree's skills need another task's cell than the one chosen.
     """
-    if tree_file.stem in DEFAULT_SPACE:
+    of_space = task_of_space(space)
+    if tree_file.stem in TASKS:
         task_name = tree_file.stem
-    elif space in TASK_OF_SPACE:
-        task_name = TASK_OF_SPACE[space]
+    elif of_space is not None:
+        task_name = of_space.name
     else:
-        task_name = "airplane" if "airplane" in able or not able else sorted(able)[0]
+        task_name = DEFAULT_TASK if DEFAULT_TASK in able or not able else sorted(able)[0]
     if task_name not in able:
         raise PlanError(
             f"{tree_file}: its skills need the {'/'.join(sorted(able))} cell, not the {task_name} task's"
-            + (
-                " (named by --space)"
-                if space in TASK_OF_SPACE and tree_file.stem not in DEFAULT_SPACE
-                else ""
-            )
+            + (" (named by --space)" if of_space is not None and tree_file.stem not in TASKS else "")
         )
     return task_name
 
@@ -112,7 +108,11 @@ def validate_tree_file(tree_file: Path) -> ValidatedTree:
     the file again. Raises :class:`TreeCheckError` listing every problem (file:line each).
     """
     try:
-        tree = validate_tree(tree_file, skill_nodes())
+        nodes = skill_nodes()
+    except SkillPluginError as error:  # an installed plug-in that cannot be used: one line naming it
+        raise PlanError(str(error)) from None
+    try:
+        tree = validate_tree(tree_file, nodes)
     except TreeError as error:  # unreadable, or not well-formed XML: nothing more to check
         raise TreeCheckError([error]) from None
     if tree.problems:
@@ -209,8 +209,9 @@ def plan_run(
             cell_config = cell_config.model_copy(update={"faults": FaultRates.parse_shorthand(faults)})
         except ValueError as exc:
             raise PlanError(str(exc)) from None
-    space_name = space or DEFAULT_SPACE[task_name]
-    if TASK_OF_SPACE.get(space_name, task_name) != task_name:
+    space_name = space or task_named(task_name).default_space
+    owner = task_of_space(space_name)
+    if owner is not None and owner.name != task_name:
         raise PlanError(f"--space {space_name} is not a space of the {task_name} task")
     design_space = get_space(space_name)
     options: dict[str, Any] = dict(optimizer_options or {})

@@ -5,10 +5,13 @@ The JSON form is an interface other tools rely on (DESIGN.md)::
     {"task": str, "optimizer": str, "seed": int,
      "state": "running|paused|completed|aborted|failed",
      "trials_planned": int, "trials_completed": int, "trials_failed": int,
-     "best": {"trial": int, "reward": float, "design": {name: value}} | null, ...}
+     "best": {"trial": int, "reward": float, "design": {name: value}} | null,
+     "reward_unit": "m" | "N" | null, ...}
 
-``clock`` says whether the cell ran on simulated time or the wall clock; ``started_at`` and
-``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall time its sessions took.
+``reward_unit`` is the unit of every reward in it (its task's, :mod:`cell.tasks`; null for a task
+this package does not know). ``clock`` says whether the cell ran on simulated time or the wall
+clock; ``started_at`` and ``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall
+time its sessions took.
 Status only reads: it opens the store read-only and never takes the run's lock.
 
 A run in a study that several cells share (``paperbot run --study``) counts the study's trials
@@ -80,6 +83,7 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
             if best is not None and best.reward is not None
             else None
         ),
+        "reward_unit": _reward_unit(config["task"]),
         "answer": read_answer(run.path),
         "space": config["space"],
         "run_dir": str(run.path),
@@ -117,8 +121,17 @@ def _iso(epoch: float | None) -> str | None:
     return datetime.fromtimestamp(epoch).astimezone().isoformat(timespec="seconds")
 
 
+def _reward_unit(task: str) -> str | None:
+    """The unit of ``task``'s reward (:class:`cell.tasks.Task`), None for a task this package does not know."""
+    from cell.tasks import TASKS  # the cell models (pydantic): only when a status is asked for
+
+    return TASKS[task].reward_unit if task in TASKS else None
+
+
 def format_status(status: dict[str, Any]) -> str:
-    """The human form of :func:`run_status`."""
+    """The human form of :func:`run_status`; rewards carry their task's unit (``best ... 6.456 m``)."""
+    from cell.tasks import format_reward  # as in _reward_unit
+
     lines = [
         f"run        {status['run_dir']}",
         f"task       {status['task']} ({status['space']}), optimizer {status['optimizer']}, seed {status['seed']}",
@@ -144,11 +157,13 @@ def format_status(status: dict[str, Any]) -> str:
     best = status["best"]
     if best:
         design = ", ".join(f"{k}={v:.2f}" for k, v in best["design"].items())
-        lines.append(f"best       trial {best['trial']}: {best['reward']:.3f}  ({design})")
+        lines.append(
+            f"best       trial {best['trial']}: {format_reward(status['task'], best['reward'])}  ({design})"
+        )
     else:
         lines.append("best       none yet")
     if status.get("answer"):
-        lines.extend(format_answer(status["answer"]))
+        lines.extend(format_answer(status["answer"], status["task"]))
     lines.append(f"optimizer  cell waited {status['optimizer_wait_s']:.1f} s for designs")
     if status.get("started_at"):
         lines.append(

@@ -59,12 +59,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from cell.config import load_cell_config  # noqa: E402
 from cell.devices import xarm7_kinematics as kinematics  # noqa: E402
 from cell.devices.safety import GuardedArm, Home, Motion, MoveTo, Swing  # noqa: E402
 from cell.emulators.xarm.controller import MAX_JOINT_SPEED, MAX_TCP_SPEED, XArmController  # noqa: E402
 from cell.emulators.xarm.motion import PlanningError, plan_joint, plan_line  # noqa: E402
 from cell.factory import build_cell  # noqa: E402
+from cell.tasks import load_cell_config  # noqa: E402
 from optimizer import make_optimizer  # noqa: E402
 from optimizer.spaces import get_space  # noqa: E402
 from optimizer.store import TrialStore  # noqa: E402

@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cell.config import load_cell_config
 from cell.factory import build_airplane_cell
 from cell.runtime.runner import Runner
 from cell.runtime.ticklog import TickLog
+from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore

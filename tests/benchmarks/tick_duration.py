@@ -36,10 +36,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from cell.config import load_cell_config  # noqa: E402
 from cell.factory import build_airplane_cell  # noqa: E402
 from cell.runtime.runner import Runner  # noqa: E402
 from cell.runtime.ticklog import TickLog  # noqa: E402
+from cell.tasks import load_cell_config  # noqa: E402
 from optimizer import make_optimizer  # noqa: E402
 from optimizer.spaces import get_space  # noqa: E402
 from optimizer.store import TrialStore  # noqa: E402
