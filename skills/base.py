@@ -30,6 +30,7 @@ from py_trees.ports import PortsMixin
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
 from cell.devices.interfaces import Arm, GripperCell
 from cell.devices.safety import Motion, check_motion_script
+from cell.tasks import TASKS as ALL_TASKS
 from skills.context import SkillContext
 
 
@@ -39,7 +40,7 @@ class Skill(PortsMixin, py_trees.behaviour.Behaviour):
     BT_KIND = "Action"
     DESCRIPTION = ""
 
-    TASKS: ClassVar[frozenset[str]] = frozenset({"airplane", "gripper"})
+    TASKS: ClassVar[frozenset[str]] = frozenset(ALL_TASKS)
     """The tasks whose cell this skill can drive (the bookkeeping skills serve every task)."""
 
     def __init__(self, name: str, context: SkillContext | None = None, **kwargs: Any) -> None:
@@ -104,6 +105,7 @@ class DeviceSkill(Skill):
         self._steps = self.plan()
         self._index = 0
         self._handles: list[CommandHandle] = []
+        self._assumed_held: list[str] = []  # steps whose hold no sensor saw (see expect_held)
         script = [(step.label, step.motions) for step in self._steps]
         self._check: Future[str | None] | None = (
             self.ctx.check_job(check_motion_script, script)
@@ -158,7 +160,9 @@ class DeviceSkill(Skill):
         while self._index < len(self._steps):
             if not self._handles:
                 if self._step_needs_check():
-                    self.feedback_message = f"{self.ACTION}: checking step {self._index + 1}'s motions"
+                    self.feedback_message = self._said(
+                        f"{self.ACTION}: checking step {self._index + 1}'s motions"
+                    )
                     return Status.RUNNING
                 self._start_step()
             states = [h.poll() for h in self._handles]
@@ -173,7 +177,7 @@ class DeviceSkill(Skill):
             step = self._steps[self._index]
             if any(s is HandleState.PENDING for s in states):
                 progress = min(h.progress for h in self._handles)
-                self.feedback_message = (
+                self.feedback_message = self._said(
                     f"{self.ACTION}: {self._index + 1}/{len(self._steps)} {step.label} ({progress:.0%})"
                 )
                 return Status.RUNNING
@@ -185,13 +189,26 @@ class DeviceSkill(Skill):
             fault = step.check(results) if step.check else None
             if fault is not None:
                 return self.fail_with(fault)
+            if isinstance(step.check, _HeldCheck) and step.check.assumed(results):
+                self._assumed_held.append(step.label)
             if step.after is not None:
                 step.after(results)
             self._index += 1
             self._handles = []
-        self.feedback_message = f"{self.ACTION}: done"
+        self.feedback_message = self._said(f"{self.ACTION}: done")
         self.finish()
         return Status.SUCCESS
+
+    def _said(self, message: str) -> str:
+        """``message``, and, once a step's hold was let through unsensed, which steps' holds are assumed.
+
+        E.g. ``folding left wing: 5/9 lift the corner over (40%) [close gripper on the corner:
+        assumed held: no sensor]``: the arm could not feel the sheet (:func:`expect_held`), so the
+        skill goes on as if it held it, and says so from then on; a later step finds a miss.
+        """
+        if not self._assumed_held:
+            return message
+        return f"{message} [{', '.join(self._assumed_held)}: assumed held: no sensor]"
 
     def terminate(self, new_status: Status) -> None:
         """On pre-emption (INVALID) cancel what is still running: the device halts."""
@@ -201,10 +218,31 @@ class DeviceSkill(Skill):
             self._handles = []
 
 
+@dataclass(frozen=True)
+class _HeldCheck:
+    """The check :func:`expect_held` makes: every result held, or unknown (None)."""
+
+    device: str
+    kind: str
+    message: str
+
+    def __call__(self, results: list[Any]) -> DeviceFault | None:
+        """None when every result is True or None (cannot tell); a ``kind`` fault when one is False."""
+        held = all(r is None or bool(r) for r in results)
+        return None if held else DeviceFault(self.kind, self.device, self.message)
+
+    @staticmethod
+    def assumed(results: list[Any]) -> bool:
+        """Whether a hold was let through that no sensor saw (a None result)."""
+        return any(r is None for r in results)
+
+
 def expect_held(device: str, kind: str, message: str) -> Callable[[list[Any]], DeviceFault | None]:
-    """A check that the command's result is True (something is held), else a ``kind`` fault."""
+    """A check that the command's result is True (something is held), else a ``kind`` fault.
 
-    def check(results: list[Any]) -> DeviceFault | None:
-        return None if all(bool(r) for r in results) else DeviceFault(kind, device, message)
-
-    return check
+    A None result passes: the arm cannot feel what it closed on (a real xArm Gripper on a sheet of
+    paper, :meth:`cell.devices.interfaces.Arm.set_gripper`), so the skill goes on as if it held it
+    and its feedback says so from then on (``[close gripper on the corner: assumed held: no
+    sensor]``); a miss shows later (no plane on the runway). False (closed onto nothing) fails.
+    """
+    return _HeldCheck(device, kind, message)

@@ -75,7 +75,8 @@ class DiscardCutSheet(DeviceSkill):
 
         def try_at(where: str, pose: Pose) -> list[Step]:
             def grasped(results: list) -> None:
-                if results[0] and self._found is None:
+                # None: the arm cannot feel a sheet; carry it to the bin as if held (a miss costs a trip)
+                if results[0] is not False and self._found is None:
                     self._found = where
                     # carry it to the bin right after lifting; skip the remaining searches
                     self._steps[self._index + 2 :] = [

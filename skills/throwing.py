@@ -6,7 +6,7 @@ from py_trees.ports import PortInformation
 
 from cell.devices.handles import DeviceFault
 from cell.devices.safety import Swing
-from cell.sheet.airplane_folds import HOLDER_SPOT_MM
+from cell.sheet.airplane_folds import HOLDER_GRIP_MM, HOLDER_SPOT_MM
 from skills.base import DeviceSkill, Step, expect_held
 from skills.cell_steps import above, move, on_sheet
 from skills.design_ports import DESIGN_PORT, build_parameters
@@ -38,7 +38,7 @@ class Throw(DeviceSkill):
             move(folder, holder, "lower onto the holder"),
             Step(
                 "grasp the holder",
-                lambda: folder.set_gripper(True),
+                lambda: folder.set_gripper(True, object_mm=HOLDER_GRIP_MM),
                 expect_held(folder.name, "holder_miss", "no holder to grasp on the plane"),
             ),
             move(folder, above(holder, 120.0), "lift the plane"),

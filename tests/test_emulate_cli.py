@@ -8,16 +8,11 @@ without a subprocess: what each ``--faults`` item becomes in the firmware.
 
 from __future__ import annotations
 
-import queue
 import re
-import signal
 import subprocess
-import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
 import serial
@@ -26,46 +21,20 @@ from cell.drivers.load_cells import LoadCellCalibration
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.grbl import GrblFaultPlan
 from cell.emulators.hx711 import HX711FaultPlan, HX711Firmware
+from tests.emulator_process import CLI, REPO, WAIT_S, EmulatorProcess
 
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
-REPO = Path(__file__).resolve().parents[1]
-WAIT_S = 30.0  # the longest wait for an event (a line), on a loaded 2-core machine
 SAMPLE = re.compile(r"^(\d+),(-?\d+),(-?\d+)$")
 NOISE = "\ufffd\ufffd\x00\ufffd\ufffd"  # the board's reset garbage, as the line assembler decodes it
 
 
-class Emulator:
-    """A running ``paperbot emulate ...`` and the pty it announced."""
+class Emulator(EmulatorProcess):
+    """A running ``paperbot emulate ...`` and the pty it announced (:attr:`port`)."""
 
     def __init__(self, args: list[str]) -> None:
-        self.proc = subprocess.Popen(
-            [*CLI, "emulate", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=REPO,
-        )
-        self._stdout: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._pump, daemon=True).start()
-        self.announcement = self._stdout.get(timeout=WAIT_S)
+        super().__init__(args)
         found = re.search(r" on (/dev/pts/\d+) ", self.announcement)
         assert found, self.announcement
         self.port = found.group(1)
-
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self._stdout.put(line.rstrip("\n"))
-
-    def interrupt(self) -> int:
-        """Send SIGINT and return the exit code."""
-        self.proc.send_signal(signal.SIGINT)
-        return self.proc.wait(timeout=WAIT_S)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
 
 
 @contextmanager

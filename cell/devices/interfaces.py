@@ -53,8 +53,14 @@ class Arm(Protocol):
         """Move the tool to ``pose`` (checked against the workspace before anything moves)."""
         ...
 
-    def set_gripper(self, closed: bool) -> CommandHandle:
-        """Close or open the parallel gripper; the result is True if something is held."""
+    def set_gripper(self, closed: bool, object_mm: float = 0.0) -> CommandHandle:
+        """Close or open the parallel gripper.
+
+        Closing is onto an object about ``object_mm`` thick across the fingers (0: a sheet of
+        paper). The result when closing: True held, False closed onto nothing, None when the arm
+        cannot tell (no sensor for an object that thin: a real xArm Gripper cannot feel a 0.1 mm
+        sheet). Opening answers False.
+        """
         ...
 
     def set_suction(self, on: bool) -> CommandHandle:

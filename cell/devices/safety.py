@@ -482,9 +482,9 @@ class GuardedArm:
         """Home, if the park pose passes the check (homing is how a faulted arm recovers)."""
         return self._guarded(f"{self.name} home", Home(), self.arm.home)
 
-    def set_gripper(self, closed: bool) -> CommandHandle:
-        """The gripper does not move the arm."""
-        return self.arm.set_gripper(closed)
+    def set_gripper(self, closed: bool, object_mm: float = 0.0) -> CommandHandle:
+        """The gripper does not move the arm: passed through, with the arm's answer."""
+        return self.arm.set_gripper(closed, object_mm)
 
     def set_suction(self, on: bool) -> CommandHandle:
         """The suction cup does not move the arm."""

@@ -24,9 +24,15 @@ gripper as the joint passes the release angle (``wait_motion=False``, so the gri
 not wait for the arm to stop). The lag is one joint read plus one gripper command: a few ms,
 under 1 deg of swing at 180 deg/s.
 
-The xArm Gripper cannot feel a 0.1 mm sheet of paper, so a gripper close reports "holding" when
-it closed without a gripper error; the vacuum cup reports what its pressure sensor says
-(``get_vacuum_gripper() == 1``).
+Whether a grip holds something comes from the device. The xArm Gripper has no grip sensor, only
+its finger position (:data:`GRIPPER_PULSES_PER_MM`): fingers that close on an object stall at
+its width, short of the closed target, and the SDK's wait gives up on them and returns 0. So a
+close onto an object at least :data:`GRIPPER_FELT_MM` thick reads the position afterwards and
+answers True when the fingers stopped at least half the object's thickness short of the target,
+False when they closed onto nothing. A thinner object cannot be felt: the SDK counts a finger
+within 1 pulse (0.1 mm) of its target as there, and a 0.1 mm sheet is 1 pulse thick, so a close
+onto a sheet answers None (the arm cannot tell) and the skill goes on as if held (a later step
+finds a miss). The vacuum cup reports what its pressure sensor says (``get_vacuum_gripper() == 1``).
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -58,6 +64,14 @@ SWING_POLL_S = 0.002  #: how often the swing reads the joints while waiting for 
 READY_TIMEOUT_S = 3.0  #: how long home() waits for the controller to leave the stopped state
 VACUUM_SETTLE_S = 0.5  #: the cup's pressure settles this long after switching
 GRIPPER_TIMEOUT_S = 5.0
+GRIPPER_STROKE_MM = 86.0  #: the xArm Gripper's opening, fully open (UFACTORY's specification)
+GRIPPER_PULSES_PER_MM = 850.0 / GRIPPER_STROKE_MM
+"""Finger position pulses per mm of opening: 0 (closed) .. 850 (open) over the 86 mm stroke, about
+9.9 (the SDK's own figure, in x3/gripper.py ``get_gripper_g2_speed``, is 9.88235)."""
+GRIPPER_FELT_MM = 1.0
+"""The thinnest object a close can feel: half of it (about 5 pulses) is well clear of the SDK's
+1-pulse "reached" tolerance, so fingers stalled on it cannot pass for fingers that closed onto
+nothing. A 0.1 mm sheet (1 pulse) is far below it: the gripper cannot tell it from nothing."""
 MOVING, IDLE, PAUSED, STOPPED = 1, 2, 3, 4  #: controller states (xarm/x3/base.py)
 
 
@@ -259,21 +273,34 @@ class XArmArm:
 
         return self._submit(f"{self.name} home", job, moves=True)
 
-    def set_gripper(self, closed: bool) -> CommandHandle:
-        """Close or open the xArm Gripper; closing reports True when it closed without a gripper error."""
+    def set_gripper(self, closed: bool, object_mm: float = 0.0) -> CommandHandle:
+        """Close the xArm Gripper onto an object ``object_mm`` thick across the fingers, or open it.
+
+        The answer of a close comes from the fingers' position (the gripper has no other sensor):
+        once the SDK reports the close done, an object of at least :data:`GRIPPER_FELT_MM` is
+        held (True) when the fingers stopped at least half its thickness short of the closed
+        target, and missed (False) when they got nearer. A thinner object (0: a sheet of paper)
+        is below what the position can show, so the answer is None: the arm cannot tell. Opening
+        answers False. A close the SDK reports failed, or a position that cannot be read, is a
+        ``gripper_error`` fault (``connection_lost`` when the link is gone).
+        """
         description = f"{self.name} gripper {'close' if closed else 'open'}"
+        if closed and object_mm >= GRIPPER_FELT_MM:
+            description += f" on {object_mm:g} mm"
         if self.tool != "gripper":
             return failed_handle(description, DeviceFault("config", self.name, "this arm has no gripper"))
         target = self.settings.gripper_closed if closed else self.settings.gripper_open
 
-        def job(handle: CommandHandle, cancel: threading.Event) -> bool:
+        def job(handle: CommandHandle, cancel: threading.Event) -> bool | None:
             api = self._require_api()
             code = api.set_gripper_position(target, wait=True, timeout=GRIPPER_TIMEOUT_S)
             if code != 0:
-                _, gripper_error = api.get_gripper_err_code()
-                message = f"gripper did not reach {target:g} (SDK code {code}, gripper error {gripper_error})"
-                raise DeviceFault("gripper_error" if code != -1 else "connection_lost", self.name, message)
-            return closed
+                self._raise_gripper_fault(f"gripper did not reach {target:g}", code)
+            if not closed:
+                return False
+            if object_mm < GRIPPER_FELT_MM:
+                return None  # a sheet: within the SDK's 1-pulse tolerance of nothing at all
+            return self._stopped_short(target, object_mm)
 
         return self._submit(description, job)
 
@@ -371,6 +398,21 @@ class XArmArm:
                 error = int(error) if read == 0 else int(api.error_code)
         kind, message = fault_of_sdk_code(code, error)
         raise DeviceFault(kind, self.name, message)
+
+    def _stopped_short(self, target: float, object_mm: float) -> bool:
+        """Whether the fingers stopped at least half of ``object_mm`` short of ``target`` (read now)."""
+        answer = self._require_api().get_gripper_position()
+        # the SDK returns a bare code, not (code, position), when the gripper reports a fault
+        code, position = answer if isinstance(answer, tuple) else (answer, None)
+        if code != 0 or position is None:
+            self._raise_gripper_fault("could not read the gripper's position after closing", code)
+        return float(position) - target >= 0.5 * object_mm * GRIPPER_PULSES_PER_MM
+
+    def _raise_gripper_fault(self, what: str, code: int) -> NoReturn:
+        """A ``gripper_error`` fault naming the SDK code and the gripper's own error (``connection_lost`` at -1)."""
+        _, gripper_error = self._require_api().get_gripper_err_code()
+        message = f"{what} (SDK code {code}, gripper error {gripper_error})"
+        raise DeviceFault("gripper_error" if code != -1 else "connection_lost", self.name, message)
 
     def _ready_for_motion(self, opening: bool = False) -> None:
         """Clear errors and warnings, enable motion, mode 0, state 0; a fault if the controller stays stopped."""

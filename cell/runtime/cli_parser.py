@@ -287,6 +287,21 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     xarm.add_argument(
         "--time-scale", type=float, default=1.0, help="motions run this many times faster than the real arm"
     )
+    xarm.add_argument(
+        "--gripper-object-mm",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="an object MM thick between the xArm Gripper's fingers (default 0: nothing): closing stalls "
+        "the fingers on it, so the driver feels a close onto an object that thick held; e.g. 8 for the "
+        "airplane's throwing holder on the folder arm",
+    )
+    xarm.add_argument(
+        "--cup-object",
+        action="store_true",
+        help="an object under the vacuum cup, so that suction senses vacuum (default: the cup sucks on air, "
+        "and a suction pick finds nothing); e.g. for the presser arm, which picks sheets and holders",
+    )
     xarm.set_defaults(func=commands["cmd_emulate_xarm"])
     grbl = emulate.add_parser(
         "grbl",

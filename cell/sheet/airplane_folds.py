@@ -26,6 +26,9 @@ CENTRE_X_MM = SHEET_WIDTH_MM / 2.0
 HOLDER_SPOT_MM = (CENTRE_X_MM, SHEET_LENGTH_MM - 60.0)
 """Where the throwing holder is stuck on the folded plane: on the centre line, 60 mm aft of the
 nose edge (the simulated physics' ``HOLDER_FROM_NOSE_MM``: where one holds a dart to throw it)."""
+HOLDER_GRIP_MM = 8.0
+"""How wide the 3D-printed holder is across the throwing gripper's fingers: what the gripper
+closes onto to take the plane, thick enough for a real gripper to feel it held (a sheet is not)."""
 
 _SIGN = {"left": -1.0, "right": 1.0}
 

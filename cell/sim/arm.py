@@ -160,8 +160,12 @@ class SimArm:
 
         return self._start(TimedCommand(self.clock, description, duration, arrive, fail_at))
 
-    def set_gripper(self, closed: bool) -> CommandHandle:
-        """Close (grasp what is under the fingers) or open (let go of it)."""
+    def set_gripper(self, closed: bool, object_mm: float = 0.0) -> CommandHandle:
+        """Close (grasp what is under the fingers) or open (let go of it).
+
+        Whether a close holds something is the simulated world's answer, always True or False:
+        the simulator knows what is under the fingers whatever ``object_mm`` is.
+        """
         description = f"{self.name} gripper {'close' if closed else 'open'}"
         refused = self._refuse(description)
         if refused is not None:

@@ -86,8 +86,12 @@ class WorldCoupledArm:
 
         return self._follow(self.arm.move_to(pose, speed_mm_s), arrived, fail_at=fail_at)
 
-    def set_gripper(self, closed: bool) -> CommandHandle:
-        """Close or open; whether a sheet corner or a holder is held is the world's answer."""
+    def set_gripper(self, closed: bool, object_mm: float = 0.0) -> CommandHandle:
+        """Close or open; whether a sheet corner or a holder is held is the world's answer.
+
+        ``object_mm`` goes on to the real arm (whose own answer, possibly None for a sheet it
+        cannot feel, gives way to the world's: the sheet and the holder exist only there).
+        """
 
         def actuated(_result: Any) -> bool:
             if closed:
@@ -95,7 +99,7 @@ class WorldCoupledArm:
             self.world.gripper_opened(self)
             return False
 
-        return self._follow(self.arm.set_gripper(closed), actuated, stops_arm=False)
+        return self._follow(self.arm.set_gripper(closed, object_mm), actuated, stops_arm=False)
 
     def set_suction(self, on: bool) -> CommandHandle:
         """Switch the cup; whether it holds a sheet or a holder is the world's answer."""

@@ -48,6 +48,9 @@ GRIPPER_FIRMWARE = (3, 3, 0)
 
 GRIPPER_MIN_POS = -10
 GRIPPER_MAX_POS = 850
+GRIPPER_STROKE_MM = 86.0  # the fingers' opening at GRIPPER_MAX_POS (UFACTORY's specification)
+#: Position pulses per mm of opening between the fingers (the SDK's own figure is 9.88235).
+GRIPPER_PULSES_PER_MM = GRIPPER_MAX_POS / GRIPPER_STROKE_MM
 #: Pulses per second per r/min of the speed register: 1500 r/min closes 850 pulses in about 1.7 s.
 GRIPPER_PULSES_PER_RPM_S = 1.0 / 3.0
 
@@ -67,10 +70,17 @@ VACUUM_RISE_S = 0.15
 
 
 class XArmGripper:
-    """The xArm Gripper's registers and its finger motion (position 0 closed .. 850 open)."""
+    """The xArm Gripper's registers and its finger motion (position 0 closed .. 850 open).
 
-    def __init__(self, time_scale: float = 1.0) -> None:
-        """A powered, disabled gripper, fully open, speed 1500 r/min."""
+    ``object_mm``: an object that thick across the fingers (0: nothing). Fingers closing past it
+    stop at its width (:data:`GRIPPER_PULSES_PER_MM`) and stay there, stalled short of their
+    target and not moving, as a real gripper's do on what it grasped: the position register reads
+    the width and the status register 0 (stopped), so the SDK's wait on the position sees the
+    fingers stop short and returns 0. Opening moves away from it as usual.
+    """
+
+    def __init__(self, time_scale: float = 1.0, object_mm: float = 0.0) -> None:
+        """A powered, disabled gripper, fully open, speed 1500 r/min, ``object_mm`` between its fingers."""
         self.time_scale = time_scale
         self.enabled = False
         self.mode = 0
@@ -78,21 +88,42 @@ class XArmGripper:
         self.position = float(GRIPPER_MAX_POS)
         self.target = float(GRIPPER_MAX_POS)
         self.error_code = 0
+        self.object_mm = object_mm
         self._last: float | None = None
 
     @property
+    def object_mm(self) -> float:
+        """The object between the fingers, mm across them (0: nothing)."""
+        return self._object_mm
+
+    @object_mm.setter
+    def object_mm(self, width: float) -> None:
+        if not 0.0 <= width <= GRIPPER_STROKE_MM:
+            raise ValueError(
+                f"an object between the fingers is 0..{GRIPPER_STROKE_MM:g} mm across, not {width:g}"
+            )
+        self._object_mm = float(width)
+
+    @property
+    def stop_position(self) -> float:
+        """Where the fingers stop on the way to their target: the object's width when they close onto it."""
+        width = self._object_mm * GRIPPER_PULSES_PER_MM
+        if self._object_mm > 0 and self.target < width <= self.position + 1e-6:
+            return width
+        return self.target
+
+    @property
     def moving(self) -> bool:
-        """Whether the fingers are travelling towards the target."""
-        return self.enabled and abs(self.target - self.position) > 1e-6
+        """Whether the fingers are travelling (towards the target, or the object in their way)."""
+        return self.enabled and abs(self.stop_position - self.position) > 1e-6
 
     def tick(self, now: float) -> None:
-        """Move the fingers towards the target for the time since the last tick."""
+        """Move the fingers towards where they stop for the time since the last tick."""
         if self._last is not None and self.moving:
             step = self.speed * GRIPPER_PULSES_PER_RPM_S * self.time_scale * (now - self._last)
-            delta = self.target - self.position
-            self.position = (
-                self.target if abs(delta) <= step else self.position + step * (1 if delta > 0 else -1)
-            )
+            stop = self.stop_position
+            delta = stop - self.position
+            self.position = stop if abs(delta) <= step else self.position + step * (1 if delta > 0 else -1)
         self._last = now
 
     def power_off(self) -> None:

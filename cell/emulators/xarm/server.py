@@ -71,6 +71,8 @@ class XArmEmulator:
         command_port: int = p.COMMAND_PORT,
         report_port: int = p.REPORT_RICH_PORT,
         keep_commands: int | None = None,
+        object_in_gripper_mm: float = 0.0,
+        object_at_cup: bool = True,
     ) -> None:
         """Configure (nothing is bound until :meth:`start`).
 
@@ -84,6 +86,8 @@ class XArmEmulator:
         the SDK polls the state at 20 Hz while it waits, so a long-running server bounds it).
         The controller reports serial numbers of its own, from ``host``'s last octet
         (:func:`~cell.emulators.xarm.controller.serial_numbers_for`: 127.0.0.21 is ``XI1303EMU021``).
+        ``object_in_gripper_mm`` and ``object_at_cup``: what the tools find at start
+        (:attr:`object_in_gripper_mm`, :attr:`object_at_cup`).
         """
         self.host = host
         self.ports = (command_port, report_port)
@@ -91,6 +95,8 @@ class XArmEmulator:
         self.controller = XArmController(
             plan, time_scale, seed, estop_hold_s, initial_joints_deg, serial_numbers=serial_numbers_for(host)
         )
+        self.controller.gripper.object_mm = object_in_gripper_mm
+        self.controller.tool.object_at_cup = bool(object_at_cup)
         self._lock = threading.RLock()
         self._commands: deque[ReceivedCommand] = deque(maxlen=keep_commands)
         self._connections: dict[int, _Connection] = {}
@@ -223,6 +229,20 @@ class XArmEmulator:
         with self._lock:
             self.controller.tool.object_at_cup = bool(present)
 
+    @property
+    def object_in_gripper_mm(self) -> float:
+        """How thick an object is between the gripper's fingers, mm across them (0: nothing).
+
+        Closing fingers stop at its width and stay there, stalled (the position then reads the
+        width in pulses), as a real xArm Gripper's do on what it grasped; opening moves as usual.
+        """
+        return self.controller.gripper.object_mm
+
+    @object_in_gripper_mm.setter
+    def object_in_gripper_mm(self, width_mm: float) -> None:
+        with self._lock:
+            self.controller.gripper.object_mm = width_mm
+
     # ------------------------------------------------------------------ sockets
 
     def _accept_loop(self, listener: socket.socket, kind: str) -> None:
@@ -339,8 +359,25 @@ class XArmEmulator:
         log.info("xarm: %s client %s closed: %s", conn.kind, conn.peer, why)
 
 
-def serve(host: str, faults: str | None = None, time_scale: float = 1.0) -> None:
-    """Run an emulator on ``host`` until SIGINT/SIGTERM, printing a line per connection and per fault."""
+def describe_objects(gripper_object_mm: float, cup_object: bool) -> str:
+    """What the emulator's start line says is at its tools, e.g. ``gripper object 8 mm; cup object none``."""
+    gripper = f"gripper object {gripper_object_mm:g} mm" if gripper_object_mm > 0 else "gripper object none"
+    return f"{gripper}; cup object {'present' if cup_object else 'none'}"
+
+
+def serve(
+    host: str,
+    faults: str | None = None,
+    time_scale: float = 1.0,
+    gripper_object_mm: float = 0.0,
+    cup_object: bool = False,
+) -> None:
+    """Run an emulator on ``host`` until SIGINT/SIGTERM, printing a line per connection and per fault.
+
+    ``gripper_object_mm``: an object that thick between the gripper's fingers (0: nothing), so a
+    close onto it stalls there and the driver feels it held; ``cup_object``: an object under the
+    vacuum cup, so that suction senses vacuum (without it the cup sucks on air).
+    """
     plan = FaultPlan.parse(faults)
     handler = logging.StreamHandler(sys.stdout)
     handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
@@ -348,11 +385,19 @@ def serve(host: str, faults: str | None = None, time_scale: float = 1.0) -> None
     log.addHandler(handler)
     log.setLevel(logging.INFO)
     try:
-        with XArmEmulator(host, plan, time_scale, keep_commands=10_000) as emulator:
+        with XArmEmulator(
+            host,
+            plan,
+            time_scale,
+            keep_commands=10_000,
+            object_in_gripper_mm=gripper_object_mm,
+            object_at_cup=cup_object,
+        ) as emulator:
             serve_until_signalled(
                 f"xArm 7 emulator (firmware {FIRMWARE}, SN {emulator.controller.robot_sn}) on {host}: "
                 f"commands :{p.COMMAND_PORT}, "
-                f"reports :{p.REPORT_RICH_PORT}; faults {plan.describe()}; time scale {time_scale:g}"
+                f"reports :{p.REPORT_RICH_PORT}; faults {plan.describe()}; time scale {time_scale:g}; "
+                f"{describe_objects(gripper_object_mm, cup_object)}"
             )
     finally:
         log.removeHandler(handler)
