@@ -6,11 +6,11 @@ cells through the HX711 driver, each on its firmware emulator behind a real pseu
 cell file is the example one (cell/examples/gripper-real.yaml) with the emulators' addresses and
 ports and quick settings.
 
-Only the paper is simulated: the sheet the cutter cut appears on the simulated mat, the arms'
-grasps act on it (world coupling), and the load-cell board samples the simulated pull test's
-forces at the moment it takes each sample, as a real board samples the physical pull. So the
-grip force the run records went the whole way: physics, counts on the wire, the driver's tare
-and calibration, the paper's filter.
+A cell of real devices has no simulated paper (no simulated world is built for it), so the test
+puts the paper in: the load-cell board samples a spring between the two emulated grippers
+(:mod:`tests.sheet_spring`), stretched by the arms' own tool positions as the pull test moves
+them. So the grip force the run records went the whole way: the arms' motion through the SDK, the
+force, counts on the wire, the driver's tare and calibration, the paper's filter.
 """
 
 from __future__ import annotations
@@ -27,10 +27,8 @@ import numpy as np
 import pytest
 import yaml
 
-import cell.runtime.session as session
 from cell.config import parse_cell
 from cell.devices.cut_pattern import cut_paths, to_gcode
-from cell.devices.force import grip_force
 from cell.devices.handles import HandleState
 from cell.drivers.grbl_gcode import prepare_gcode
 from cell.drivers.load_cells import LoadCellCalibration
@@ -41,6 +39,7 @@ from cell.runtime.session import CellOpenError, execute, plan_run
 from optimizer.gripper_space import gripper4
 from optimizer.store import TrialStore
 from tests.handle_wait import wait_for
+from tests.sheet_spring import PULLED_N, SheetSpring
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "gripper-real.yaml"
@@ -52,41 +51,27 @@ BOARD = LoadCellCalibration(42800.0, 43150.0, offset_left=61_250.0, offset_right
 class GripperRig:
     """The emulators of one gripper cell and the cell file that names them."""
 
-    def __init__(self, tmp_path: Path, xarm_emulator, monkeypatch, **grbl_options) -> None:
+    def __init__(self, tmp_path: Path, xarm_emulator, **grbl_options) -> None:
         self.left = xarm_emulator(time_scale=TIME_SCALE)
         self.right = xarm_emulator(time_scale=TIME_SCALE)
         self.grbl = GrblFirmware(
             reboot_on_open=True, **grbl_options
         ).start()  # an Arduino GRBL resets on open
-        self.worlds: list = []
-        self.pulls: list = []
-        self.board = HX711Firmware(BOARD, noise_counts=40.0, force_source=self._forces, seed=3).start()
-        self.cell_file = tmp_path / "gripper.yaml"
         data = yaml.safe_load(EXAMPLE.read_text())
+        devices = data["devices"]
+        self.sheet = SheetSpring(
+            self.left, self.right, (devices["left_arm"]["base"], devices["right_arm"]["base"])
+        )
+        self.board = HX711Firmware(BOARD, noise_counts=40.0, force_source=self.sheet, seed=3).start()
+        self.cell_file = tmp_path / "gripper.yaml"
         data["tick_hz"] = 50
         for role, arm in (("left_arm", self.left), ("right_arm", self.right)):
-            data["devices"][role].update(
+            devices[role].update(
                 host=arm.host, speed_mm_s=300, acceleration_mm_s2=20000, motion_timeout_margin_s=1.5
             )
-        data["devices"]["cutter"].update(port=self.grbl.port, wake_delay_s=0.1, reply_timeout_s=3.0)
-        data["devices"]["load_cells"]["port"] = self.board.port
+        devices["cutter"].update(port=self.grbl.port, wake_delay_s=0.1, reply_timeout_s=3.0)
+        devices["load_cells"]["port"] = self.board.port
         self.cell_file.write_text(yaml.safe_dump(data, sort_keys=False))
-
-        def build_and_keep_world(config, seed, run_seed=None):  # the test's view into the paper
-            cell, world = build_gripper_cell(config, seed, run_seed=run_seed)
-            self.worlds.append(world)
-            return cell
-
-        monkeypatch.setattr(session, "build_cell", build_and_keep_world)
-
-    def _forces(self) -> tuple[float, float]:
-        if not self.worlds:
-            return 0.0, 0.0
-        world = self.worlds[-1]
-        pull = world.pull
-        if pull is not None and (not self.pulls or self.pulls[-1] is not pull):
-            self.pulls.append(pull)  # each pull test the board sampled, in order
-        return world.forces_at(time.monotonic())
 
     def stop(self) -> None:
         self.board.stop()
@@ -94,11 +79,11 @@ class GripperRig:
 
 
 @pytest.fixture
-def rig(tmp_path, xarm_emulator, monkeypatch):
+def rig(tmp_path, xarm_emulator):
     made: list[GripperRig] = []
 
     def start(**grbl_options) -> GripperRig:
-        made.append(GripperRig(tmp_path, xarm_emulator, monkeypatch, **grbl_options))
+        made.append(GripperRig(tmp_path, xarm_emulator, **grbl_options))
         return made[-1]
 
     yield start
@@ -163,11 +148,10 @@ def test_the_gripper_tree_completes_trials_on_the_real_drivers_of_every_device(t
         assert (run.path / "trials" / f"{trial.trial:04d}" / "cut.svg").is_file()
 
     # the force came over the wire: counts, tare (the board's offsets are far from zero), calibration
-    assert len(r.pulls) == 2
-    for trial, pull in zip(completed, r.pulls, strict=True):
-        true_force = grip_force(pull.left_n, pull.right_n).force_n
-        assert trial.reward == pytest.approx(true_force, rel=0.05, abs=0.01), trial.trial
-    assert max(t.reward for t in completed) > 0.05  # a real pull: far above the cells' noise
+    assert r.sheet.pulls == 2
+    assert r.sheet.peak_n == pytest.approx(PULLED_N, rel=0.02)  # the arms pulled the sheet 30 mm
+    for trial in completed:
+        assert trial.reward == pytest.approx(PULLED_N, rel=0.05), trial.trial
     assert len(r.board.sent) > 2 * 240  # both recordings and the tares were read from the stream
 
     # the arms went through the SDK; every device was closed on the way out
@@ -244,8 +228,8 @@ def test_a_cutter_unplugged_mid_run_pauses_the_run_for_a_person_and_loses_no_tri
     r = rig()
 
     def unplug_after_the_first_pull() -> None:
-        deadline = time.monotonic() + 120.0
-        while not r.pulls and time.monotonic() < deadline:
+        deadline = time.monotonic() + 120.0  # a hang guard only: the run ends long before
+        while not r.sheet.pulls and time.monotonic() < deadline:
             time.sleep(0.05)
         r.grbl.unplug()  # the USB cable comes out while the first sheet is being tested
 
@@ -293,7 +277,7 @@ def test_the_cutter_refuses_to_cut_while_the_simulated_mat_still_holds_a_sheet(t
 
 def test_paperbot_run_drives_the_serial_devices_from_the_cell_file_alone(tmp_path, rig):
     """``paperbot run`` in its own process, nothing patched: the cell file names every port and address."""
-    r = rig()  # (the board in this process cannot see the run's simulated paper: it reads no pull)
+    r = rig()
     result = subprocess.run(
         CLI
         + ["run", "gripper", "--cell", str(r.cell_file), "--trials", "1", "--optimizer", "random"]
@@ -307,5 +291,4 @@ def test_paperbot_run_drives_the_serial_devices_from_the_cell_file_alone(tmp_pat
     (trial,) = store.trials("completed")
     store.close()
     assert "M2" in sent_jobs(r) and sent_jobs(r)[-1] == "M2"  # its cut went through GRBL
-    assert trial.reward is not None and abs(trial.reward) < 0.01  # the cells' noise: nothing pulled on them
-    assert r.worlds == []  # no view into the run's paper from here
+    assert trial.reward == pytest.approx(PULLED_N, rel=0.05)  # the spring this process put between the arms
