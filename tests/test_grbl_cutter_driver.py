@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import time
 
 import pytest
 
+from cell.devices.clock import SimClock
 from cell.devices.handles import DeviceFault, HandleState
 from cell.drivers.grbl_cutter import UNLOCK_MESSAGE, GrblCutter, parse_status_report
 from cell.drivers.grbl_gcode import GcodeError, prepare_gcode
 from cell.emulators.grbl import GrblFirmware
-from tests.handle_wait import wait_for
+from tests.helpers import wait_for, wait_until
+
+pytestmark = pytest.mark.device_emulators
 
 # a job shaped like cell.devices.cut_pattern.to_gcode's: a long lower-case comment first, then moves
 JOB = [
@@ -32,6 +34,9 @@ JOB = [
 SENT = ["G21", "G90", "G0 Z5.000", "G0 X10.000 Y12.000", "G1 Z-0.300 F300", "G1 X40.000 Y12.000 F1500"]
 SENT += ["G0 Z5.000", "G0 X0.000 Y0.000", "M2"]
 PLAIN = ["G21", "G90", "G0 Z5", "G1 Z-0.3 F300", "G1 X20 Y5 F1500", "G1 X20 Y25", "G0 Z5", "M2"]
+
+
+POLLS_PAST_REPLY_TIMEOUT = 12  # '?' polls, each >= status_interval_s (0.03 s) after the last: > 0.3 s
 
 
 @contextlib.contextmanager
@@ -54,18 +59,14 @@ def grbl_and_cutter(reply_timeout_s: float = 1.0, homing: bool = False, **firmwa
             cutter.close()
 
 
-def eventually(condition, timeout_s: float = 2.0) -> bool:
-    """Wait for ``condition()`` (what the driver wrote may still be on its way to the emulator)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 def wait_until_received(grbl: GrblFirmware, n_lines: int) -> None:
-    assert eventually(lambda: len(grbl.received()) >= n_lines), f"{n_lines} lines not received"
+    wait_until(lambda: len(grbl.received()) >= n_lines, f"{n_lines} lines not received")
+
+
+def wait_for_polls(grbl: GrblFirmware, n: int) -> None:
+    """Wait until the driver has asked for ``n`` more status reports (each a status interval after the last)."""
+    asked = grbl.realtime_received().count("?")
+    wait_until(lambda: grbl.realtime_received().count("?") >= asked + n, f"{n} more polls not seen")
 
 
 def test_open_wakes_grbl_and_reads_its_status():
@@ -94,11 +95,14 @@ def test_a_job_streams_exactly_its_lines_in_order_and_ends_idle():
 
 
 def test_progress_follows_the_acknowledged_lines():
-    with grbl_and_cutter(slow_lines={4: 0.2}) as (grbl, cutter):
+    clock = SimClock(1000.0)  # line 4's 0.2 s pass only when the test says
+    with grbl_and_cutter(slow_lines={4: 0.2}, clock=clock.now) as (grbl, cutter):
         handle = cutter.cut(PLAIN)
         wait_until_received(grbl, 4)
         assert handle.progress == pytest.approx(3 / len(PLAIN))
+        clock.advance(0.2 + 0.001)
         assert wait_for(handle) is HandleState.DONE, handle.fault
+        assert handle.progress == 1.0
 
 
 def test_error_n_fails_the_job_naming_the_line_and_the_code():
@@ -126,14 +130,12 @@ def test_alarm_fails_the_job():
 
 def test_a_silent_cutter_times_out():
     with grbl_and_cutter(reply_timeout_s=0.3, silent_from_line=3) as (grbl, cutter):
-        started = time.monotonic()
         handle = cutter.cut(PLAIN)
         assert wait_for(handle) is HandleState.FAILED
         assert handle.fault.kind == "cutter_timeout"
-        assert "line 3 'G0 Z5'" in handle.fault.message
-        # it waited the timeout, then the whole hold_timeout_s for the hold it cannot see (0.75 s at
-        # least), and gave up rather than waiting on (the upper bound only says it did not hang)
-        assert 0.25 + 0.5 < time.monotonic() - started < 20.0
+        assert "line 3 'G0 Z5'" in handle.fault.message and "no reply for 0.3 s" in handle.fault.message
+        # that it waits the whole hold_timeout_s for a hold it cannot see before the reset is the
+        # next test's, told by the emulator's state (no ALARM:3), not by this test's wall clock
         assert grbl.received() == PLAIN[:3]
         realtime = grbl.realtime_received()
         assert "\x18" in realtime and realtime.index("!") < realtime.index("\x18")  # halted anyway
@@ -145,15 +147,20 @@ def test_a_timeout_halt_lets_a_silent_moving_machine_stop_before_the_reset():
     with grbl_and_cutter(reply_timeout_s=0.3, silent_from_line=4, motion_s=2.0, hold_s=0.1) as (grbl, cutter):
         handle = cutter.cut(PLAIN)
         assert wait_for(handle) is HandleState.FAILED and handle.fault.kind == "cutter_timeout"
-        assert eventually(lambda: grbl.resets == 1)
+        wait_until(lambda: grbl.resets == 1)
         assert grbl.alarm_log == []
         assert grbl.state == "Idle"
 
 
 def test_a_long_move_is_no_timeout_while_grbl_reports_it_is_running():
-    with grbl_and_cutter(reply_timeout_s=0.3, slow_lines={5: 0.7}) as (grbl, cutter):  # a full planner
+    clock = SimClock(1000.0)  # line 5 runs (a full planner) until the test lets its 0.7 s pass
+    with grbl_and_cutter(reply_timeout_s=0.3, slow_lines={5: 0.7}, clock=clock.now) as (grbl, cutter):
         handle = cutter.cut(PLAIN)
-        assert wait_for(handle) is HandleState.DONE  # 0.7 s > reply_timeout_s, but it was in Run
+        wait_until_received(grbl, 5)
+        wait_for_polls(grbl, POLLS_PAST_REPLY_TIMEOUT)  # longer than reply_timeout_s, but in Run
+        assert handle.poll() is HandleState.PENDING and grbl.received() == PLAIN[:5]
+        clock.advance(0.7 + 0.001)
+        assert wait_for(handle) is HandleState.DONE, handle.fault
         assert grbl.received() == PLAIN
 
 
@@ -163,7 +170,7 @@ def test_cancel_sends_feed_hold_then_soft_reset():
         wait_until_received(grbl, 4)
         handle.cancel()
         assert handle.poll() is HandleState.CANCELLED
-        assert eventually(lambda: not cutter.busy)  # the halt is done
+        wait_until(lambda: not cutter.busy)  # the halt is done
         realtime = grbl.realtime_received()
         assert realtime.index("!") < realtime.index("\x18")
         assert grbl.resets == 1
@@ -211,21 +218,26 @@ def test_invalid_gcode_is_refused_before_anything_is_sent(bad, reason):
         assert handle.fault.kind == "cut_rejected"
         assert f"line 3 {bad!r}" in handle.fault.message
         assert reason in handle.fault.message
-        time.sleep(0.03)
+        status = cutter.status()  # a round trip to GRBL after the refusal: anything sent came first
+        assert wait_for(status) is HandleState.DONE, status.fault
         assert grbl.received() == []
         assert not cutter.busy
 
 
 def test_a_second_job_while_one_runs_is_refused_as_busy():
-    with grbl_and_cutter(slow_lines={2: 0.2}) as (_, cutter):
+    clock = SimClock(1000.0)  # the first job's slow line lasts until the test lets it end
+    with grbl_and_cutter(slow_lines={2: 0.2}, clock=clock.now) as (grbl, cutter):
         first = cutter.cut(PLAIN)
         second = cutter.cut(PLAIN)
         assert second.state is HandleState.FAILED and second.fault.kind == "busy"
+        wait_until_received(grbl, 2)
+        clock.advance(0.2 + 0.001)
         assert wait_for(first) is HandleState.DONE, first.fault
 
 
 def test_an_unplugged_cutter_fails_the_job():
-    with grbl_and_cutter(slow_lines={3: 5.0}) as (grbl, cutter):
+    clock = SimClock(1000.0)  # never advanced: line 3 runs on until the cable is pulled
+    with grbl_and_cutter(slow_lines={3: 5.0}, clock=clock.now) as (grbl, cutter):
         handle = cutter.cut(PLAIN)
         wait_until_received(grbl, 3)
         grbl.unplug()
@@ -262,11 +274,14 @@ def test_lower_case_g_code_is_sent_as_it_is_and_grbl_takes_it():
 
 
 def test_a_dwell_longer_than_the_reply_timeout_is_progress_not_a_stall():
-    with grbl_and_cutter(reply_timeout_s=0.2) as (grbl, cutter):
-        started = time.monotonic()
+    clock = SimClock(1000.0)  # the dwell lasts until the test lets its 0.5 s pass
+    with grbl_and_cutter(reply_timeout_s=0.2, clock=clock.now) as (grbl, cutter):
         handle = cutter.cut(["G21", "G1 Z-0.3 F300", "G4 P0.5", "G0 Z5"])  # GRBL reports Idle while it dwells
+        wait_until_received(grbl, 3)
+        wait_for_polls(grbl, POLLS_PAST_REPLY_TIMEOUT)  # longer than reply_timeout_s: no stall
+        assert handle.poll() is HandleState.PENDING and grbl.received()[-1] == "G4 P0.5"
+        clock.advance(0.5 + 0.001)
         assert wait_for(handle) is HandleState.DONE, handle.fault
-        assert time.monotonic() - started >= 0.5
         assert grbl.received()[-1] == "G0 Z5"
 
 
@@ -292,7 +307,7 @@ def locked_grbl_and_cutter(homing: bool, **firmware):
 def test_a_controller_that_boots_locked_is_reported_at_open_and_recover_frees_it(caplog, homing, unlock):
     caplog.set_level(logging.WARNING, logger="cell.drivers.grbl_cutter")
     with locked_grbl_and_cutter(homing) as (grbl, cutter):
-        assert eventually(lambda: UNLOCK_MESSAGE in cutter.messages)  # the boot text, read after the open
+        wait_until(lambda: UNLOCK_MESSAGE in cutter.messages)  # the boot text, read after the open
         assert cutter.locked and "alarm" in cutter.lock_reason.lower()
         assert cutter.last_status.state == "Alarm"
         assert any("alarm lock at open" in r.getMessage() for r in caplog.records)
@@ -312,7 +327,7 @@ def test_a_controller_that_boots_locked_is_reported_at_open_and_recover_frees_it
 
 def test_a_lock_seen_only_in_the_status_report_is_reported_too():
     with GrblFirmware(start_in_alarm=True) as grbl:
-        assert eventually(lambda: UNLOCK_MESSAGE in grbl.said_so_far())  # said before the port opens:
+        wait_until(lambda: UNLOCK_MESSAGE in grbl.said_so_far())  # said before the port opens:
         cutter = GrblCutter(grbl.port, wake_delay_s=0.05, reply_timeout_s=1.0, status_interval_s=0.03)
         cutter.open()  # pyserial flushes it, so only the status report tells
         try:

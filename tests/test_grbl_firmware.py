@@ -8,7 +8,7 @@ tests run against honest.
 from __future__ import annotations
 
 import contextlib
-import time
+import threading
 
 import pytest
 import serial
@@ -16,8 +16,43 @@ import serial
 from cell.drivers.grbl_cutter import parse_status_report
 from cell.emulators.grbl import BANNER, GrblFirmware
 from tests.grbl_terminal import GrblTerminal
+from tests.helpers import WAIT_S, wait_until
+
+pytestmark = pytest.mark.device_emulators
 
 UNLOCK = "[MSG:'$H'|'$X' to unlock]"
+
+
+class ManualClock:
+    """A firmware's time base that moves only when the test calls :meth:`advance`.
+
+    The firmware reads its clock once per turn of its main loop (in the thread ``grbl-firmware``),
+    so :meth:`settle`, which waits for two more such reads, returns once a whole turn ran at the
+    clock's time: its timers counted down, its holds ended or not, what had arrived was answered.
+    """
+
+    def __init__(self, start: float = 1000.0, thread: str = "grbl-firmware") -> None:
+        self._now = start
+        self._thread = thread
+        self._reads = 0
+        self._read = threading.Condition()
+
+    def __call__(self) -> float:
+        with self._read:
+            if threading.current_thread().name == self._thread:
+                self._reads += 1
+                self._read.notify_all()
+            return self._now
+
+    def advance(self, seconds: float) -> None:
+        with self._read:
+            self._now += seconds
+
+    def settle(self) -> None:
+        with self._read:
+            target = self._reads + 2
+            if not self._read.wait_for(lambda: self._reads >= target, WAIT_S):
+                raise AssertionError(f"{self._thread} ran no turn at t={self._now:g} within {WAIT_S:g} s")
 
 
 @contextlib.contextmanager
@@ -27,15 +62,28 @@ def grbl_terminal(**firmware):
         yield grbl, term
 
 
+def reset(term: GrblTerminal, last: str = UNLOCK) -> list[str]:
+    """Soft reset, and what came up to the line starting with ``last`` (the banner's or the lock's)."""
+    term.write(b"\x18")
+    return term.read_until(last)
+
+
+def said_after(grbl: GrblFirmware, count: int) -> list[str]:
+    return grbl.said_so_far()[count:]
+
+
 def test_it_boots_with_grbls_banner_and_answers_idle():
-    with grbl_terminal() as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(clock=clock) as (grbl, term):
         assert term.read_until("Grbl ") == [BANNER]
-        assert term.read_for(0.03) == []
+        clock.settle()
+        assert grbl.said_so_far() == ["", BANNER]  # nothing more: not locked
         assert term.status().startswith("<Idle|MPos:0.000,0.000,0.000|FS:0,0")
 
 
 def test_with_homing_enabled_it_boots_locked_and_only_unlock_or_homing_frees_it():
-    with grbl_terminal(homing=True, homing_s=0.1) as (grbl, term):
+    clock = ManualClock()
+    with grbl_terminal(homing=True, homing_s=0.1, clock=clock) as (grbl, term):
         assert term.read_until(UNLOCK) == [BANNER, UNLOCK]
         assert term.status().startswith("<Alarm|")
         assert term.send("G0 X1") == ["error:9"]  # G-code lock
@@ -45,19 +93,23 @@ def test_with_homing_enabled_it_boots_locked_and_only_unlock_or_homing_frees_it(
         assert term.send("$X") == ["ok"]  # no effect when not locked
         assert term.send("G0 X1") == ["ok"]
         term.wait_until_still()
-        started = time.monotonic()
         term.write(b"$H\n")
-        time.sleep(0.03)
+        wait_until(lambda: grbl.state == "Home")
+        said, asked = len(grbl.said_so_far()), len(grbl.realtime_received())
         term.write(b"?")  # GRBL has no time for status reports while it homes...
+        wait_until(lambda: grbl.realtime_received()[asked:] == ["?"])
+        clock.advance(0.1 - 0.001)
+        clock.settle()
+        assert grbl.state == "Home" and said_after(grbl, said) == []  # homing_s is not over yet
+        clock.advance(0.002)
         report, ok = term.read_until(("ok", "error:"))
         assert report.startswith("<Home|") and ok == "ok"  # ...it sends the one asked for at the end
-        assert time.monotonic() - started >= 0.09
         assert term.status().startswith("<Idle|MPos:-1.000,-1.000,-1.000")  # homed, pulled off 1 mm
         assert grbl.state == "Idle"
 
 
 def test_homing_needs_homing_enabled_and_an_idle_or_locked_machine():
-    with grbl_terminal(motion_s=0.3) as (_, term):
+    with grbl_terminal(motion_s=0.3, clock=ManualClock()) as (_, term):  # no time passes: it moves on
         term.read_until("Grbl ")
         assert term.send("$H") == ["error:5"]  # setting disabled
         assert term.send("$Q") == ["error:2"]  # a setting number was expected
@@ -78,7 +130,7 @@ def test_build_info_is_each_emulators_own_and_dollar_i_equals_stores_it_as_the_l
         assert term.send("$I") == ["[VER:1.1h.20190830:CUTTERTWO]", "[OPT:V,15,128]", "ok"]
         assert term.send("$IX") == ["error:3"]  # '=' expected
         assert term.send("G0 X5") == ["ok"]
-    with grbl_terminal(motion_s=0.3, build_info="") as (_, term):
+    with grbl_terminal(motion_s=0.3, build_info="", clock=ManualClock()) as (_, term):
         term.read_until("Grbl ")
         assert term.send("$I") == ["[VER:1.1h.20190830:]", "[OPT:V,15,128]", "ok"]  # a fresh EEPROM
         assert term.send("G0 X5") == ["ok"]
@@ -106,93 +158,129 @@ def test_a_failed_homing_cycle_alarms_and_resets():
 
 def test_after_a_soft_limit_it_answers_nothing_until_a_soft_reset():
     offset = (-100.0, -100.0, -50.0)  # work zero inside the machine space [-travel, 0]
+    clock = ManualClock()
     with grbl_terminal(
-        homing=True, soft_limits=True, max_travel_mm=(150.0, 150.0, 60.0), work_offset=offset
-    ) as (
-        grbl,
-        term,
-    ):
+        homing=True, soft_limits=True, max_travel_mm=(150.0, 150.0, 60.0), work_offset=offset, clock=clock
+    ) as (grbl, term):
         term.read_until(UNLOCK)
         assert term.send("$X")[-1] == "ok"
         assert term.send("G0 X10") == ["ok"]  # machine X -90
         term.wait_until_still()
         term.write(b"G0 X150\n")  # machine X +50: beyond travel
         assert term.read_until(("ok", "error:", "[MSG:Reset")) == ["ALARM:2", "[MSG:Reset to continue]"]
+        said = len(grbl.said_so_far())
         term.write(b"?")
         term.write(b"G0 X1\n")
-        assert term.read_for(0.2) == []  # not even a status report
-        assert term.reset() == ["ok", BANNER, UNLOCK]  # the blocked line returns, then the reset
+        wait_until(lambda: grbl.received()[-1] == "G0 X1")  # both arrived, '?' first
+        clock.settle()
+        assert said_after(grbl, said) == []  # not even a status report
+        assert reset(term) == ["ok", BANNER, UNLOCK]  # the blocked line returns, then the reset
         report = parse_status_report(term.status())
         assert report.state == "Alarm" and report.mpos == (-90.0, 0.0, 0.0)  # position retained
         assert grbl.alarm_log == [2]
 
 
 def test_a_hard_limit_locks_after_the_line_was_planned():
-    with grbl_terminal(alarms={2: 1}) as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(alarms={2: 1}, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X1") == ["ok"]
         term.write(b"G0 X2\n")
         assert term.read_until("[MSG:Reset") == ["ok", "ALARM:1", "[MSG:Reset to continue]"]
+        said, asked = len(grbl.said_so_far()), len(grbl.realtime_received())
         term.write(b"?")
-        assert term.read_for(0.1) == []
-        assert term.reset() == [BANNER, UNLOCK]
+        wait_until(lambda: grbl.realtime_received()[asked:] == ["?"])
+        clock.settle()
+        assert said_after(grbl, said) == []
+        assert reset(term) == [BANNER, UNLOCK]
 
 
 def test_a_reset_while_moving_is_alarm_3_and_a_reset_after_a_hold_is_not():
-    with grbl_terminal(motion_s=0.5, hold_s=0.05) as (grbl, term):
+    clock = ManualClock()
+    with grbl_terminal(motion_s=0.5, hold_s=0.05, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X10") == ["ok"]
-        assert term.status().startswith("<Run|")
-        assert term.reset() == ["ALARM:3", BANNER, UNLOCK]  # position lost
+        assert term.status().startswith("<Run|")  # the clock stands still: the move goes on
+        assert reset(term) == ["ALARM:3", BANNER, UNLOCK]  # position lost
         assert term.send("$X")[-1] == "ok"
         assert term.send("G0 X20") == ["ok"]
         term.write(b"!")
         assert term.status().startswith("<Hold:1|")  # decelerating
-        time.sleep(0.08)
-        assert term.status().startswith("<Hold:0|")  # hold complete: position kept
-        assert term.reset() == [BANNER]
+        clock.advance(0.05 - 0.001)
+        clock.settle()
+        assert term.status().startswith("<Hold:1|")  # for all of hold_s...
+        clock.advance(0.002)
+        clock.settle()
+        assert term.status().startswith("<Hold:0|")  # ...then the hold is complete: position kept
+        assert reset(term, "Grbl ") == [BANNER]
+        clock.settle()
+        assert grbl.said_so_far()[-1] == BANNER  # no alarm, no lock
         assert term.status().startswith("<Idle|")
         assert grbl.alarm_log == [3]
 
 
 def test_a_line_cut_short_by_a_reset_still_gets_its_ok_before_the_banner():
-    with grbl_terminal(slow_lines={1: 5.0}) as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(slow_lines={1: 5.0}, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
+        said = len(grbl.said_so_far())
         term.write(b"G0 X10\n")  # a full planner: no ok yet, the machine runs
-        assert term.read_for(0.05) == []
-        assert term.reset() == ["ALARM:3", "ok", BANNER, UNLOCK]
+        wait_until(lambda: grbl.received() == ["G0 X10"])
+        clock.settle()
+        assert said_after(grbl, said) == [] and grbl.state == "Run"
+        assert reset(term) == ["ALARM:3", "ok", BANNER, UNLOCK]
 
 
 def test_m2_answers_only_after_the_motion_ends():
-    with grbl_terminal(motion_s=0.25) as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(motion_s=0.25, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G1 X10 F100") == ["ok"]  # in the planner
-        started = time.monotonic()
-        assert term.send("M2") == ["[MSG:Pgm End]", "ok"]
-        assert time.monotonic() - started >= 0.2
+        said = len(grbl.said_so_far())
+        term.write(b"M2\n")
+        wait_until(lambda: grbl.received()[-1] == "M2")
+        clock.advance(0.25 - 0.001)
+        clock.settle()
+        assert said_after(grbl, said) == [] and grbl.state == "Run"  # the motion is not over
+        clock.advance(0.002)
+        assert term.read_until(("ok", "error:")) == ["[MSG:Pgm End]", "ok"]
         assert term.status().startswith("<Idle|")
         assert term.send("$G") == ["[GC:G1 G54 G17 G21 G90 G94 M5 M9 T0 F100 S0]", "ok"]  # M2 resets modes
 
 
 def test_a_dwell_waits_for_the_motion_then_stays_idle():
-    with grbl_terminal(motion_s=0.1) as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(motion_s=0.1, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X5") == ["ok"]
-        started = time.monotonic()
+        said = len(grbl.said_so_far())
         term.write(b"G4 P0.2\n")
-        time.sleep(0.15)
+        wait_until(lambda: grbl.received()[-1] == "G4 P0.2")
+        clock.advance(0.1 - 0.001)
+        clock.settle()
+        assert term.status().startswith("<Run|")  # the motion goes on; the dwell has not begun
+        clock.advance(0.002)
+        clock.settle()
         assert term.status().startswith("<Idle|")  # the move is done, the dwell goes on
+        clock.advance(0.2 - 0.003)  # 0.299 s after G4 came: a dwell begun then would be over
+        clock.settle()
+        assert term.status().startswith("<Idle|") and "ok" not in said_after(grbl, said)
+        clock.advance(0.005)
         assert term.read_until(("ok", "error:")) == ["ok"]
-        assert time.monotonic() - started >= 0.28
 
 
 def test_lines_wait_while_a_feed_hold_lasts():
-    with grbl_terminal() as (_, term):
+    clock = ManualClock()
+    with grbl_terminal(clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         term.write(b"!")
         assert term.status().startswith("<Hold:0|")  # a hold on a still machine is complete at once
+        said = len(grbl.said_so_far())
         term.write(b"G0 X1\n")
-        assert term.read_for(0.1) == []
+        wait_until(lambda: grbl.received() == ["G0 X1"])
+        clock.advance(1.0)  # however long it holds
+        clock.settle()
+        assert said_after(grbl, said) == [] and grbl.position == [0.0, 0.0, 0.0]
         term.write(b"~")
         assert term.read_until(("ok", "error:")) == ["ok"]
 

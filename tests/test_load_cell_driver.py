@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import time
+import re
 
 import numpy as np
 import pytest
@@ -19,7 +19,9 @@ from cell.drivers.load_cells import (
 )
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.hx711 import HX711Firmware
-from tests.handle_wait import wait_for
+from tests.helpers import wait_for
+
+pytestmark = pytest.mark.device_emulators
 
 # the board's true calibration: the right cell is mounted reversed, both sit off zero
 BOARD = LoadCellCalibration(21000.0, -19500.0, offset_left=123456.0, offset_right=-65432.0)
@@ -195,13 +197,13 @@ def test_silence_fails_the_recording_with_a_loadcell_timeout():
         record = cells.record(240)
         board.wait_samples(20)
         board.silence()
-        silent_at = time.monotonic()
         assert wait_for(record) is HandleState.FAILED
-        waited = time.monotonic() - silent_at
         assert record.fault.kind == "loadcell_timeout"
         assert record.fault.device == "load_cells"
         assert "record" in record.fault.message
-        assert 0.15 < waited < 1.5
+        # how long it went without a sample, as the driver measured it: at least its timeout
+        gap = re.search(r"no valid sample line for ([0-9.]+) s", record.fault.message)
+        assert gap is not None and float(gap.group(1)) >= 0.2, record.fault.message
         board.resume()
         cells.sample_timeout_s = 1.0  # (a loaded machine may stall the threads for 0.2 s)
         again = cells.record(10)  # the driver recovers when the board talks again
@@ -215,10 +217,9 @@ def test_cancel_stops_the_recording():
         record.cancel()
         assert record.poll() is HandleState.CANCELLED
         assert not cells.busy
-        time.sleep(0.05)
-        assert record.state is HandleState.CANCELLED and record.result is None
-        short = cells.record(4)
+        short = cells.record(4)  # the samples after the cancel reach the driver...
         assert wait_for(short) is HandleState.DONE, short.fault
+        assert record.state is HandleState.CANCELLED and record.result is None  # ...not the cancelled one
 
 
 def test_a_second_command_while_one_runs_is_refused_as_busy():
@@ -240,11 +241,11 @@ def test_real_time_80_hz_board_passes_the_rate_check():
 def test_a_10_hz_board_is_detected():
     with board_and_cells({"rate_hz": 10.0, "speedup": 8.0}) as (_, cells):
         record = cells.record(240)
-        assert wait_for(record, timeout_s=2.0) is HandleState.FAILED
+        assert wait_for(record) is HandleState.FAILED
         assert record.fault.kind == "loadcell_rate"
         assert "10.0 Hz" in record.fault.message and "RATE" in record.fault.message
         tare = cells.tare(0.5)
-        assert wait_for(tare, timeout_s=2.0) is HandleState.FAILED
+        assert wait_for(tare) is HandleState.FAILED
         assert tare.fault.kind == "loadcell_rate"
 
 
@@ -257,7 +258,7 @@ def test_a_10_hz_board_only_warns_when_asked_to(caplog):
         ),
     ):
         record = cells.record(12)
-        assert wait_for(record, timeout_s=3.0) is HandleState.DONE, record.fault
+        assert wait_for(record) is HandleState.DONE, record.fault
         assert cells.measured_rate_hz == pytest.approx(10.0, rel=0.01)
     assert any("10.0 Hz" in r.getMessage() for r in caplog.records)
 

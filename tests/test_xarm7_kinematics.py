@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -94,15 +93,12 @@ def random_tool_down_poses(n, seed):
 
 def test_inverse_reaches_random_tool_down_tabletop_poses():
     solved = 0
-    started = time.perf_counter()
     for position, rpy in random_tool_down_poses(60, seed=7):
         joints = kin.inverse(position, rpy, HOME)
         assert kin.joint_limit_violations(joints) == []
         assert_pose(joints, position, rpy)
         solved += 1
-    per_solve = (time.perf_counter() - started) / solved
     assert solved == 60
-    assert per_solve < 0.05  # a few ms each in practice; generous for a loaded test machine
 
 
 def test_inverse_round_trips_forward_of_random_configurations():

@@ -8,6 +8,7 @@ bottom in the order a session meets it (connect, enable, move, tools, faults), o
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import random
@@ -16,7 +17,6 @@ import struct
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +27,68 @@ from cell.devices.motion_profile import profile_progress
 from cell.emulators.xarm import FaultPlan, XArmEmulator
 from cell.emulators.xarm import protocol as proto
 from cell.emulators.xarm.controller import XArmController, serial_numbers_for
+from cell.emulators.xarm.server import TICKER_THREAD
+from tests.helpers import WAIT_S, wait_until
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
 
 _hosts = itertools.count(40)
 SCALE = 5.0  # moves run five times faster than on the real arm
+
+
+class ManualClock:
+    """An emulator's time base (``XArmEmulator(clock=...)``) that moves only when the test says.
+
+    The emulator reads it under its lock for every frame it serves, every snapshot and every turn
+    of its ticker, so a read through the SDK shows the arm as it is at the time the test chose.
+    :meth:`settle` waits until the ticker (one read a turn) has read it twice more: one whole turn
+    then ran at the clock's time, with the reports that were due sent. :meth:`running` lets time
+    pass while the SDK itself waits (``wait=True``), at most as fast as real time.
+    """
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self._now = start
+        self._ticker_reads = 0
+        self._read = threading.Condition()
+
+    def __call__(self) -> float:
+        with self._read:
+            if threading.current_thread().name == TICKER_THREAD:
+                self._ticker_reads += 1
+                self._read.notify_all()
+            return self._now
+
+    def advance(self, seconds: float) -> None:
+        with self._read:
+            self._now += seconds
+
+    def advance_to(self, t: float) -> None:
+        with self._read:
+            assert t >= self._now, "a monotonic clock does not go back"
+            self._now = t
+
+    def settle(self) -> None:
+        with self._read:
+            target = self._ticker_reads + 2
+            if not self._read.wait_for(lambda: self._ticker_reads >= target, WAIT_S):
+                raise AssertionError(f"the ticker ran no turn at t={self._now:g} within {WAIT_S:g} s")
+
+    @contextlib.contextmanager
+    def running(self, step_s: float = 0.005):
+        """Within the block, time passes in steps of ``step_s`` a step's real time apart (or later)."""
+        stop = threading.Event()
+
+        def run() -> None:
+            while not stop.wait(step_s):
+                self.advance(step_s)
+
+        thread = threading.Thread(target=run, name="test-clock", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
 
 
 def next_host() -> str:
@@ -91,28 +148,33 @@ def arm(emu):
     return connect(emu)
 
 
-def wait_for(predicate, timeout=2.0, period=0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period)
-    return predicate()
-
-
-def make_ready(arm) -> None:
+def make_ready(arm, clock: ManualClock | None = None) -> None:
     """The standard recovery/start-up sequence, then wait for a report to show the arm clear.
 
     The SDK's ``wait=True`` checks the error code of the last report, which ``clean_error``
-    does not update: moving before the next report (<= 0.2 s) would see the old error.
+    does not update: moving before the next report (<= 0.2 s) would see the old error. On a
+    :class:`ManualClock`, each look first lets a report period pass (the arm stands still).
     """
     arm.clean_error()
     arm.motion_enable(True)
     arm.set_mode(0)
     arm.set_state(0)
-    assert wait_for(lambda: arm.get_state() == (0, 2) and arm.error_code == 0 and arm.state == 2), (
-        arm.get_state()
-    )
+
+    def clear() -> bool:
+        if clock is not None:
+            clock.advance(proto.RICH_REPORT_PERIOD_S)
+        return arm.get_state() == (0, 2) and arm.error_code == 0 and arm.state == 2
+
+    wait_until(clear, f"the controller to clear its errors (state {arm.get_state()})")
+
+
+def run_until_still(arm, clock: ManualClock, step_s: float = 0.5, steps: int = 40) -> None:
+    """Let the manual clock run in steps until the arm reads still (each queued move takes a step or more)."""
+    for _ in range(steps):
+        clock.advance(step_s)
+        if arm.get_state() == (0, 2):
+            return
+    raise AssertionError(f"still moving after {steps * step_s:g} s: {arm.get_state()}")
 
 
 def pose_close(got, want, mm=0.1, deg=0.1) -> bool:
@@ -145,7 +207,7 @@ def test_sdk_connects_and_reads_identity_state_and_pose(emu, arm):
     assert arm.axis == 7 and arm.device_type == 7
     assert arm.get_state() == (0, 4)  # powered, motors not enabled yet
     assert arm.get_err_warn_code() == (0, [0, 0])
-    assert wait_for(lambda: pose_close(arm.position, [206, 0, 120.5, 180, 0, 0]))  # from the reports
+    wait_until(lambda: pose_close(arm.position, [206, 0, 120.5, 180, 0, 0]))  # from the reports
     assert arm.angles == pytest.approx([0.0] * 7, abs=1e-6)
     code, position = arm.get_position()
     assert code == 0 and pose_close(position, [206, 0, 120.5, 180, 0, 0])
@@ -154,11 +216,20 @@ def test_sdk_connects_and_reads_identity_state_and_pose(emu, arm):
     assert emu.snapshot().connected_clients == 1
 
 
-def test_report_stream_runs_at_five_hz_and_parses_in_the_sdk(emu, arm):
+def test_report_stream_runs_at_five_hz_and_parses_in_the_sdk(emu_with):
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    clock.settle()  # the ticker's first turn, with its report to nobody, is over: the next is due at +0.2 s
+    arm = connect(emu)
     reports = []
-    arm.register_report_callback(lambda data: reports.append((time.monotonic(), data)), report_cartesian=True)
-    time.sleep(1.0)
-    assert 4 <= len(reports) <= 6, len(reports)
+    arm.register_report_callback(reports.append, report_cartesian=True)
+    wait_until(lambda: emu.report_clients == 1)
+    for tenth in range(1, 11):  # one second of the emulator's time, in tenths
+        clock.advance(0.1)
+        clock.settle()
+        if tenth % 2 == 0:  # a report every 0.2 s: 5 Hz
+            wait_until(lambda n=tenth // 2: len(reports) >= n, f"report {tenth // 2} at tenth {tenth}")
+        assert len(reports) == tenth // 2, (tenth, len(reports))
     assert arm.mode == 0 and arm.state == 4 and arm.error_code == 0 and arm.warn_code == 0
     assert arm.temperatures and all(20 < t < 60 for t in arm.temperatures)
     assert arm.voltages == pytest.approx([48.0] * 7)
@@ -205,7 +276,7 @@ def test_report_stream_runs_at_five_hz_and_parses_in_the_sdk(emu, arm):
 def test_reports_alone_carry_an_emergency_stop_to_the_sdk(emu, arm):
     make_ready(arm)
     emu.press_emergency_stop()
-    assert wait_for(lambda: arm.error_code == 1 and arm.state == 4, timeout=1.0)  # no SDK request needed
+    wait_until(lambda: arm.error_code == 1 and arm.state == 4)  # no SDK request needed
     snap = emu.snapshot()
     assert snap.emergency_stop_pressed and not snap.motion_enabled and snap.state == 4
     assert arm.set_position(300, 0, 200, 180, 0, 0, speed=100, wait=False) == 1  # refused: error set
@@ -232,47 +303,40 @@ def test_set_position_wait_arrives_where_asked(emu, arm):
     assert snap.state == 2 and not snap.moving and arm.get_state() == (0, 2)
 
 
-def test_motion_takes_its_time_scaled_and_reads_are_live(emu, arm):
+def test_motion_takes_its_time_scaled_and_reads_are_live(emu_with):
     """A move lasts its planned time (scaled) and the pose read meanwhile follows the arm.
 
-    Each read is bracketed by the times before and after it, and the move started between
-    sending it and the SDK's return, so every check below holds on a slow or loaded machine
-    too: a read that ended before the earliest possible end must show the arm still moving and
-    short of the target, one that began after the latest possible end must show it done.
+    The emulator runs on a clock the test moves, so every read is at a time the test chose and
+    every check holds on a machine of any speed: on the way the arm is where its speed profile
+    puts it, a millisecond before its (scaled) time is up it still moves, one after it has arrived.
     """
-    make_ready(arm)
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     start = [300.0, -100.0, 200.0, 180.0, 0.0, 0.0]
     end = [300.0, 100.0, 200.0, 180.0, 0.0, 0.0]
-    assert arm.set_position(*start, speed=300, mvacc=3000, wait=True) == 0
+    with clock.running():
+        assert arm.set_position(*start, speed=300, mvacc=3000, wait=True) == 0
     # 200 mm at 100 mm/s with 1000 mm/s^2: 2 s + 0.1 s on the real arm
     expected = (200 / 100 + 100 / 1000) / SCALE
-    sent = time.monotonic()
     assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0
-    returned = time.monotonic()
+    began = clock()  # the clock stands still: the move began now
     assert emu.snapshot().moving
-    reads = []  # (began, ended, state, y)
-    deadline = returned + 3 * expected
-    while time.monotonic() < deadline:
-        began = time.monotonic()
+    ys = []
+    for fraction in (0.05, 0.25, 0.5, 0.75, 0.95):
+        clock.advance_to(began + fraction * expected)
         _, state = arm.get_state()
         _, pose = arm.get_position()
-        reads.append((began, time.monotonic(), state, pose))
-        if state == 2:
-            break
-        time.sleep(0.005)
-    assert reads[-1][2] == 2, "the move never ended"
-    earliest_end, latest_end = sent + expected, returned + expected
-    early = [r for r in reads if r[1] < earliest_end - 0.02]
-    assert early, "no read before the move could have ended"
-    for _, _, state, pose in early:
-        assert state == 1 and pose[1] < end[1] - 1.0, pose  # still moving, not at the target
-    for began, _, state, pose in reads:
+        planned_y = start[1] + 200.0 * profile_progress(fraction * expected * SCALE, 200.0, 100.0, 1000.0)
+        assert state == 1 and pose[1] == pytest.approx(planned_y, abs=1.0), (fraction, pose)  # live
         assert abs(pose[0] - 300.0) < 1.0 and abs(pose[2] - 200.0) < 1.0  # on the straight line
-        if began > latest_end + 0.05:
-            assert state == 2  # done once its time is up: the scaled duration, not the real one
-    ys = [pose[1] for _, _, _, pose in reads]
+        ys.append(pose[1])
     assert ys == sorted(ys)  # the reads follow the arm forward
-    assert any(between(start, end, pose) for _, _, _, pose in reads)  # seen mid-way
+    clock.advance_to(began + expected - 0.001)
+    assert arm.get_state() == (0, 1)  # not done before its time is up...
+    clock.advance_to(began + expected + 0.001)
+    assert arm.get_state() == (0, 2)  # ...and done once it is: the scaled duration, not the real one
     assert pose_close(arm.get_position()[1], end)
 
 
@@ -326,44 +390,57 @@ def test_a_move_read_by_many_clients_never_ends_before_its_time(emu, arm):
     try:
         for _ in range(4):
             assert arm.set_position(*start, speed=300, mvacc=3000, wait=True) == 0
-            sent = time.monotonic()
             assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0
-            assert wait_for(lambda: arm.get_state() == (0, 2), timeout=3 * expected + 1.0, period=0.0)
-            early.append(sent + expected - time.monotonic())
+            began = emu.commands_named("MOVE_LINE")[-1].time_s  # when the move began, by the emulator's clock
+            wait_until(lambda: arm.get_state() == (0, 2))
+            ended = emu.commands_named("GET_STATE")[-1].time_s  # the poll that read it done (only arm polls)
+            early.append(began + expected - ended)
     finally:
         stop.set()
         for thread in threads:
-            thread.join(1.0)
-    assert max(early) <= 0.0, f"moves ended up to {1000 * max(early):.1f} ms before they could have"
+            thread.join(WAIT_S)
+    # the emulator's own records, not this test's clock: no poll read the move done before its time
+    assert max(early) <= 1e-9, f"moves ended up to {1000 * max(early):.1f} ms before they could have"
 
 
-def test_set_servo_angle_wait_and_no_wait(emu, arm):
-    make_ready(arm)
+def test_set_servo_angle_wait_and_no_wait(emu_with):
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     target = [10.0, 20.0, -5.0, 70.0, 0.0, 45.0, 15.0]
-    assert arm.set_servo_angle(angle=target, speed=60, mvacc=600, wait=True) == 0
-    assert arm.get_servo_angle()[1] == pytest.approx(target, abs=1e-3)
-    assert wait_for(lambda: arm.angles == pytest.approx(target, abs=1e-3))  # the reports follow
+    with clock.running():
+        assert arm.set_servo_angle(angle=target, speed=60, mvacc=600, wait=True) == 0
+        assert arm.get_servo_angle()[1] == pytest.approx(target, abs=1e-3)
+        wait_until(lambda: arm.angles == pytest.approx(target, abs=1e-3))  # the reports follow
     position, rpy = kin.forward(target)
     assert pose_close(arm.get_position()[1], [*position, *rpy])
-    # largest joint travel 40 deg at 40 deg/s, 400 deg/s^2: 1.1 s on the real arm
-    t0 = time.monotonic()
+    # largest joint travel 40 deg at 40 deg/s, 400 deg/s^2: 1.1 s on the real arm, 0.22 s scaled
+    expected = (40 / 40 + 40 / 400) / SCALE
     assert arm.set_servo_angle(angle=[10, 20, -5, 30, 0, 45, 15], speed=40, mvacc=400, wait=False) == 0
+    began = clock()  # returned at once: the clock stands still and the arm has not moved yet
+    assert arm.get_state() == (0, 1) and arm.get_servo_angle()[1] == pytest.approx(target, abs=1e-3)
+    clock.advance_to(began + expected - 0.001)
     assert arm.get_state() == (0, 1)
-    assert wait_for(lambda: arm.get_state() == (0, 2), timeout=2.0, period=0.005)
-    # the scaled time (0.22 s), not the real arm's 1.1 s; the slack is for a loaded machine
-    assert (40 / 40 + 40 / 400) / SCALE * 0.9 < time.monotonic() - t0 < 1.1 / SCALE + 0.5
+    clock.advance_to(began + expected + 0.001)
+    assert arm.get_state() == (0, 2)  # the scaled time, not the real arm's 1.1 s
     assert arm.get_servo_angle()[1][3] == pytest.approx(30.0, abs=1e-3)
 
 
-def test_moves_queue_up_and_io_waits_its_turn(emu, arm):
-    make_ready(arm)
+def test_moves_queue_up_and_io_waits_its_turn(emu_with):
+    clock = ManualClock()  # no time passes between the commands: nothing has run yet
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     first, second = [300.0, -60.0, 220.0, 180.0, 0.0, 0.0], [300.0, 60.0, 220.0, 180.0, 0.0, 0.0]
     assert arm.set_position(*first, speed=300, mvacc=3000, wait=False) == 0
     assert arm.set_position(*second, speed=300, mvacc=3000, wait=False) == 0
     assert arm.set_vacuum_gripper(True, wait=False) == 0  # sync: runs after the queued moves
     assert arm.get_cmdnum() == (0, 4)  # two moves, two tool-output writes
     assert not emu.snapshot().vacuum_on
-    assert wait_for(lambda: arm.get_state() == (0, 2), timeout=3.0)
+    clock.advance(0.01)  # the first move is under way, the second waits, and so does the pump
+    assert arm.get_cmdnum() == (0, 4) and not emu.snapshot().vacuum_on
+    run_until_still(arm, clock)
     assert arm.get_cmdnum() == (0, 0) and emu.snapshot().vacuum_on
     assert pose_close(arm.get_position()[1], second)
 
@@ -372,7 +449,7 @@ def test_bad_parameter_raises_a_warning_until_clean_warn(emu, arm):
     make_ready(arm)
     assert arm.set_tcp_maxacc(-5) == 2  # WAR_CODE: the controller flags the parameter
     assert arm.get_err_warn_code() == (0, [0, 12])
-    assert wait_for(lambda: arm.warn_code == 12)
+    wait_until(lambda: arm.warn_code == 12)
     assert arm.clean_warn() == 0 and arm.get_err_warn_code() == (0, [0, 0])
 
 
@@ -393,7 +470,7 @@ def test_unreachable_target_is_refused_and_the_arm_stays(emu, arm):
     assert arm.get_err_warn_code() == (0, [21, 0])  # kinematic error
     assert arm.get_state() == (0, 4)
     assert emu.snapshot().joints_deg == before
-    assert wait_for(lambda: arm.error_code == 21)
+    wait_until(lambda: arm.error_code == 21)
     make_ready(arm)
     assert arm.set_position(300, 0, 200, 180, 0, 0, speed=200, wait=True) == 0
 
@@ -413,23 +490,30 @@ def test_joint_limits_client_side_and_controller_side(emu):
     assert len(emu.commands_named("MOVE_JOINT")) == 1
 
 
-def test_stop_now_with_set_state_4_and_emergency_stop(emu, arm):
-    make_ready(arm)
+def test_stop_now_with_set_state_4_and_emergency_stop(emu_with):
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     start, end = [300.0, -100.0, 250.0, 180.0, 0.0, 0.0], [300.0, 100.0, 250.0, 180.0, 0.0, 0.0]
-    assert arm.set_position(*start, speed=300, wait=True) == 0
-    assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0
-    time.sleep(0.15)
+    with clock.running():
+        assert arm.set_position(*start, speed=300, wait=True) == 0
+    assert arm.set_position(*end, speed=100, mvacc=1000, wait=False) == 0  # 0.42 s scaled
+    clock.advance(0.15)
     assert arm.set_state(4) == 0
     _, stopped = arm.get_position()
-    time.sleep(0.1)
+    clock.advance(1.0)  # long past the time the move would have taken
     assert arm.get_state() == (0, 4) and arm.get_position()[1] == stopped and between(start, end, stopped)
     assert arm.set_position(*end, speed=100, wait=False) == 9  # not ready until set_state(0)
     assert arm.set_state(0) == 0
     assert arm.set_position(*start, speed=100, mvacc=1000, wait=False) == 0
-    time.sleep(0.15)
+    clock.advance(0.05)  # about 20 mm of the 70 back
     arm.emergency_stop()  # the SDK's software stop: set_state(4) until the state reads 4
     assert arm.get_state() == (0, 4) and arm.get_err_warn_code() == (0, [0, 0])
-    make_ready(arm)
+    _, halted = arm.get_position()
+    clock.advance(1.0)
+    assert arm.get_position()[1] == halted and between(stopped, start, halted)  # stopped on the way back
+    make_ready(arm, clock)
 
 
 # ---------------------------------------------------------------------------- faults
@@ -446,7 +530,7 @@ def test_collision_fault_from_the_plan(emu_with):
     # (see test_serve_runs_until_sigint_and_prints_connections_and_faults).
     assert arm.set_position(*end, speed=50, mvacc=500, wait=True) == 1
     assert arm.error_code == 31
-    assert wait_for(lambda: arm.get_state() == (0, 4), timeout=1.0)
+    wait_until(lambda: arm.get_state() == (0, 4))
     _, stopped = arm.get_position()
     assert between(start, end, stopped)  # stopped where it was, about half way
     assert abs(stopped[1]) < 20
@@ -457,19 +541,25 @@ def test_collision_fault_from_the_plan(emu_with):
     assert pose_close(arm.get_position()[1], end)
 
 
-def test_stall_fault_never_completes(emu, arm):
-    make_ready(arm)
+def test_stall_fault_never_completes(emu_with):
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     emu.arm_fault("stall", at_fraction=0.3)
-    t0 = time.monotonic()
-    assert arm.set_position(300, 150, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True, timeout=0.4) == 100
-    assert time.monotonic() - t0 < 2.0  # the SDK gave up at its timeout: the stalled move never ends
+    target = [300.0, 150.0, 250.0, 180.0, 0.0, 0.0]  # about 0.24 s away, scaled
+    with clock.running():  # the SDK gives up at its timeout
+        assert arm.set_position(*target, speed=200, mvacc=2000, wait=True, timeout=0.4) == 100
+    clock.advance(10.0)  # forty times the move's planned time
     _, first = arm.get_position()
-    time.sleep(0.2)
+    clock.advance(10.0)
     assert arm.get_state() == (0, 1) and arm.get_position()[1] == first and emu.snapshot().moving
+    assert not pose_close(first, target)  # stuck on the way: the stalled move never ends
     assert arm.get_cmdnum() == (0, 1)
     assert arm.set_state(4) == 0 and arm.get_state() == (0, 4) and not emu.snapshot().moving
-    make_ready(arm)
-    assert arm.set_position(300, 0, 250, 180, 0, 0, speed=200, wait=True) == 0
+    make_ready(arm, clock)
+    with clock.running():
+        assert arm.set_position(300, 0, 250, 180, 0, 0, speed=200, wait=True) == 0
 
 
 def test_drop_fault_disconnects_the_sdk_and_the_emulator_listens_on(emu):
@@ -478,12 +568,12 @@ def test_drop_fault_disconnects_the_sdk_and_the_emulator_listens_on(emu):
     emu.arm_fault("drop", at_fraction=0.2)
     target = [300.0, 100.0, 250.0, 180.0, 0.0, 0.0]
     assert arm.set_position(*target, speed=200, mvacc=2000, wait=False) == 0
-    assert wait_for(lambda: not arm.connected, timeout=2.0)  # the SDK sees its sockets closed
+    wait_until(lambda: not arm.connected)  # the SDK sees its sockets closed
     assert arm.get_state()[0] == -1  # APIState.NOT_CONNECTED
     assert emu.snapshot().connected_clients == 0
     again = connect(emu)  # still listening
     assert again.connected
-    assert wait_for(lambda: again.get_state() == (0, 2))  # the controller finished the move meanwhile
+    wait_until(lambda: again.get_state() == (0, 2))  # the controller finished the move meanwhile
     assert pose_close(again.get_position()[1], target)
 
 
@@ -495,9 +585,7 @@ def test_estop_fault_reaches_the_sdk_as_an_emergency_stop(emu_with):
     # slow, so the stop comes after the SDK's frame that follows the move's reply (as for a collision)
     code = arm.set_position(300, 100, 250, 180, 0, 0, speed=40, mvacc=400, wait=True)
     assert code in (-9, 1)  # EMERGENCY_STOP if the SDK polls state 4 first, HAS_ERROR if a report came first
-    assert wait_for(
-        lambda: arm.error_code == 1 and arm.state == 4, timeout=5.0
-    )  # the SDK learns it from its report stream: slow on a loaded machine
+    wait_until(lambda: arm.error_code == 1 and arm.state == 4)  # the SDK learns it from its reports
     assert emu.snapshot().emergency_stop_pressed
     assert arm.motion_enable(True) == 0 and arm.set_state(0) == 0
     assert arm.get_state() == (0, 4) and not emu.snapshot().motion_enabled  # no motor power while pressed
@@ -511,8 +599,8 @@ def test_planned_estop_is_released_by_the_operator_after_the_hold(emu_with):
     arm = connect(emu)
     make_ready(arm)
     arm.set_position(300, 100, 250, 180, 0, 0, speed=200, mvacc=2000, wait=True)
-    assert wait_for(lambda: arm.error_code == 1)
-    assert wait_for(lambda: not emu.snapshot().emergency_stop_pressed, timeout=5.0)
+    wait_until(lambda: arm.error_code == 1)
+    wait_until(lambda: not emu.snapshot().emergency_stop_pressed)
     assert arm.get_err_warn_code() == (0, [1, 0])  # released, not yet cleared
     make_ready(arm)
     assert arm.error_code == 0 and emu.snapshot().error_code == 0
@@ -521,19 +609,26 @@ def test_planned_estop_is_released_by_the_operator_after_the_hold(emu_with):
 # ---------------------------------------------------------------------------- end effectors
 
 
-def test_gripper_round_trip_over_rs485(emu, arm):
-    make_ready(arm)
+def test_gripper_round_trip_over_rs485(emu_with):
+    clock = ManualClock()
+    emu = emu_with(clock=clock)
+    arm = connect(emu)
+    make_ready(arm, clock)
     assert arm.set_gripper_enable(True) == 0
     assert arm.set_gripper_mode(0) == 0
     assert arm.set_gripper_speed(3000) == 0
     assert arm.get_gripper_position() == (0, 850)
     assert arm.get_gripper_err_code() == (0, 0)
-    assert arm.set_gripper_position(200, wait=True) == 0
+    with clock.running():  # the SDK polls the fingers until they arrive
+        assert arm.set_gripper_position(200, wait=True) == 0
     assert arm.get_gripper_position() == (0, 200)
     assert arm.set_gripper_position(600, wait=False) == 0
+    assert arm.get_gripper_position() == (0, 200)  # returned at once: no time has passed
+    clock.advance(0.04)  # 3000 r/min is 1000 pulses/s on the real gripper, 5000 scaled: half way
     _, moving = arm.get_gripper_position()
-    assert 200 <= moving < 600
-    assert wait_for(lambda: arm.get_gripper_position() == (0, 600))
+    assert 200 < moving < 600
+    clock.advance(0.05)
+    assert arm.get_gripper_position() == (0, 600)
     assert arm.clean_gripper_error() == 0
     snap = emu.snapshot()
     assert snap.gripper_enabled and snap.gripper_position == 600
@@ -546,10 +641,10 @@ def test_vacuum_cup_round_trip(emu, arm):
     assert arm.get_vacuum_gripper() == (0, -1)  # off
     assert arm.set_vacuum_gripper(True, wait=False) == 0
     assert emu.snapshot().vacuum_on
-    assert wait_for(lambda: arm.get_vacuum_gripper() == (0, 1), timeout=1.0)  # holding
+    wait_until(lambda: arm.get_vacuum_gripper() == (0, 1))  # holding
     assert arm.set_vacuum_gripper(True, wait=True) == 0
     emu.object_at_cup = False
-    assert wait_for(lambda: arm.get_vacuum_gripper() == (0, 0), timeout=1.0)  # on, nothing held
+    wait_until(lambda: arm.get_vacuum_gripper() == (0, 0))  # on, nothing held
     assert arm.set_vacuum_gripper(False, wait=False) == 0
     assert arm.get_vacuum_gripper() == (0, -1) and not emu.snapshot().vacuum_on
 
@@ -603,13 +698,18 @@ def test_serial_numbers_come_from_the_address_in_the_form_the_sdk_reads():
     assert box == "AC" + robot[2:]
 
 
-def test_stop_closes_quickly_with_clients_connected():
+def test_stop_ends_every_thread_and_connection_with_clients_connected():
+    # how fast stop() is (it joins for at most a second) is a figure for a benchmark, not a test
+    before = set(threading.enumerate())
     emulator = XArmEmulator(next_host(), time_scale=SCALE).start()
     sdk = connect(emulator)
-    t0 = time.monotonic()
+    ours = {t for t in threading.enumerate() if t.name.startswith("xarm-")} - before
+    assert {t.name for t in ours} >= {TICKER_THREAD, "xarm-accept-502", "xarm-accept-30002"}
+    assert any(t.name.startswith("xarm-client-") for t in ours)
     emulator.stop()
-    assert time.monotonic() - t0 < 1.5
-    assert wait_for(lambda: not sdk.connected, timeout=2.0)
+    wait_until(lambda: not any(t.is_alive() for t in ours), "every emulator thread to end")
+    wait_until(lambda: not sdk.connected)
+    assert emulator.report_clients == 0 and emulator.snapshot().connected_clients == 0
 
 
 def test_serve_runs_until_sigint_and_prints_connections_and_faults():
@@ -636,7 +736,7 @@ def test_serve_runs_until_sigint_and_prints_connections_and_faults():
         assert arm.set_position(300, 100, 200, 180, 0, 0, speed=40, mvacc=400, wait=True) == 1
         assert arm.error_code == 31
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=5)
+        out, _ = proc.communicate(timeout=WAIT_S)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -60,7 +60,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Generator, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterator, Mapping
 
 from cell.emulators.pty_device import PtyDevice
 
@@ -199,6 +199,7 @@ class GrblFirmware(PtyDevice):
         unplug_from_line: int | None = None,
         build_info: str | None = None,
         name: str = "grbl",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Configure the machine and the misbehaviour.
 
@@ -221,7 +222,9 @@ class GrblFirmware(PtyDevice):
         flushes what arrived before it opened). ``unplug_from_line``: the cable is pulled as that
         line arrives (it gets no answer; the host's reads and writes fail from then on).
         ``build_info``: what ``$I`` reports as stored in EEPROM (default ``GRBLEMU`` and the pty's
-        number, this emulator's own).
+        number, this emulator's own). ``clock``: the firmware's time base, monotonic seconds, read
+        once per turn of its main loop; every duration above (motion, holds, dwells, slow lines,
+        homing) runs on it, so a test that passes a clock of its own decides when they end.
         """
         super().__init__(name)
         for code in (alarms or {}).values():
@@ -242,6 +245,7 @@ class GrblFirmware(PtyDevice):
         self.reboot_on_open = reboot_on_open
         self.unplug_from_line = unplug_from_line
         self.build_info = default_build_info(self.port) if build_info is None else build_info
+        self._clock = clock
         self.settings: dict[int, float] = {
             0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: 0.010, 12: 0.002, 13: 0,
             20: int(soft_limits), 21: int(hard_limits), 22: int(homing), 23: 0, 24: 25.0, 25: 500.0,
@@ -283,7 +287,7 @@ class GrblFirmware(PtyDevice):
         self._trip_hard_limit = False
         self._wco_counter = 0
         self._ovr_counter = 0
-        self._last_tick = time.monotonic()
+        self._now = self._last_tick = clock()  # the time of the main loop's current turn
 
     # -- scripting ----------------------------------------------------------------------------
 
@@ -331,7 +335,7 @@ class GrblFirmware(PtyDevice):
         while not self._stopping.is_set():
             data = self.read(0.003)
             with self._lock:
-                now = time.monotonic()
+                now = self._now = self._clock()
                 if data:
                     self._receive(data)
                 self._tick(now)
@@ -466,7 +470,7 @@ class GrblFirmware(PtyDevice):
     def _feed_hold(self) -> None:
         if self.state == "Run":
             self.state = "Hold:1"
-            self._hold_done_at = time.monotonic() + self.hold_s
+            self._hold_done_at = self._now + self.hold_s
         elif self.state == "Idle":
             self.state = "Hold:0"  # nothing moves: the hold is complete at once
 

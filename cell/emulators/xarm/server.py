@@ -35,6 +35,7 @@ log = logging.getLogger("cell.emulators.xarm")
 
 TICK_S = 0.01
 SEND_TIMEOUT_S = 2.0
+TICKER_THREAD = "xarm-ticker"  #: the thread that ticks the controller and sends the reports
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class XArmEmulator:
         keep_commands: int | None = None,
         object_in_gripper_mm: float = 0.0,
         object_at_cup: bool = True,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Configure (nothing is bound until :meth:`start`).
 
@@ -87,7 +89,11 @@ class XArmEmulator:
         The controller reports serial numbers of its own, from ``host``'s last octet
         (:func:`~cell.emulators.xarm.controller.serial_numbers_for`: 127.0.0.21 is ``XI1303EMU021``).
         ``object_in_gripper_mm`` and ``object_at_cup``: what the tools find at start
-        (:attr:`object_in_gripper_mm`, :attr:`object_at_cup`).
+        (:attr:`object_in_gripper_mm`, :attr:`object_at_cup`). ``clock``: the controller's time
+        base, monotonic seconds, read under the lock by every frame served, every tick of the
+        ticker (once a turn, in the thread :data:`TICKER_THREAD`) and every snapshot; moves, the
+        tools, timers, the report schedule and :attr:`ReceivedCommand.time_s` all run on it, so a
+        test that passes a clock of its own decides when a move ends and when a report is due.
         """
         self.host = host
         self.ports = (command_port, report_port)
@@ -105,7 +111,8 @@ class XArmEmulator:
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._silent = threading.Event()  # go_silent(): the link carries nothing either way
-        self._t0 = time.monotonic()
+        self._clock = clock
+        self._t0 = clock()
         self._started = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -127,8 +134,8 @@ class XArmEmulator:
         except OSError:
             self.stop()
             raise
-        self._t0 = time.monotonic()
-        self._spawn(self._ticker_loop, name="xarm-ticker")
+        self._t0 = self._clock()
+        self._spawn(self._ticker_loop, name=TICKER_THREAD)
         self._started = True
         log.debug("xarm: emulator listening on %s:%d (reports on %d)", self.host, *self.ports)
         return self
@@ -180,11 +187,17 @@ class XArmEmulator:
         with self._lock:
             return [c for c in self._commands if c.name == name]
 
+    @property
+    def report_clients(self) -> int:
+        """How many clients the rich report stream goes to now (the SDK opens one per connection)."""
+        with self._lock:
+            return sum(1 for c in self._connections.values() if c.kind == "report" and c.open)
+
     def snapshot(self) -> ControllerSnapshot:
         """The controller's state now (joints, pose, state, errors, end effectors, clients)."""
         with self._lock:
             clients = sum(1 for c in self._connections.values() if c.kind == "command" and c.open)
-            return self.controller.snapshot(time.monotonic(), clients)
+            return self.controller.snapshot(self._clock(), clients)
 
     def arm_fault(self, kind: str, at_fraction: float = DEFAULT_AT_FRACTION) -> None:
         """The next motion command gets fault ``kind`` (collision, stall, drop, estop) part-way."""
@@ -212,12 +225,12 @@ class XArmEmulator:
     def press_emergency_stop(self) -> None:
         """Push the emergency stop button (error 1, state 4, motor and tool power off) until released."""
         with self._lock:
-            self.controller.press_emergency_stop(time.monotonic())
+            self.controller.press_emergency_stop(self._clock())
 
     def release_emergency_stop(self) -> None:
         """Release the button; then clean_error, motion_enable(True) and set_state(0) recover."""
         with self._lock:
-            self.controller.release_emergency_stop(time.monotonic())
+            self.controller.release_emergency_stop(self._clock())
 
     @property
     def object_at_cup(self) -> bool:
@@ -290,7 +303,7 @@ class XArmEmulator:
                     self._serve_frame(conn, frame)
 
     def _serve_frame(self, conn: _Connection, frame: p.Frame) -> None:
-        now = time.monotonic()
+        now = self._clock()
         if frame.protocol_id != p.PROTOCOL_HEARTBEAT:
             if frame.protocol_id == p.PROTOCOL_STANDARD_MODBUS:
                 name, params = "STANDARD_MODBUS", tuple(frame.params)
@@ -303,10 +316,10 @@ class XArmEmulator:
         self._flush()
 
     def _ticker_loop(self) -> None:
-        next_report = time.monotonic()
+        next_report = self._clock()
         while not self._stop.wait(TICK_S):
             with self._lock:
-                now = time.monotonic()  # read under the lock: a client's frame may have ticked meanwhile
+                now = self._clock()  # read under the lock: a client's frame may have ticked meanwhile
                 try:
                     self.controller.tick(now)
                     if now >= next_report:
