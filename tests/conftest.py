@@ -1,24 +1,21 @@
-"""Shared fixtures: a simulated airplane cell with a run context, and a way to tick one node."""
+"""Shared fixtures (a simulated airplane cell with a run context), the markers' wiring and the test order.
+
+Helpers that tests import live in :mod:`tests.helpers`; this file holds only what pytest itself
+reads: fixtures, hooks and the ``--random-order`` option.
+"""
 
 from __future__ import annotations
 
-import concurrent.futures
 import os
+import random
 
 import py_trees
 import pytest
 import torch
-from py_trees.common import Status
 
 import cell.emulators.xarm.pytest_plugin as xarm_plugin
 from cell.drivers.xarm_sdk_import import prepare_sdk_import
-from cell.factory import build_airplane_cell
-from cell.sim.faults import FaultRates
-from cell.tasks import load_cell_config
-from optimizer import make_optimizer
-from optimizer.spaces import get_space
-from optimizer.store import TrialStore
-from skills.context import SkillContext
+from tests.helpers import make_context
 
 pytest_plugins = ["cell.emulators.xarm.pytest_plugin"]  # the xarm_emulator fixture
 
@@ -46,44 +43,12 @@ if _worker != "gw0":
     _n = int(_worker.removeprefix("gw"))
     xarm_plugin._addresses = (f"127.{_n}.{block}.{host}" for block in range(1, 256) for host in range(1, 255))
 
-GOOD_DESIGN = {
-    "left_fold_mm": 100.0,
-    "left_fold_deg": 45.0,
-    "right_fold_mm": 100.0,
-    "right_fold_deg": 45.0,
-    "release_deg": 30.0,
-}
-
 
 @pytest.fixture(autouse=True)
 def _fresh_blackboard():
     py_trees.blackboard.Blackboard.clear()
     yield
     py_trees.blackboard.Blackboard.clear()
-
-
-def context_for(cell, tmp_path, trials: int = 3, seed: int = 0) -> SkillContext:
-    """A run context over ``cell`` with the random strategy on airplane5 and a fresh store."""
-    space = get_space("airplane5")
-    return SkillContext(
-        cell=cell,
-        optimizer=make_optimizer("random", space, seed=seed),
-        space=space,
-        space_name="airplane5",
-        store=TrialStore(tmp_path / "trials.sqlite"),
-        trials_planned=trials,
-    )
-
-
-def make_context(
-    tmp_path, faults: FaultRates | None = None, seed: int = 0, trials: int = 3
-) -> tuple[SkillContext, object]:
-    """A run context over a fresh simulated cell; returns it and the cell's world."""
-    config = load_cell_config("sim")
-    if faults is not None:
-        config = config.model_copy(update={"faults": faults})
-    cell, world = build_airplane_cell(config, seed=seed)
-    return context_for(cell, tmp_path, trials, seed), world
 
 
 @pytest.fixture
@@ -93,82 +58,73 @@ def sim(tmp_path):
     ctx.close()
 
 
-def bind(node, **values):
-    """Wire a node's ports to blackboard keys holding ``values`` (as the XML parser would)."""
-    remap = {port: f"/test/{port}" for port in (*node.input_ports(), *node.output_ports())}
-    node.setup_ports(port_remappings=remap, subtree_namespace="/")
-    writer = py_trees.blackboard.Client(name="test-writer")
-    for port in remap:
-        writer.register_key(key=remap[port], access=py_trees.common.Access.WRITE)
-    for port, value in values.items():
-        writer.set(remap[port], value)
-    return node
+#: Markers the tests get from the fixtures they use: what each needs from the machine, so that
+#: ``-m "not postgres"`` leaves those out and the reasons of a skip are grouped by what is missing.
+#: (Modules whose every test needs a service say so themselves, with ``pytestmark``.)
+SERVICE_OF_FIXTURE = {
+    "xarm_emulator": "port502",
+    "server": "postgres",
+    "study": "postgres",
+    "start_printer": "ippeveprinter",
+    "small_disk": "tmpfs",
+}
 
 
-def read_output(node, port):
-    return py_trees.blackboard.Blackboard.get(f"/test/{port}")
+def _slow_seconds(item: pytest.Item) -> float:
+    marker = item.get_closest_marker("slow")
+    return float(marker.kwargs.get("seconds", marker.args[0] if marker.args else 1.0)) if marker else 0.0
 
 
-def settle(ctx: SkillContext) -> None:
-    """Wait until the context's store and file jobs are done (what a session's end waits for)."""
-    concurrent.futures.wait(ctx.work_in_flight())
-
-
-def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> Status:
-    """Tick ``node`` on the simulated clock until it leaves RUNNING (waiting, as the runner does, for held work)."""
-    for _ in range(max_ticks):
-        node.tick_once()
-        if node.status != Status.RUNNING:
-            settle(ctx)
-            return node.status
-        held = ctx.cell.clock.held_work()
-        if held:  # e.g. the cameras' image work: simulated time waits for it
-            concurrent.futures.wait(held, timeout=period)
-        ctx.cell.clock.advance(period)
-    raise AssertionError(f"{node.name} still RUNNING after {max_ticks} ticks: {node.feedback_message}")
-
-
-#: The files whose tests drive emulated devices: xArm controllers on loopback (at wall-clock speed,
-#: so these mostly wait), and the GRBL and HX711 firmware on pseudo-terminals, which a driver opens
-#: by path (/dev/pts/N), a number the kernel hands out again as soon as it is free. One xdist group:
-#: one worker waits through them while the other runs the files that keep a CPU busy, and no
-#: driver can open a pty that another worker's emulator took over.
-DEVICE_FILES = (
-    "test_all_real_cells.py",
-    "test_real_cell.py",
-    "test_real_gripper_cell.py",
-    "test_grbl_cutter_driver.py",
-    "test_load_cell_driver.py",
-    "test_grbl_firmware.py",
-    "test_grbl_error_codes.py",
-    "test_emulate_cli.py",
-)
-#: Then the files that take longest, longest first; the many short files even out the end.
-SLOWEST_FILES = (
-    "test_resume_and_signals.py",
-    "test_study_cells.py",
-    "test_bench_ray.py",
-    "test_soundness_campaign.py",
-    "test_run_directory.py",
-    "test_report.py",
-    "test_optimizer_baselines.py",
-    "test_runs.py",
-    "test_log_tree.py",
-    "test_gripper_cell.py",
-    "test_readme_examples.py",
-    "test_bench.py",
-    "test_postgres_store.py",
-)
-
-
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects: the markers below count for it
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``--dist loadgroup --no-loadscope-reorder``): each file one group (a file's
-    tests share its loopback addresses and module fixtures), the device files one group together,
-    that group first, then the slowest files; without xdist, nothing changes."""
+    """Mark each test with the services its fixtures need; under pytest-xdist, group and order the files.
+
+    Under ``--dist loadgroup --no-loadscope-reorder`` each file is one group (a file's tests share
+    its loopback addresses and module fixtures), the files marked ``device_emulators`` are one
+    group together, run first, then the ``slow`` files, longest first; the many short files even
+    out the end. ``--random-order SEED`` shuffles the files and the tests in each file instead
+    (the groups stay whole).
+    """
+    for item in items:
+        for fixture, marker in SERVICE_OF_FIXTURE.items():
+            if fixture in getattr(item, "fixturenames", ()):
+                item.add_marker(marker)
+    seed = config.getoption("random_order")
+    if seed is not None:
+        _shuffle(items, seed)
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
-    rank = {name: i for i, name in enumerate(DEVICE_FILES + SLOWEST_FILES)}
     for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("emulated-devices" if name in DEVICE_FILES else name))
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole, in order
+        group = "device-emulators" if item.get_closest_marker("device_emulators") else item.path.name
+        item.add_marker(pytest.mark.xdist_group(group))
+    if seed is None:
+        items.sort(key=lambda item: (not item.get_closest_marker("device_emulators"), -_slow_seconds(item)))
+
+
+def _shuffle(items: list[pytest.Item], seed: int) -> None:
+    """Shuffle the files, and the tests in each file, reproducibly from ``seed`` (as pytest-randomly does)."""
+    rng = random.Random(seed)
+    by_file: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        by_file.setdefault(str(item.path), []).append(item)
+    files = list(by_file.values())
+    rng.shuffle(files)
+    for tests in files:
+        rng.shuffle(tests)
+    items[:] = [item for tests in files for item in tests]
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--random-order",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="run the test files, and the tests in each, in an order shuffled from SEED "
+        "(tests/benchmarks/stress_suite.py uses it to find tests that depend on the order)",
+    )
+
+
+def pytest_report_header(config):
+    seed = config.getoption("random_order")
+    return f"random order: seed {seed}" if seed is not None else None

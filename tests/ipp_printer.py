@@ -38,6 +38,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import unavailable
+
 SBIN = ("/usr/sbin", "/usr/local/sbin", "/sbin")  # ippeveprinter lives in sbin, often not on a user's PATH
 START_TIMEOUT_S = 10.0
 
@@ -61,10 +63,7 @@ def _tool(name: str) -> str | None:
     return shutil.which(name) or shutil.which(name, path=os.pathsep.join(SBIN))
 
 
-def _unavailable(reason: str) -> None:
-    if os.environ.get("CI"):
-        pytest.fail(f"{reason} (CI is set: the emulator tests must run)", pytrace=False)
-    pytest.skip(reason)
+_unavailable = unavailable  # a missing printer emulator skips, or fails under CI
 
 
 def _free_port(host: str = "127.0.0.1") -> int:

@@ -25,15 +25,9 @@ from typing import Any
 import pytest
 
 from optimizer.study_connection import INSTALL_HINT
+from tests.helpers import unavailable
 
 START_TIMEOUT_S = 30
-
-
-def unavailable(reason: str) -> None:
-    """Skip the test for ``reason``, or fail it where CI is set."""
-    if os.environ.get("CI"):
-        pytest.fail(f"{reason} (CI is set: the PostgreSQL store tests must run)", pytrace=False)
-    pytest.skip(reason)
 
 
 def postgres_bin_dir() -> Path | None:

@@ -52,6 +52,8 @@ from tests.sheet_spring import PULLED_N, SheetSpring
 system_bus = ipp_printer.system_bus
 start_printer = ipp_printer.start_printer
 
+pytestmark = pytest.mark.device_emulators
+
 ROOT = Path(__file__).resolve().parents[1]
 AIRPLANE_EXAMPLE = ROOT / "cell" / "examples" / "airplane-real.yaml"
 GRIPPER_EXAMPLE = ROOT / "cell" / "examples" / "gripper-real.yaml"

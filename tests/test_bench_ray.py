@@ -8,6 +8,8 @@ import pytest
 
 from cell.runtime.bench import bench
 
+pytestmark = pytest.mark.slow(seconds=100)
+
 ray = pytest.importorskip("ray", reason="Ray arrives with EvoTorch (the baselines extra)")
 
 TIMING = {"think_s"}  # wall-clock figures: the only fields that may differ between two executions

@@ -29,6 +29,7 @@ from cell.runtime.btlog_export import BtlogExportError, btcpp_tree, export_btlog
 from cell.runtime.rundir import RunDirectory, file_sha256
 from cell.runtime.session import execute, plan_run
 from skills.base import Skill
+from tests.helpers import finished_run
 from trees.loader import load_tree
 from trees.registry import skill_nodes
 
@@ -169,30 +170,18 @@ def check_export(run_dir: Path, out: Path) -> tuple[Btlog, list[dict]]:
 
 @pytest.fixture(scope="module")
 def gripper_run(tmp_path_factory) -> Path:
-    run = plan_run(
-        "gripper",
-        trials=2,
-        optimizer="random",
-        seed=1,
-        faults=GRIPPER_FAULTS,
-        run_dir=tmp_path_factory.mktemp("btlog") / "gripper",
+    run, outcome = finished_run(
+        tmp_path_factory.mktemp("btlog") / "gripper", "gripper", 2, faults=GRIPPER_FAULTS
     )
-    outcome = execute(run)
     assert outcome.state == "completed" and sum(outcome.faults.values()) >= 3, outcome
     return run.path
 
 
 @pytest.fixture(scope="module")
 def airplane_run(tmp_path_factory) -> Path:
-    run = plan_run(
-        "airplane",
-        trials=2,
-        optimizer="random",
-        seed=1,
-        faults=AIRPLANE_FAULTS,
-        run_dir=tmp_path_factory.mktemp("btlog") / "airplane",
+    run, outcome = finished_run(
+        tmp_path_factory.mktemp("btlog") / "airplane", "airplane", 2, faults=AIRPLANE_FAULTS
     )
-    outcome = execute(run)
     assert outcome.state == "completed" and sum(outcome.faults.values()) >= 3, outcome
     return run.path
 

@@ -23,6 +23,8 @@ from cell.emulators.grbl import GrblFaultPlan
 from cell.emulators.hx711 import HX711FaultPlan, HX711Firmware
 from tests.emulator_process import CLI, REPO, WAIT_S, EmulatorProcess
 
+pytestmark = pytest.mark.device_emulators
+
 SAMPLE = re.compile(r"^(\d+),(-?\d+),(-?\d+)$")
 NOISE = "\ufffd\ufffd\x00\ufffd\ufffd"  # the board's reset garbage, as the line assembler decodes it
 

@@ -15,6 +15,8 @@ from cell.drivers.grbl_gcode import GcodeError, GcodeState, check_gcode_line, pr
 from cell.emulators.grbl import GrblFirmware
 from tests.grbl_terminal import GrblTerminal
 
+pytestmark = pytest.mark.device_emulators
+
 # (lines before, the line, the code GRBL answers it with)
 CASES: list[tuple[tuple[str, ...], str, int]] = [
     # accepted, as GRBL upper-cases and drops spaces

@@ -16,7 +16,9 @@ from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from skills import Cut, DiscardCutSheet, GraspCorners, MeasureForce, PickSheet, PlaceOnFixture, PullTest, Tare
 from skills.context import SkillContext
-from tests.conftest import bind, read_output, tick_until_done
+from tests.helpers import bind, read_output, tick_until_done
+
+pytestmark = pytest.mark.slow(seconds=45)
 
 DESIGN = {
     "side_cut_offset_mm": 18.0,

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -27,9 +26,8 @@ from cell.emulators.xarm.pytest_plugin import next_loopback_address
 from cell.sheet.airplane_folds import HOLDER_GRIP_MM
 from skills import Fold, LoadPaper, Throw
 from skills.design_ports import Side
-from tests.conftest import GOOD_DESIGN, bind, settle, tick_until_done
 from tests.emulator_process import CLI, REPO, EmulatorProcess, emulator_process
-from tests.handle_wait import wait_for
+from tests.helpers import GOOD_DESIGN, bind, settle, tick_until_done, wait_for, wait_until
 from tests.test_skills import build_plane
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
@@ -37,16 +35,6 @@ xarm_wrapper = pytest.importorskip("xarm.wrapper")
 SCALE = 5.0  # the fingers move five times faster than on the real gripper
 WAIT_S = 30.0  # the longest wait for an event, on a loaded machine: a ceiling against hanging only
 HOLDER_WIDTH_PULSES = round(HOLDER_GRIP_MM * GRIPPER_PULSES_PER_MM)  # 79
-
-
-def eventually(predicate: Callable[[], bool], timeout_s: float = WAIT_S) -> bool:
-    """Poll ``predicate`` until it holds; False only if it never did within the ceiling."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 @pytest.fixture
@@ -179,7 +167,7 @@ def test_emulate_xarm_puts_an_object_between_the_fingers_and_under_the_cup(sdk_c
         assert sdk.set_gripper_position(0, wait=True, timeout=10) == 0
         assert sdk.get_gripper_position() == (0, HOLDER_WIDTH_PULSES)
         assert sdk.set_vacuum_gripper(True, wait=False) == 0
-        assert eventually(lambda: sdk.get_vacuum_gripper() == (0, 1))  # vacuum built on the object
+        wait_until(lambda: sdk.get_vacuum_gripper() == (0, 1))  # vacuum built on the object
         assert emulator.interrupt() == 0
 
 

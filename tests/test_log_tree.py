@@ -18,6 +18,8 @@ from cell.runtime.runner import Runner
 from cell.runtime.session import execute, plan_run
 from cell.runtime.tree_at_tick import TickNotInLog, render_tree, tree_at
 
+pytestmark = pytest.mark.slow(seconds=50)
+
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 

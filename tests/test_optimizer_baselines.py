@@ -14,6 +14,8 @@ from optimizer import DesignError, DesignSpace, make_optimizer
 from optimizer.registry import MissingDependencyError, available_strategies
 from optimizer.strategies.grid import PAPER_COUNTS, GridSearch, default_counts
 
+pytestmark = pytest.mark.slow(seconds=60)
+
 HAS_EVOTORCH = importlib.util.find_spec("evotorch") is not None
 HAS_BOTORCH = importlib.util.find_spec("botorch") is not None
 needs_evotorch = pytest.mark.skipif(not HAS_EVOTORCH, reason="needs the 'baselines' extra (evotorch)")

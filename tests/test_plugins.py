@@ -22,6 +22,7 @@ import cell.runtime.session as session
 from cell.config import DEVICE_TYPES, CellConfigError, parse_cell
 from cell.runtime.session import PlanError, execute, plan_run
 from optimizer.store import TrialStore
+from tests.helpers import unavailable
 from trees.nodes_model import model_xml
 from trees.registry import TASK_TREES
 
@@ -32,10 +33,7 @@ DRYRUN_CELL = EXAMPLE / "airplane-dryrun.yaml"
 
 def require_example() -> None:
     if not list(metadata.entry_points(group="paperbot.devices", name="dryrun_arm")):
-        reason = "the example plug-in is not installed: pip install -e cell/examples/paperbot-dryrun"
-        if os.environ.get("CI"):
-            pytest.fail(f"{reason} (CI is set: .ci/run installs it)", pytrace=False)
-        pytest.skip(reason)
+        unavailable("the example plug-in is not installed: pip install -e cell/examples/paperbot-dryrun")
 
 
 def tree_with_log_message(tmp_path: Path) -> Path:

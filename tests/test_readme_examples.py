@@ -18,6 +18,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow(seconds=40)
+
 REPO = Path(__file__).resolve().parents[1]
 SECTIONS = ("## Debugging a run tick by tick", "## Editing a tree to add a recovery step")
 

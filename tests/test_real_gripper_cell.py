@@ -38,8 +38,10 @@ from cell.factory import build_gripper_cell
 from cell.runtime.session import CellOpenError, execute, plan_run
 from optimizer.gripper_space import gripper4
 from optimizer.store import TrialStore
-from tests.handle_wait import wait_for
+from tests.helpers import wait_for
 from tests.sheet_spring import PULLED_N, SheetSpring
+
+pytestmark = pytest.mark.device_emulators
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "gripper-real.yaml"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 import time
 
@@ -17,6 +16,9 @@ from cell.drivers.realsense_cameras import RealSenseCameras, load_library
 from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, plane_outline
 from cell.vision.runway import standard_layout
+from tests.helpers import unavailable, wait_for
+
+pytestmark = pytest.mark.realsense
 
 LAYOUT = standard_layout()
 
@@ -25,18 +27,14 @@ def pyrealsense2():
     try:
         return importlib.import_module("pyrealsense2")
     except ImportError as exc:
-        reason = (
+        unavailable(
             f"pyrealsense2 cannot be imported ({exc}): pip install 'paperbot[realsense]' and libusb-1.0-0"
         )
-        if os.environ.get("CI"):
-            pytest.fail(reason)
-        pytest.skip(reason)
 
 
-def wait(handle: CommandHandle, timeout_s: float = 10.0) -> CommandHandle:
-    deadline = time.monotonic() + timeout_s
-    while handle.poll() is HandleState.PENDING and time.monotonic() < deadline:
-        time.sleep(0.005)
+def wait(handle: CommandHandle) -> CommandHandle:
+    """``handle``, once resolved."""
+    wait_for(handle)
     return handle
 
 

@@ -21,6 +21,9 @@ from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from optimizer.store import IN_PROGRESS, TrialStore
 from skills.pull_testing import TRACES_FILE
+from tests.helpers import finished_run
+
+pytestmark = pytest.mark.slow(seconds=70)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -33,23 +36,19 @@ def _trials(run: RunDirectory):
         store.close()
 
 
-def _run(tmp_path_factory, name: str, task: str, **options) -> RunDirectory:
-    run = plan_run(task, optimizer="random", run_dir=tmp_path_factory.mktemp(name) / "run", **options)
-    execute(run)
+@pytest.fixture(scope="module")
+def airplane_run(tmp_path_factory) -> RunDirectory:
+    """Three airplane trials: folds slip and cameras miss often enough."""
+    run, _ = finished_run(
+        tmp_path_factory.mktemp("airplane") / "run", "airplane", 3, faults="fold_slip=0.5,camera_miss=0.3"
+    )
     return run
 
 
 @pytest.fixture(scope="module")
-def airplane_run(tmp_path_factory) -> RunDirectory:
-    """Four airplane trials, one failed: folds slip and cameras miss often enough."""
-    return _run(
-        tmp_path_factory, "airplane", "airplane", trials=3, seed=1, faults="fold_slip=0.5,camera_miss=0.3"
-    )
-
-
-@pytest.fixture(scope="module")
 def gripper_run(tmp_path_factory) -> RunDirectory:
-    return _run(tmp_path_factory, "gripper", "gripper", trials=3, seed=1)
+    run, _ = finished_run(tmp_path_factory.mktemp("gripper") / "run", "gripper", 3)
+    return run
 
 
 def assert_drawn_png(path: Path) -> None:
@@ -173,22 +172,16 @@ def test_a_gripper_run_without_trace_files_says_so(gripper_run, tmp_path):
     assert f"no {TRACES_FILE} saved with it" in markdown
 
 
-def test_a_run_of_one_gripper_trial(tmp_path_factory, tmp_path):
-    run = _run(tmp_path_factory, "one", "gripper", trials=1, seed=4)
+def test_a_run_of_one_gripper_trial(tmp_path):
+    run, _ = finished_run(tmp_path / "run", "gripper", 1, seed=4)
     report = write_report(run, tmp_path / "out")
     markdown = check_report(report, run, {"reward", "force_traces", "trial_time", "best_design"})
     assert "it is both the best and the typical one" in markdown
 
 
-def test_a_run_whose_every_trial_failed_still_reports(tmp_path_factory, tmp_path, airplane_run):
-    run = _run(
-        tmp_path_factory,
-        "failed",
-        "airplane",
-        trials=2,
-        seed=3,
-        faults="camera_miss=1",
-        max_consecutive_failures=2,
+def test_a_run_whose_every_trial_failed_still_reports(tmp_path, airplane_run):
+    run, _ = finished_run(
+        tmp_path / "run", "airplane", 2, faults="camera_miss=1", seed=3, max_consecutive_failures=2
     )
     trials, events = _trials(run)
     assert trials and all(t.state == "failed" for t in trials)

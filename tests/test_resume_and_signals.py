@@ -11,10 +11,14 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import StoreError, TrialRecord, TrialStore, connect_readonly
+
+pytestmark = pytest.mark.slow(seconds=120)
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 

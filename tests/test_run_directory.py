@@ -8,7 +8,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -17,7 +16,10 @@ from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
+from tests.helpers import unavailable, wait_until
 from trees.registry import TASK_TREES
+
+pytestmark = pytest.mark.slow(seconds=80)
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -37,15 +39,6 @@ def completed_run(tmp_path: Path, trials: int = 2) -> RunDirectory:
     run = plan_run("airplane", trials=trials, seed=4, optimizer="random", run_dir=tmp_path / "run")
     assert execute(run).state == "completed"
     return run
-
-
-def wait_for(predicate, timeout: float = 90.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError("condition not met in time")
 
 
 def completed_count(run_dir: Path) -> int:
@@ -75,7 +68,7 @@ def test_a_second_controller_is_refused_naming_the_process_that_holds_the_run(tm
     ]
     first = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: completed_count(run_dir) >= 1)
+        wait_until(lambda: completed_count(run_dir) >= 1)
         second = cli("resume", str(run_dir))
         line = one_line_error(second)
         assert f"in use by process {first.pid} (run, since " in line
@@ -302,7 +295,6 @@ def test_a_trial_caught_measured_keeps_its_measurement_on_resume(tmp_path):
 @pytest.fixture
 def small_disk(tmp_path):
     """A 3 MB tmpfs, to fill up (mounting needs root: skipped with the reason elsewhere, failed under CI)."""
-    import os
 
     mount_point = tmp_path / "small"
     mount_point.mkdir()
@@ -310,10 +302,7 @@ def small_disk(tmp_path):
         ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount_point)], capture_output=True, text=True
     )
     if mounted.returncode != 0:
-        reason = f"cannot mount a small tmpfs to fill up: {mounted.stderr.strip()}"
-        if os.environ.get("CI"):
-            pytest.fail(reason)
-        pytest.skip(reason)
+        unavailable(f"cannot mount a small tmpfs to fill up: {mounted.stderr.strip()}")
     yield mount_point
     subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
 

@@ -26,7 +26,7 @@ from cell.devices.safety import (
 from cell.factory import build_airplane_cell
 from skills import Fold, LoadPaper, Throw
 from skills.design_ports import Side
-from tests.conftest import GOOD_DESIGN, bind, context_for, tick_until_done
+from tests.helpers import GOOD_DESIGN, bind, context_for, tick_until_done
 
 MOUNTED_CELL = {
     "name": "mounted",

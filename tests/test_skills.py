@@ -31,7 +31,7 @@ from skills import (
 )
 from skills.design_ports import Side
 from skills.trial import BeginAttempt
-from tests.conftest import GOOD_DESIGN, bind, make_context, read_output, tick_until_done
+from tests.helpers import GOOD_DESIGN, bind, make_context, read_output, tick_until_done
 
 
 def build_plane(ctx, design=GOOD_DESIGN):

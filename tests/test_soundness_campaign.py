@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import importlib.util
-import os
 import sys
 from pathlib import Path
 
 import pytest
+
+from tests.helpers import unavailable
+
+pytestmark = pytest.mark.slow(seconds=90)
 
 CAMPAIGN = Path(__file__).parent / "benchmarks" / "soundness_campaign.py"
 
@@ -24,6 +27,4 @@ def test_the_quick_campaign_holds():
     assert all(part.tried for part in parts if not part.skipped)
     skipped = [f"{part.name}: {part.skipped}" for part in parts if part.skipped]
     if skipped:
-        if os.environ.get("CI"):
-            pytest.fail("; ".join(skipped))
-        pytest.skip("; ".join(skipped))
+        unavailable("; ".join(skipped))

@@ -84,7 +84,7 @@ from skills import (  # noqa: E402
 from skills.base import DeviceSkill  # noqa: E402
 from skills.context import SkillContext  # noqa: E402
 from skills.design_ports import Side  # noqa: E402
-from tests.conftest import bind  # noqa: E402
+from tests.helpers import bind  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "cell" / "examples"
 SPACES = {"airplane": ("airplane5", "airplane3"), "gripper": ("gripper4",)}

@@ -1,0 +1,181 @@
+"""What many test modules share: waiting on events, a missing service, and driving one skill.
+
+- Waiting. A test never sleeps for a fixed time and then asserts: it waits on the event itself (a
+  command handle resolved, a state an emulator reports, a row in the store, a line in a log),
+  polling it (:func:`wait_until`, :func:`wait_for`). The ceiling :data:`WAIT_S` only keeps a
+  broken product from hanging the suite for ever; it is generous because a CI machine may be
+  loaded several times over, and reaching it is a failure that says what was awaited.
+- A service a test needs that this machine lacks (:func:`unavailable`): skipped with the reason,
+  or failed under CI, which installs every one of them (``.ci/run``).
+- A finished run on the simulated cell (:func:`finished_run`), for the tests that read one.
+- One skill on the simulated cell (:func:`make_context`, :func:`bind`, :func:`tick_until_done`):
+  a run context as a session would make it, the node's ports wired as the XML parser wires them,
+  ticked on the simulated clock.
+
+Fixtures stay in ``tests/conftest.py``; test modules import from here, never from conftest.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
+
+import py_trees
+import pytest
+from py_trees.common import Status
+
+from cell.devices.fault_rates import FaultRates
+from cell.devices.handles import CommandHandle, HandleState
+from cell.factory import build_airplane_cell
+from cell.tasks import load_cell_config
+from optimizer import make_optimizer
+from optimizer.spaces import get_space
+from optimizer.store import TrialStore
+from skills.context import SkillContext
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from cell.runtime.rundir import RunDirectory
+    from cell.runtime.runner import RunOutcome
+
+WAIT_S = 60.0
+"""The ceiling on any wait for an event in a test: only a guard against hanging for ever."""
+
+POLL_S = 0.005
+"""How often a wait looks again (a short poll of the event itself, not a pause before an assert)."""
+
+T = TypeVar("T")
+
+
+def wait_until(predicate: Callable[[], T], what: str = "", timeout_s: float = WAIT_S) -> T:
+    """Poll ``predicate`` until it returns something true and return that; AssertionError naming ``what`` at the ceiling."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"still waiting after {timeout_s:g} s for {what or predicate!r}")
+        time.sleep(POLL_S)
+
+
+def wait_for(handle: CommandHandle, timeout_s: float = WAIT_S) -> HandleState:
+    """Poll ``handle`` until it leaves PENDING and return its state; AssertionError at the ceiling."""
+    wait_until(lambda: handle.poll() is not HandleState.PENDING, f"{handle!r} to resolve", timeout_s)
+    return handle.state
+
+
+# -- a service this machine lacks ---------------------------------------------------------------------
+
+
+def unavailable(reason: str) -> NoReturn:
+    """Skip the test for ``reason`` (what is missing and how to install it); fail instead under CI.
+
+    CI (the environment variable ``CI`` set, as ``.ci/run`` runs) installs every service the
+    tests start, so there a missing one is a broken setup, not a reason to skip.
+    """
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason} (CI is set: .ci/run installs it)", pytrace=False)
+    pytest.skip(reason)
+
+
+# -- a finished run ----------------------------------------------------------------------------------
+
+
+def finished_run(
+    run_dir: Path,
+    task: str,
+    trials: int,
+    faults: str | None = None,
+    seed: int = 1,
+    optimizer: str = "random",
+    **options: Any,
+) -> tuple[RunDirectory, RunOutcome]:
+    """Plan and execute a run of ``task`` on the simulated cell in ``run_dir``: the run and how it ended.
+
+    ``faults`` is ``--faults``' form (``"fold_slip=0.5,camera_miss=0.3"``); ``options`` go on to
+    :func:`cell.runtime.session.plan_run`. The random strategy by default: the tests that read a
+    run need its trials, not a good design, and it asks at once.
+    """
+    from cell.runtime.session import execute, plan_run  # the runtime: only for the tests that run one
+
+    run = plan_run(
+        task, trials=trials, seed=seed, optimizer=optimizer, faults=faults, run_dir=run_dir, **options
+    )
+    return run, execute(run)
+
+
+# -- one skill on the simulated cell ------------------------------------------------------------------
+
+GOOD_DESIGN = {
+    "left_fold_mm": 100.0,
+    "left_fold_deg": 45.0,
+    "right_fold_mm": 100.0,
+    "right_fold_deg": 45.0,
+    "release_deg": 30.0,
+}
+"""An airplane5 design that folds and flies on the simulated cell."""
+
+
+def context_for(cell, tmp_path, trials: int = 3, seed: int = 0) -> SkillContext:
+    """A run context over ``cell`` with the random strategy on airplane5 and a fresh store."""
+    space = get_space("airplane5")
+    return SkillContext(
+        cell=cell,
+        optimizer=make_optimizer("random", space, seed=seed),
+        space=space,
+        space_name="airplane5",
+        store=TrialStore(tmp_path / "trials.sqlite"),
+        trials_planned=trials,
+    )
+
+
+def make_context(
+    tmp_path, faults: FaultRates | None = None, seed: int = 0, trials: int = 3
+) -> tuple[SkillContext, object]:
+    """A run context over a fresh simulated cell; returns it and the cell's world."""
+    config = load_cell_config("sim")
+    if faults is not None:
+        config = config.model_copy(update={"faults": faults})
+    cell, world = build_airplane_cell(config, seed=seed)
+    return context_for(cell, tmp_path, trials, seed), world
+
+
+def bind(node, **values):
+    """Wire a node's ports to blackboard keys holding ``values`` (as the XML parser would)."""
+    remap = {port: f"/test/{port}" for port in (*node.input_ports(), *node.output_ports())}
+    node.setup_ports(port_remappings=remap, subtree_namespace="/")
+    writer = py_trees.blackboard.Client(name="test-writer")
+    for port in remap:
+        writer.register_key(key=remap[port], access=py_trees.common.Access.WRITE)
+    for port, value in values.items():
+        writer.set(remap[port], value)
+    return node
+
+
+def read_output(node, port):
+    """What ``node`` wrote to its output ``port`` (wired by :func:`bind`)."""
+    return py_trees.blackboard.Blackboard.get(f"/test/{port}")
+
+
+def settle(ctx: SkillContext) -> None:
+    """Wait until the context's store and file jobs are done (what a session's end waits for)."""
+    concurrent.futures.wait(ctx.work_in_flight())
+
+
+def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> Status:
+    """Tick ``node`` on the simulated clock until it leaves RUNNING (waiting, as the runner does, for held work)."""
+    for _ in range(max_ticks):
+        node.tick_once()
+        if node.status != Status.RUNNING:
+            settle(ctx)
+            return node.status
+        held = ctx.cell.clock.held_work()
+        if held:  # e.g. the cameras' image work: simulated time waits for it
+            concurrent.futures.wait(held, timeout=period)
+        ctx.cell.clock.advance(period)
+    raise AssertionError(f"{node.name} still RUNNING after {max_ticks} ticks: {node.feedback_message}")
