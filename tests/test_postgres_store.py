@@ -1,4 +1,11 @@
-"""The PostgreSQL trial store of a study, against a real PostgreSQL server that this file starts.
+"""What only the PostgreSQL trial store of a study does, against a real PostgreSQL server that this file starts.
+
+The contract that the SQLite store shares (states, refused transitions, the event history, run
+states, what a kill leaves, create, read-only, reconnect) is tests/test_store_contract.py's, which
+runs it against both stores. Here: what several cells on one study need (counts and run states per
+cell, distinct trial numbers from concurrent processes, a trial in progress per cell), a lost
+connection that fails cleanly and applies nothing by halves, the schema (refused databases, the
+schema 1 upgrade, cells joining), and the product without psycopg.
 
 One server for the file (a module fixture), listening on this file's own loopback address,
 127.0.0.210, on a free port, with its unix socket and data directory in a temporary directory;
@@ -6,34 +13,24 @@ each test has its own database in it. PostgreSQL refuses to run as root, so as r
 as the ``postgres`` system user. Without the PostgreSQL binaries, the ``postgres`` user (as root) or
 psycopg, the server's tests skip naming what is missing; with the environment variable CI set they
 fail instead.
-
-The invariants are tests/test_trial_store.py's (states, refused transitions, the event history, run
-states, what a kill leaves), then what several cells on one study need: distinct trial numbers
-from concurrent processes, a trial in progress per cell, and a lost connection that fails cleanly
-and applies nothing by halves.
-
-One file on purpose (over 600 lines): every test shares the one server this file starts, whose
-start and stop cost more than the tests.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
-import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 
 import pytest
 
-from optimizer.store import StoreError, TrialStore
+from optimizer.store import StoreError
 from optimizer.store_postgres import PostgresTrialStore
-from optimizer.study_connection import INSTALL_HINT, StudyConnectionError, StudyExistsError, study_name
+from optimizer.study_connection import INSTALL_HINT, StudyConnectionError, study_name
 from tests.postgres_server import admin, free_port, server_fixtures
-from tests.test_trial_store import crashing_writer
+from tests.test_store_contract import finish
+
+pytestmark = pytest.mark.slow(seconds=12)
 
 HOST = "127.0.0.210"  # this file's own loopback address (tests/benchmarks/store_transactions.py has .211)
 
@@ -46,101 +43,6 @@ def store(study: str) -> Iterator[PostgresTrialStore]:
     s = PostgresTrialStore(study, cell="a")
     yield s
     s.close()
-
-
-def finish(store, reward: float) -> int:
-    trial = store.propose({"a": reward})
-    store.begin_attempt(trial)
-    store.mark_measured(trial, reward, {})
-    store.complete(trial)
-    return trial
-
-
-# -- the same invariants as the SQLite store's -------------------------------------------------
-
-
-def test_a_trial_goes_through_its_states_and_each_is_an_event(store):
-    trial = store.propose({"a": 1.0}, {"branch": "random"}, sim_time=1.0)
-    assert trial == 1
-    assert store.begin_attempt(trial) == 1
-    store.mark_measured(trial, 3.5, {"x_m": 3.5})
-    store.complete(trial)
-    record = store.get(trial)
-    assert (record.state, record.reward, record.attempts, record.cell) == ("completed", 3.5, 1, "a")
-    assert [e["state"] for e in store.events(trial)] == ["proposed", "building", "measured", "completed"]
-    assert {e["cell"] for e in store.events(trial)} == {"a"}
-
-
-def test_only_one_trial_in_progress_and_illegal_transitions_are_refused(store):
-    t = store.propose({"a": 1.0})
-    with pytest.raises(StoreError, match="still in progress"):
-        store.propose({"a": 2.0})
-    with pytest.raises(StoreError, match="cannot become completed"):
-        store.complete(t)  # not measured yet
-    store.fail(t, "arm error")
-    with pytest.raises(StoreError):
-        store.begin_attempt(t)
-    with pytest.raises(StoreError, match="does not exist"):
-        store.mark_measured(99, 1.0, {})
-    assert store.get(t).reason == "arm error"
-    assert store.propose({"a": 2.0}) == 2  # the refused proposal used no number
-    assert [e["state"] for e in store.events(t)] == ["proposed", "failed"]  # the refusals left no event
-
-
-def _scenario(store) -> dict:
-    """The same calls on either store; returns everything its read API says afterwards."""
-    t1 = store.propose({"b": 2.0, "a": 1.0}, {"branch": "random"}, sim_time=1.0)
-    store.begin_attempt(t1, sim_time=2.0)
-    store.note(t1, "fault", {"kind": "misfeed"})
-    store.begin_attempt(t1, redo=True)
-    store.begin_attempt(t1)
-    store.mark_measured(t1, 2.5, {"x_m": 2.5, "odd": math.inf})
-    store.mark_measured(t1, 3.0, {"x_m": 3.0})
-    store.complete(t1, sim_time=9.0)
-    store.fail(store.propose({"a": 0.0}), "arm error")
-    t3 = store.propose({"a": 5.0})
-    store.begin_attempt(t3)
-    store.mark_measured(t3, math.nan, {"x_m": None})  # NaN is stored as NULL in both
-    store.complete(t3)
-    t4 = store.propose({"a": 4.0})
-    store.note(None, "paused by operator")
-    refused = []
-    for call in (
-        lambda: store.complete(t4),
-        lambda: store.propose({"a": 6.0}),
-        lambda: store.begin_attempt(2),
-        lambda: store.get(99),
-        lambda: store.fail(99, "x"),
-        lambda: store.set_run_state("bogus"),
-    ):
-        with pytest.raises(StoreError) as caught:
-            call()
-        refused.append(str(caught.value))
-    store.set_run_state("running")
-    store.set_run_state("paused", "operator")
-    times = {"created_wall": 0.0, "updated_wall": 0.0, "cell": None}
-    return {
-        "trials": [dataclasses.replace(r, **times) for r in store.trials()],
-        "completed": [r.trial for r in store.trials("completed")],
-        "events": [{k: v for k, v in e.items() if k not in ("id", "wall", "cell")} for e in store.events()],
-        "events_of_1": [e["state"] for e in store.events(1)],
-        "refused": refused,
-        "counts": store.counts(),
-        "best": store.best().trial,
-        "failures": store.consecutive_failures(),
-        "in_progress": store.in_progress().trial,
-        "last_finished": store.last_finished().trial,
-        "run_state": store.run_state(),
-    }
-
-
-def test_it_records_and_refuses_exactly_what_the_sqlite_store_does(store, tmp_path):
-    sqlite = TrialStore(tmp_path / "trials.sqlite")
-    try:
-        assert _scenario(store) == _scenario(sqlite)
-    finally:
-        sqlite.close()
-    assert list(store.get(1).design) == ["b", "a"]  # the design's key order is kept (TEXT, not jsonb)
 
 
 def test_counts_and_best_are_the_studys_and_consecutive_failures_the_cells(study):
@@ -175,37 +77,6 @@ def test_run_states_are_appended_per_cell(study, server):
     assert history == [("a", "running", None), ("b", "running", None), ("a", "paused", "operator")]
     a.close()
     b.close()
-
-
-# A child process writes through the store and is killed (SIGKILL: no close, no rollback sent) either right
-# after a commit or in the middle of a transaction (mark_measured has updated the trial's row and is about
-# to append its event when the kill comes): the server rolls the open transaction back.
-CRASHING_WRITER = crashing_writer(
-    'from optimizer.store_postgres import PostgresTrialStore\n\nstore = PostgresTrialStore(sys.argv[1], cell="a")'
-)
-
-
-@pytest.mark.parametrize("when", ["after-commit", "mid-transaction"])
-def test_a_kill_loses_nothing_committed_and_leaves_nothing_uncommitted(study, when):
-    child = subprocess.run(
-        [sys.executable, "-c", CRASHING_WRITER, study, when], capture_output=True, text=True, timeout=60
-    )
-    assert child.returncode == -signal.SIGKILL, child.stderr  # it died where it was meant to, not of an error
-    store = PostgresTrialStore(study, cell="a")
-    first = store.get(1)
-    assert (first.state, first.reward, first.attempts) == ("completed", 3.5, 1)
-    assert first.measurement == {"x_m": 3.5} and first.proposal == {"branch": "random"}
-    assert [e["state"] for e in store.events(1)] == ["proposed", "building", "measured", "completed"]
-    second = store.in_progress()
-    assert (second.trial, second.state, second.design, second.attempts) == (2, "building", {"a": 2.0}, 1)
-    assert second.reward is None and second.measurement is None  # the killed transaction's update is gone
-    assert [e["state"] for e in store.events(2)] == ["proposed", "building"]
-    assert store.run_state() == ("running", None)
-    # the dead writer's row lock is gone: the next session finishes the trial it left
-    store.mark_measured(2, 4.0, {"x_m": 4.0})
-    store.complete(2)
-    assert store.propose({"a": 3.0}) == 3
-    store.close()
 
 
 # -- several cells on one study ------------------------------------------------------------------
@@ -277,32 +148,6 @@ def test_each_cell_has_its_own_trial_in_progress_and_cannot_change_anothers(stud
     assert a.get(tb).cell == "b"  # reading is the study's
     a.close()
     b.close()
-
-
-def test_two_stores_of_one_cell_proposing_at_once_get_one_trial(study):
-    stores = [PostgresTrialStore(study, cell="a") for _ in range(2)]
-    start = threading.Barrier(2)
-    outcomes: list[object] = []
-
-    def propose(store):
-        start.wait()
-        try:
-            outcomes.append(store.propose({"a": 1.0}))
-        except StoreError as exc:
-            outcomes.append(str(exc))
-
-    threads = [threading.Thread(target=propose, args=(s,)) for s in stores]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(30)
-    assert sorted(outcomes, key=str) == [
-        1,
-        "trial 1 is still in progress: finish or fail it before proposing another",
-    ]
-    assert stores[0].counts()["proposed"] == 1
-    for s in stores:
-        s.close()
 
 
 # -- a lost connection -----------------------------------------------------------------------------
@@ -389,18 +234,6 @@ def test_an_unreachable_study_is_one_clean_line(server):
 # -- the schema --------------------------------------------------------------------------------------
 
 
-def test_create_makes_the_database_and_the_study_and_refuses_to_make_it_twice(server):
-    url = server.url("made_by_create")
-    PostgresTrialStore.create(url)
-    store = PostgresTrialStore(url, cell="a")
-    assert store.propose({"a": 1.0}) == 1
-    store.close()
-    with pytest.raises(StudyExistsError, match="a study is there already"):
-        PostgresTrialStore.create(url)
-    with pytest.raises(FileExistsError):  # as the SQLite store's create
-        PostgresTrialStore.create(url)
-
-
 def test_a_database_that_is_not_a_study_or_a_newer_one_is_refused_in_one_line(server, study):
     dbname = study.rsplit("/", 1)[1]
     with pytest.raises(StoreError, match="holds no paperbot study"):
@@ -474,15 +307,8 @@ def test_a_store_whose_connection_was_lost_reconnects_and_goes_on(study, server,
     assert store.begin_attempt(trial) == 1 and store.in_progress().state == "building"
 
 
-def test_a_readonly_store_reads_and_refuses_to_write(study):
-    writer = PostgresTrialStore(study, cell="a")
-    finish(writer, 2.0)
-    reader = PostgresTrialStore(study, cell="a", readonly=True)
-    assert reader.best().trial == 1 and reader.counts()["completed"] == 1
-    with pytest.raises(StoreError, match="opened read-only"):
-        reader.propose({"a": 1.0})
-    reader.close()
-    writer.close()
+def test_a_cell_needs_a_name(study):
+    # what a read-only store reads and refuses is the contract's (tests/test_store_contract.py)
     with pytest.raises(StoreError, match="a cell needs a name"):
         PostgresTrialStore(study, cell=" ")
 
