@@ -8,7 +8,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +35,9 @@ from optimizer.benchmark_functions import (
 )
 from optimizer.registry import MissingDependencyError
 from optimizer.spaces import get_space
+from tests.helpers import WAIT_S, wait_until
+
+pytestmark = pytest.mark.slow(seconds=35)
 
 HAS_BOTORCH = importlib.util.find_spec("botorch") is not None
 HAS_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
@@ -591,15 +593,13 @@ def test_a_bench_killed_by_a_signal_leaves_no_worker_running(tmp_path):
     args = ["bench", "--suite", "functions", "--optimizers", "random", "--spaces", "branin"]
     args += ["--seeds", "40", "--trials", "3000", "--workers", "2", "--out", str(tmp_path / "out")]
     proc = subprocess.Popen([sys.executable, "-m", "cell.runtime.cli", *args], cwd=tmp_path)
-    deadline, workers = time.monotonic() + 120, []
-    while time.monotonic() < deadline and len(workers) < 2:
+
+    def both_workers() -> list[int]:
         assert proc.poll() is None, "the bench ended before it was killed"
-        workers = _children_running_spawn_workers(proc.pid)
-        time.sleep(0.1)
-    assert len(workers) == 2, f"the bench's workers never started: {workers}"
+        found = _children_running_spawn_workers(proc.pid)
+        return found if len(found) == 2 else []
+
+    workers = wait_until(both_workers, "the bench's two workers to start", timeout_s=120.0)
     proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=30)
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
-        time.sleep(0.1)
-    assert not any(_alive(pid) for pid in workers), "a bench worker outlived its bench"
+    proc.wait(timeout=WAIT_S)
+    wait_until(lambda: not any(_alive(pid) for pid in workers), "the bench's workers to end with it")

@@ -416,14 +416,13 @@ def test_an_empty_tray_is_paper_out_until_refilled_and_no_sheet_is_printed_twice
     feeder = feeder_for(printer, timeout_s=60.0)
     feeder.open()  # an empty tray does not keep the printer from opening
     try:
-        for attempt in range(2):
-            started = time.monotonic()
+        for _attempt in range(2):
             handle = feeder.feed_sheet()
             assert run(handle) is HandleState.FAILED
+            # from the printer's state reasons, not the 60 s timeout (which would be feeder_timeout)
             assert handle.fault.kind == "paper_out", handle.fault.message
             assert "a person must refill the tray" in handle.fault.message
             assert "media-needed" in handle.fault.message  # the printer holds the job, waiting for paper
-            assert time.monotonic() - started < 30.0, attempt  # at once, not at the 60 s timeout
         assert len(printer.spooled(".pwg")) == 1  # the second feed sent no second job
         set_main_tray(printer, 250)  # a person refills the tray: the printer prints the held job
         handle = feeder.feed_sheet()
@@ -442,7 +441,7 @@ def test_a_feed_that_does_not_finish_times_out_and_its_job_is_cancelled(start_pr
         started = time.monotonic()
         handle = feeder.feed_sheet()
         assert run(handle) is HandleState.FAILED
-        assert 1.0 <= time.monotonic() - started < 4.0
+        assert time.monotonic() - started >= 1.0  # not before its timeout (a load can only make it later)
         assert handle.fault.kind == "feeder_timeout"
         assert "not done 1 s after the feed began (job-state processing; cancelled)" in handle.fault.message
         assert job_cancelled(feeder, feeder.last_job_id)

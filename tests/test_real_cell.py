@@ -14,7 +14,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,9 @@ from cell.tasks import load_cell_config
 from optimizer.store import TrialStore
 from skills import Fold, HomeArms, LoadPaper
 from skills.design_ports import Side
-from tests.conftest import GOOD_DESIGN, bind, context_for
+from tests.helpers import GOOD_DESIGN, bind, context_for, wait_for, wait_until
+
+pytestmark = pytest.mark.device_emulators
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "two-xarms.yaml"
@@ -122,12 +123,10 @@ def test_the_airplane_tree_completes_trials_on_two_emulated_xarms(tmp_path, emul
         :300
     ]
     # closed on the way out: the emulators have no client left
-    deadline = time.monotonic() + 3.0
-    while time.monotonic() < deadline and (
-        folder.snapshot().connected_clients or presser.snapshot().connected_clients
-    ):
-        time.sleep(0.05)
-    assert folder.snapshot().connected_clients == 0 and presser.snapshot().connected_clients == 0
+    wait_until(
+        lambda: folder.snapshot().connected_clients == 0 and presser.snapshot().connected_clients == 0,
+        "both emulators to see their clients close",
+    )
 
 
 def test_cell_check_connect_reports_what_each_emulator_answered(tmp_path, emulated):
@@ -215,25 +214,21 @@ def test_a_fold_whose_line_crosses_a_joint_limit_is_refused_before_any_frame_is_
         # the same line sent past the guard: the controller refuses it (C23), so the refusal was due
         first = next(m for st in node.plan() for a, m in st.motions if a is guard and isinstance(m, MoveTo))
         unguarded = guard.arm.move_to(first.pose)
-        deadline = time.monotonic() + 60.0
-        while unguarded.poll() is HandleState.PENDING and time.monotonic() < deadline:
-            time.sleep(
-                0.01
-            )  # waits on the handle itself; the deadline only keeps a broken emulator from hanging
-        assert unguarded.state is HandleState.FAILED and "C23" in str(unguarded.fault), unguarded.fault
+        assert wait_for(unguarded) is HandleState.FAILED and "C23" in str(unguarded.fault), unguarded.fault
     finally:
         ctx.close()
         cell.close()
 
 
-def _tick_wall(node, timeout_s: float = 60.0) -> Status:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+def _tick_wall(node) -> Status:
+    """Tick ``node`` on the wall clock until it leaves RUNNING (the devices are real: they take wall time)."""
+
+    def ticked_to_an_end() -> bool:
         node.tick_once()
-        if node.status != Status.RUNNING:
-            return node.status
-        time.sleep(0.01)
-    raise AssertionError(f"{node.name} still RUNNING: {node.feedback_message}")
+        return node.status != Status.RUNNING
+
+    wait_until(ticked_to_an_end, f"{node.name} to finish ({node.feedback_message})")
+    return node.status
 
 
 def _recovered(run: RunDirectory, kind: str) -> None:
@@ -276,9 +271,9 @@ def test_an_emergency_stop_pauses_the_run_without_moving_and_resume_continues(tm
     assert (
         "emergency_stop on folder" in outcome.reason and "release it, then paperbot resume" in outcome.reason
     )
-    moved = len(motions(folder))
-    time.sleep(0.3)
-    assert len(motions(folder)) == moved  # nothing was sent after the stop, not even parking
+    # the stop struck the 12th motion frame the controller received, and no motion was sent after
+    # it, not even parking (the controller counts every motion frame, refused ones too)
+    assert folder.controller.motion_frames == 12
     folder.release_emergency_stop()
     outcome = execute(run)
     assert outcome.state == "completed", outcome.reason
@@ -304,15 +299,17 @@ def test_kill_9_and_resume_on_the_real_cell_lose_and_duplicate_no_trial(tmp_path
         "--quiet",
     ]
     proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if (run_dir / "trials.sqlite").exists():
-            store = TrialStore(run_dir / "trials.sqlite")
-            done, busy = store.counts()["completed"], store.in_progress()
+
+    def trial_1_done_and_trial_2_in_progress() -> bool:
+        if not (run_dir / "trials.sqlite").exists():
+            return False
+        store = TrialStore(run_dir / "trials.sqlite")
+        try:
+            return store.counts()["completed"] >= 1 and store.in_progress() is not None
+        finally:
             store.close()
-            if done >= 1 and busy is not None:
-                break
-        time.sleep(0.05)
+
+    wait_until(trial_1_done_and_trial_2_in_progress, "trial 1 recorded and trial 2 begun")
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     resumed = subprocess.run(
@@ -335,12 +332,11 @@ def test_halt_stops_the_arm_at_once(tmp_path, emulated):
     cell.open()
     try:
         handle = cell.folder.move_to(Pose(450.0, 0.0, 200.0), speed_mm_s=20.0)  # a slow move
-        time.sleep(0.4)
-        assert folder.snapshot().moving
+        wait_until(lambda: folder.snapshot().moving, "the folder to start its slow move")
+        assert handle.poll() is HandleState.PENDING  # many seconds of travel left
         handle.cancel()  # what terminate(INVALID) and the second Ctrl-C do
-        time.sleep(0.2)
-        snap = folder.snapshot()
-        assert not snap.moving and snap.state == 4
+        wait_until(lambda: folder.snapshot().state == 4, "the controller to enter its stopped state")
+        assert not folder.snapshot().moving
         assert any(c.name == "SET_STATE" and tuple(c.params)[:1] == (4,) for c in folder.commands)
     finally:
         cell.close()

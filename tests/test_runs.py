@@ -12,7 +12,10 @@ from cell.runtime.cli import main
 from cell.runtime.session import TreeCheckError, execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
+from optimizer.strategies.paperbot import MIN_OBSERVATIONS
 from trees.registry import TASK_TREES
+
+pytestmark = pytest.mark.slow(seconds=55)
 
 
 def test_a_short_run_completes_and_status_reports_it(tmp_path, capsys):
@@ -173,13 +176,22 @@ def test_a_paperbot_run_saves_its_surrogate_and_adapt_from_starts_from_it(tmp_pa
     weights = first.path / "surrogate.pt"
     assert weights.is_file()
 
-    adapted = plan_run("airplane", trials=2, seed=3, run_dir=tmp_path / "adapted", adapt_from=first.path)
+    # three trials with epsilon 0: the first two asks are random (MIN_OBSERVATIONS), the third greedy
+    adapted = plan_run(
+        "airplane",
+        trials=MIN_OBSERVATIONS + 1,
+        seed=3,
+        run_dir=tmp_path / "adapted",
+        adapt_from=first.path,
+        optimizer_options={"epsilon": 0.0},
+    )
     assert adapted.read()["optimizer_options"]["warm_start"] == str(weights.resolve())
     assert execute(adapted).state == "completed"
-    greedy = [
-        t.proposal for t in TrialStore(adapted.store_file).trials() if t.proposal.get("branch") == "greedy"
-    ]
-    assert all(p["warm_start"] for p in greedy)
+    store = TrialStore(adapted.store_file)
+    proposals = [t.proposal for t in store.trials()]
+    store.close()
+    assert [p["branch"] for p in proposals] == ["random"] * MIN_OBSERVATIONS + ["greedy"]
+    assert proposals[-1]["warm_start"] is True  # the greedy ask fitted from the first run's weights
 
 
 def test_adapt_from_is_refused_without_saved_weights_or_for_another_strategy(tmp_path, capsys):

@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -24,8 +23,11 @@ from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import run_status
 from optimizer.store_postgres import PostgresTrialStore
 from optimizer.store_rules import StoreError
+from tests.helpers import WAIT_S, wait_until
 from tests.link_proxy import LinkProxy
 from tests.postgres_server import admin, free_port, server_fixtures
+
+pytestmark = [pytest.mark.slow(seconds=110), pytest.mark.postgres]
 
 HOST = "127.0.0.212"  # this file's own loopback address
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
@@ -166,19 +168,18 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
     planned = 10
     a = start_cell(study, "a", tmp_path, planned, "--sim-speed", "100")
     b = start_cell(study, "b", tmp_path, planned, "--sim-speed", "100")
-    deadline, caught = time.monotonic() + 90, None
-    while time.monotonic() < deadline and caught is None:
+
+    def b_building_a_trial_past_the_second():
         try:
             with PostgresTrialStore(study, cell="b", readonly=True) as reader:
                 current = reader.in_progress()
         except StoreError:  # the study's tables are not made yet
-            current = None
-        if current is not None and current.state == "building" and current.trial > 2:
-            b.send_signal(signal.SIGKILL)
-            b.wait()
-            caught = current
-        time.sleep(0.05)
-    assert caught is not None, "cell b never had a trial building"
+            return None
+        return current if current is not None and current.state == "building" and current.trial > 2 else None
+
+    caught = wait_until(b_building_a_trial_past_the_second, "cell b to be building a trial past the second")
+    b.send_signal(signal.SIGKILL)
+    b.wait()
     finished(a)
     trials, _ = study_trials(study)
     left = [t for t in trials if t.state != "completed"]
@@ -215,26 +216,31 @@ def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
 
         def query() -> None:
             try:
-                db.execute("SELECT pg_sleep(3)")
+                db.execute("SELECT pg_sleep(10)")
                 outcome.append(None)
             except Exception as exc:  # noqa: BLE001 - the test looks at what it was
                 outcome.append(exc)
 
         in_flight = threading.Thread(target=query, daemon=True)
-        in_flight.start()
-        time.sleep(0.5)
-        proxy.cut()
-        in_flight.join(timeout=15)
-        assert not in_flight.is_alive(), "a query in flight at the cut waited for ever"
-        assert outcome and outcome[0] is not None and db.broken, outcome
-        db.close()
-        deadline = time.monotonic() + 15  # the server's backend ends once its pg_sleep returns
         with admin(server) as watcher:
-            while watcher.execute(
-                "SELECT count(*) FROM pg_stat_activity WHERE application_name = 'paperbot cut test'"
-            ).fetchone()[0]:
-                assert time.monotonic() < deadline, "the server kept its end of a cut connection"
-                time.sleep(0.1)
+
+            def sessions(state: str | None = None) -> int:
+                sql = "SELECT count(*) FROM pg_stat_activity WHERE application_name = 'paperbot cut test'"
+                if state is not None:
+                    sql += f" AND state = '{state}' AND query LIKE '%pg_sleep%'"
+                return watcher.execute(sql).fetchone()[0]
+
+            in_flight.start()
+            # the server runs the query: it is in flight (pg_sleep(10) outlasts any wait for this)
+            wait_until(lambda: sessions("active"), "the server to be running the query")
+            proxy.cut()
+            in_flight.join(timeout=WAIT_S)
+            assert not in_flight.is_alive(), "a query in flight at the cut waited for ever"
+            assert outcome and outcome[0] is not None and db.broken, outcome
+            assert sessions("active") == 1  # cut mid-query: the server had not finished it
+            db.close()
+            # the server's backend ends once its pg_sleep returns and it finds the link gone
+            wait_until(lambda: sessions() == 0, "the server to drop its end of the cut connection")
     finally:
         proxy.close()
 
@@ -245,17 +251,25 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
     via_proxy = proxy.route(study)
     try:
         cells = [start_cell(via_proxy, name, tmp_path, planned, "--sim-speed", "50") for name in "abc"]
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:  # a few trials in, with every cell at work
+
+        def completed_so_far() -> int:
             try:
                 trials, _ = study_trials(study)
             except StoreError:  # the study's tables are not made yet
-                trials = []
-            if sum(t.state == "completed" for t in trials) >= 3:
-                break
-            time.sleep(0.1)
+                return 0
+            return sum(t.state == "completed" for t in trials)
+
+        wait_until(lambda: completed_so_far() >= 3, "three trials completed, with every cell at work")
         proxy.cut()
-        time.sleep(4.0)  # longer than the first retries: every cell has tried and failed to reconnect
+        # every cell notices, parks and tries to reconnect at least once while the link is down
+        for name in "abc":
+            wait_until(
+                lambda name=name: (
+                    (tmp_path / name / "ticks.jsonl").exists()
+                    and tick_events(tmp_path / name, "store_still_lost")
+                ),
+                f"cell {name} to fail a reconnect while the link is cut",
+            )
         proxy.restore()
         for proc in cells:
             finished(proc, timeout=180)
@@ -265,16 +279,13 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
     assert_each_trial_once(trials, events, planned)
     lost = {name: tick_events(tmp_path / name, "store_lost") for name in "abc"}
     back = {name: tick_events(tmp_path / name, "store_back") for name in "abc"}
-    assert any(lost.values()), "no cell noticed the dropped link"
     for name in "abc":
+        assert lost[name], f"cell {name} did not notice the dropped link"
         assert len(back[name]) == len(lost[name]), f"cell {name} lost the study and did not get it back"
-        if lost[name]:
-            waited = tick_events(tmp_path / name, "store_wait")
-            assert waited and waited[0]["parked"] == "arms parked"
-    # A cell that noticed the cut early tried while the link was down, then got through. Not
-    # every cell: on a loaded machine one may notice it only as the link comes back, and its first
-    # try succeeds (seen with two CPU burners beside the test).
-    assert any(back[name][0]["tries"] >= 2 for name in "abc" if lost[name]), back
+        waited = tick_events(tmp_path / name, "store_wait")
+        assert waited and waited[0]["parked"] == "arms parked"
+        # it tried while the link was down (the test waited for that), then got through
+        assert back[name][0]["tries"] >= 2, (name, back[name])
 
 
 def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_line(study, server, tmp_path):

@@ -325,6 +325,15 @@ class XArmController:
         """All seven joint motors powered and enabled."""
         return self.motor_bits & ALL_MOTORS == ALL_MOTORS and not self.estop_pressed
 
+    @property
+    def motion_frames(self) -> int:
+        """How many motion command frames the controller has received, refused ones included.
+
+        This is what a fault plan's ``KIND@N`` counts (:mod:`cell.emulators.xarm.faults`); a frame
+        sent with the SDK's ``only_check`` (a planning query that moves nothing) is not counted.
+        """
+        return self._motion_frames
+
     def ready_for_motion(self) -> bool:
         """Whether a motion command would be accepted now (the inverse of status bit 0x10)."""
         return (
