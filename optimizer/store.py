@@ -292,6 +292,11 @@ class TrialStore(TrialStoreBase):
             counts[state] = n
         return counts
 
+    def event_span(self) -> tuple[float, float] | None:
+        """The wall times of the first and the latest event, None before any."""
+        first, last = self._db.execute("SELECT MIN(wall), MAX(wall) FROM events").fetchone()
+        return (float(first), float(last)) if first is not None else None
+
     def best(self) -> TrialRecord | None:
         """The completed trial with the highest reward (the earliest on ties)."""
         row = self._db.execute(

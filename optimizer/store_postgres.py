@@ -558,6 +558,11 @@ class PostgresTrialStore(TrialStoreBase):
             counts[state] = int(n)
         return counts
 
+    def event_span(self) -> tuple[float, float] | None:
+        """The wall times of the study's first and latest event (any cell's), None before any."""
+        ((first, last),) = self._rows("SELECT MIN(wall), MAX(wall) FROM events")
+        return (float(first), float(last)) if first is not None else None
+
     def best(self) -> TrialRecord | None:
         """The study's completed trial with the highest reward (the earliest on ties)."""
         rows = self._rows(

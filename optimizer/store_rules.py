@@ -230,6 +230,13 @@ class TrialStoreBase(ABC):
         """The completed trial with the highest reward."""
 
     @abstractmethod
+    def event_span(self) -> tuple[float, float] | None:
+        """The wall times (epoch s) of the first and the latest event recorded, None before any.
+
+        In a study these are every cell's: the span is the study's wall time so far.
+        """
+
+    @abstractmethod
     def consecutive_failures(self) -> int:
         """The failures of this store's cell since its last success."""
 

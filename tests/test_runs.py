@@ -53,6 +53,32 @@ def test_a_short_run_completes_and_status_reports_it(tmp_path, capsys):
     assert printed["task"] == "airplane" and printed["optimizer"] == "random" and printed["seed"] == 1
 
 
+def test_status_counts_the_wall_time_of_a_session_still_running(tmp_path, monkeypatch):
+    import cell.runtime.status as status_module
+
+    run = plan_run("airplane", trials=1, seed=1, optimizer="random", run_dir=tmp_path / "run")
+    seen: list[dict] = []
+
+    class FortyTwoSecondsIn:
+        """The status module's clock: 42 s after the running session began."""
+
+        @staticmethod
+        def time() -> float:
+            return run.read()["sessions"][-1]["started"] + 42.0
+
+    def look(ctx, tick) -> None:
+        if not seen:  # once, mid-run (the session is open: it records its wall time only as it ends)
+            with monkeypatch.context() as patched:
+                patched.setattr(status_module, "time", FortyTwoSecondsIn)
+                seen.append(run_status(run))
+
+    assert execute(run, on_tick=look).state == "completed"
+    assert seen and seen[0]["state"] == "running"
+    assert seen[0]["wall_s"] == pytest.approx(42.0)
+    ended = run_status(run)  # ended: the session's own record
+    assert ended["wall_s"] == run.read()["sessions"][-1]["wall_s"]
+
+
 def test_run_json_records_configuration_tree_hash_and_version(tmp_path):
     run = plan_run("airplane", trials=1, seed=7, optimizer="random", run_dir=tmp_path / "run", faults="0.05")
     config = run.read()

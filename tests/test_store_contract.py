@@ -215,6 +215,15 @@ def test_counts_best_and_consecutive_failures(store):
     assert store.last_finished().trial == 5
 
 
+def test_the_event_span_runs_from_the_first_event_to_the_latest(store):
+    assert store.event_span() is None  # nothing recorded yet
+    first = finish(store, 1.0)
+    second = finish(store, 2.0)
+    walls = [e["wall"] for e in store.events()]
+    assert store.event_span() == (min(walls), max(walls))
+    assert store.events(first)[0]["wall"] == min(walls) and store.events(second)[-1]["wall"] == max(walls)
+
+
 def test_run_states_are_appended_and_the_latest_is_the_runs(store, store_factory):
     assert store.run_state() is None
     store.set_run_state("running")

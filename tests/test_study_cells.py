@@ -294,6 +294,13 @@ def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_lin
     shown = subprocess.run(CLI + ["status", str(run_dir)], capture_output=True, text=True, timeout=60)
     assert shown.returncode == 0, shown.stderr
     assert "as cell solo" in shown.stdout and "solo: 3 completed, 0 failed" in shown.stdout
+    assert "s of wall time so far" in shown.stdout  # the study's, from its events
+    study_status = run_status(RunDirectory.open(run_dir))["study"]
+    store = PostgresTrialStore(study, cell="solo", readonly=True)
+    walls = [e["wall"] for e in store.events()]
+    store.close()
+    assert study_status["wall_s"] == pytest.approx(max(walls) - min(walls), abs=1e-3)
+    assert study_status["wall_s"] > 0
     out = tmp_path / "report"
     report = subprocess.run(
         CLI + ["report", str(run_dir), "--out", str(out)], capture_output=True, text=True, timeout=120

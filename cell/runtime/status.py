@@ -11,12 +11,13 @@ The JSON form is an interface other tools rely on (DESIGN.md)::
 ``reward_unit`` is the unit of every reward in it (its task's, :mod:`cell.tasks`; null for a task
 this package does not know). ``clock`` says whether the cell ran on simulated time or the wall
 clock; ``started_at`` and ``last_tick_at`` are local wall times (ISO 8601), ``wall_s`` the wall
-time its sessions took.
+time its sessions took (a session still running counts until now).
 Status only reads: it opens the store read-only and never takes the run's lock.
 
 A run in a study that several cells share (``paperbot run --study``) counts the study's trials
 and best; its state and trial in progress are its cell's own, and ``study`` names the study,
-this run's cell and every cell's counts (null for a run with its own store).
+this run's cell, every cell's counts and the study's ``wall_s`` (from its first event, any
+cell's, to its latest, or to now while this cell runs; null for a run with its own store).
 
 A run whose process died without recording an end (``kill -9``, power loss) still says
 ``running`` in its store; ``stale`` is then true: the process that held its lock is gone (or,
@@ -38,19 +39,45 @@ STALE_AFTER_S = 60.0
 
 def _store_readings(
     run: RunDirectory, unborn: bool, study: dict[str, Any] | None
-) -> tuple[dict[str, int], Any, Any, Any, Any]:
-    """(counts, best, run state, trial in progress, the study's cells) from the store, read-only.
+) -> tuple[dict[str, int], Any, Any, Any, Any, Any]:
+    """(counts, best, run state, trial in progress, the study's cells, its event span) from the store, read-only.
 
-    Nothing if it was never created; the cells only for a run in a shared study (else None).
+    Nothing if it was never created; the cells and the span only for a run in a shared study (else None).
     """
     if unborn:  # killed between run.json and the store's tables: nothing recorded yet
-        return {"completed": 0, "failed": 0}, None, None, None, None
+        return {"completed": 0, "failed": 0}, None, None, None, None, None
     store = open_run_store(run, readonly=True)
     try:
         cells = store.cells() if study is not None else None  # type: ignore[attr-defined]
-        return store.counts(), store.best(), store.run_state(), store.in_progress(), cells
+        span = store.event_span() if study is not None else None
+        return store.counts(), store.best(), store.run_state(), store.in_progress(), cells, span
     finally:
         store.close()
+
+
+def _sessions_wall_s(sessions: list[dict[str, Any]], running: bool, last_tick_wall: float | None) -> float:
+    """The wall time the run's sessions took: each ended one's own, the one still open until now.
+
+    A session records its wall time when it ends; one without an end is still running (counted
+    until now) or was killed (counted until its last tick).
+    """
+    total = 0.0
+    for session in sessions:
+        if "wall_s" in session:
+            total += float(session["wall_s"])
+        elif "started" in session:
+            until = time.time() if running else last_tick_wall
+            if until is not None:
+                total += max(0.0, until - float(session["started"]))
+    return total
+
+
+def _study_wall_s(span: tuple[float, float] | None, running: bool) -> float | None:
+    """The study's wall time: from its first event (any cell's) to its latest, or to now while this cell runs."""
+    if span is None:
+        return None
+    first, last = span
+    return max(0.0, (time.time() if running else last) - first)
 
 
 def run_status(run: RunDirectory) -> dict[str, Any]:
@@ -58,12 +85,14 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
     config = run.read()
     unborn = run.check_store()
     entry = study_entry(config)
-    counts, best, state, current, cells = _store_readings(run, unborn, entry)
+    counts, best, state, current, cells, span = _store_readings(run, unborn, entry)
     sessions = config.get("sessions", [])
     last = sessions[-1] if sessions else {}
     first = sessions[0] if sessions else {}
     last_tick_wall = run.tick_log_file.stat().st_mtime if run.tick_log_file.exists() else None
     log_age = time.time() - last_tick_wall if last_tick_wall is not None else None
+    stale = bool(state and state[0] == "running" and _gone(run, log_age))
+    running = bool(state and state[0] == "running" and not stale)
     return {
         "task": config["task"],
         "optimizer": config["optimizer"],
@@ -94,12 +123,23 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
         "cell_kind": _cell_kind(config["cell"]),
         "started_at": _iso(first.get("started")),
         "last_tick_at": _iso(last_tick_wall),
-        "wall_s": round(sum(s.get("wall_s", 0.0) for s in sessions), 3),
-        "stale": bool(state and state[0] == "running" and _gone(run, log_age)),
+        "wall_s": round(_sessions_wall_s(sessions, running, last_tick_wall), 3),
+        "stale": stale,
         "study": (
-            {"name": entry["name"], "cell": entry["cell"], "cells": cells} if entry is not None else None
+            {
+                "name": entry["name"],
+                "cell": entry["cell"],
+                "cells": cells,
+                "wall_s": _rounded(_study_wall_s(span, running)),
+            }
+            if entry is not None
+            else None
         ),
     }
+
+
+def _rounded(seconds: float | None) -> float | None:
+    return round(seconds, 3) if seconds is not None else None
 
 
 def _gone(run: RunDirectory, log_age: float | None) -> bool:
@@ -143,7 +183,8 @@ def format_status(status: dict[str, Any]) -> str:
     ]
     study = status.get("study")
     if study:
-        lines.append(f"study      {study['name']}, as cell {study['cell']} (trials are the study's)")
+        wall = f", {study['wall_s']:.0f} s of wall time so far" if study.get("wall_s") is not None else ""
+        lines.append(f"study      {study['name']}, as cell {study['cell']} (trials are the study's){wall}")
         for cell in study["cells"] or []:
             running = cell["trial_in_progress"]
             lines.append(
