@@ -15,6 +15,11 @@ sound live here, once, for every strategy:
   designs before anything changes, and a strategy sees them as :attr:`Optimizer.pending` while
   it proposes (not as observations; the random stream of the ask does not depend on them). With
   no pending designs every strategy asks for exactly what it asked for before pending existed.
+- two designs nearer than a strategy's :attr:`Optimizer.same_design_distance` (unit cube) are the
+  same design to it: a cell of a study whose design repeats one another cell is building asks
+  again with that one pending (:meth:`Optimizer.repeats`, checked in the proposal's own store
+  transaction); after :data:`MAX_PROPOSAL_ASKS` asks that all repeat one, the design is a uniform
+  draw apart from every pending one (:meth:`Optimizer.random_design_apart`).
 """
 
 from __future__ import annotations
@@ -29,11 +34,24 @@ from numpy.typing import ArrayLike
 
 from optimizer.space import DesignError, DesignSpace
 
+SAME_DESIGN_DISTANCE = 0.02
+"""Designs nearer than this in the unit cube are one design to the model-based strategies: about
+the spacing of one cell's own later designs on airplane5 (0.019-0.026 for ``gp``, printed by
+tests/benchmarks/study_cells.py), below which a second cell would only measure the first's again."""
+
+MAX_PROPOSAL_ASKS = 3
+"""How many asks a proposal makes before it takes a uniform draw apart from the pending designs."""
+
+RANDOM_APART_DRAWS = 1000
+"""Uniform draws :meth:`Optimizer.random_design_apart` tries before it takes the farthest one."""
+
 
 class Optimizer(ABC):
     """Base class of strategies; subclasses implement :meth:`_propose` and may override :meth:`_observe`."""
 
     name: str = "base"
+    same_design_distance: float = SAME_DESIGN_DISTANCE
+    """Designs nearer than this (unit cube) are the same design to this strategy (0: never the same)."""
 
     def __init__(self, space: DesignSpace, seed: int = 0) -> None:
         """A strategy over ``space`` with random draws derived from ``seed``."""
@@ -86,6 +104,52 @@ class Optimizer(ABC):
             self._fit(rng)
         finally:
             self._pending = _read_only(np.empty((0, self.space.dim)))
+
+    def repeats(self, design: ArrayLike, others: ArrayLike) -> tuple[int, float] | None:
+        """The nearest of ``others`` (designs ``(k, d)``, space units) that ``design`` repeats, and how near.
+
+        Returns ``(index, distance)`` (distance in the unit cube) for the nearest design closer
+        than :attr:`same_design_distance`, or None when ``design`` repeats none of them.
+        """
+        others = np.asarray(others, dtype=float).reshape(-1, self.space.dim)
+        if self.same_design_distance <= 0.0 or not len(others):
+            return None
+        unit = self.space.to_unit(np.asarray(design, dtype=float).reshape(self.space.dim))
+        distances = np.linalg.norm(self.space.to_unit(others) - unit, axis=1)
+        nearest = int(np.argmin(distances))
+        return (
+            (nearest, float(distances[nearest])) if distances[nearest] < self.same_design_distance else None
+        )
+
+    def random_design_apart(self, pending: ArrayLike) -> np.ndarray:
+        """A uniform feasible draw that repeats none of ``pending``; counted as an ask.
+
+        What a proposal takes once :data:`MAX_PROPOSAL_ASKS` asks all repeated a design another
+        cell is building. The draws come from the ask's own stream, so the design is reproducible
+        from ``(seed, n, k)`` and the pending designs; if none of :data:`RANDOM_APART_DRAWS` draws
+        is apart from them all (a space crowded with pending designs), the farthest is taken.
+        """
+        designs = self._checked_pending(pending)
+        rng = self._ask_stream()
+        self._asks_since_tell += 1
+        unit_pending = self.space.to_unit(designs) if len(designs) else np.empty((0, self.space.dim))
+        farthest, farthest_distance = None, -1.0
+        for _ in range(RANDOM_APART_DRAWS):
+            draw = self.space.validate(self.space.project(np.asarray(self.space.sample(rng), dtype=float)))
+            if not len(unit_pending):
+                farthest = draw
+                break
+            distance = float(np.min(np.linalg.norm(unit_pending - self.space.to_unit(draw), axis=1)))
+            if distance > farthest_distance:
+                farthest, farthest_distance = draw, distance
+            if distance >= self.same_design_distance:
+                break
+        assert farthest is not None
+        self.last_ask_info = {
+            "branch": "random",
+            "reason": f"{MAX_PROPOSAL_ASKS} asks each repeated a design another cell is building",
+        }
+        return farthest
 
     def tell(self, z: np.ndarray, reward: float) -> None:
         """Record that design ``z`` earned ``reward``; raises ValueError on bad input, changing nothing."""

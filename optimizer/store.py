@@ -26,6 +26,7 @@ from optimizer.store_rules import (
     IN_PROGRESS,
     RUN_STATES,
     TRIAL_STATES,
+    NearCheck,
     StoreError,
     TrialRecord,
     TrialStoreBase,
@@ -173,10 +174,13 @@ class TrialStore(TrialStoreBase):
         proposal: dict[str, Any] | None = None,
         sim_time: float | None = None,
         trial_limit: int | None = None,
+        refuse_near: NearCheck | None = None,
     ) -> int:
         """Record a new trial with its design before anything is built; returns its number (1-based).
 
         ``trial_limit``: refuse (AllTrialsStartedError) once that many trials are completed.
+        ``refuse_near`` is accepted for the common interface: a store of one cell has no other
+        cell whose design a proposal could repeat.
         """
         now = time.time()
         with self._transaction() as db:

@@ -49,6 +49,8 @@ from typing import Any
 from optimizer.store_rules import (
     COLUMNS,
     TRIAL_STATES,
+    DesignTakenError,
+    NearCheck,
     StoreError,
     TrialRecord,
     TrialStoreBase,
@@ -415,12 +417,15 @@ class PostgresTrialStore(TrialStoreBase):
         proposal: dict[str, Any] | None = None,
         sim_time: float | None = None,
         trial_limit: int | None = None,
+        refuse_near: NearCheck | None = None,
     ) -> int:
         """Record a new trial of this cell with its design before anything is built; returns its study-wide number.
 
         ``trial_limit``: refuse (AllTrialsStartedError) when that many of the study's trials are
         completed or in progress, counted under the counter row's lock, so cells proposing at once
-        never start more than the limit between them.
+        never start more than the limit between them. ``refuse_near``: checked under the same lock
+        against the trials the other cells are building, so of two cells proposing the same design
+        at once the second sees the first's and is refused (:class:`DesignTakenError`).
         """
         now = time.time()
         with self._transaction(f"cell {self.cell}'s proposal") as change:
@@ -443,6 +448,17 @@ class PostgresTrialStore(TrialStoreBase):
                 ).fetchone()
                 if completed + running >= trial_limit:
                     raise all_started(trial_limit, int(completed), int(running))
+            if refuse_near is not None:
+                others = [
+                    self._record(r)
+                    for r in cur.execute(
+                        f"{self._SELECT} WHERE cell <> %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial",
+                        (self.cell,),
+                    ).fetchall()
+                ]
+                taken = refuse_near(others) if others else None
+                if taken is not None:
+                    raise DesignTakenError(taken[0], taken[1], others)
             cur.execute(
                 "INSERT INTO trials (trial, cell, state, design, proposal, created_wall, updated_wall, sim_time)"
                 " VALUES (%s, %s, 'proposed', %s, %s, %s, %s, %s)",

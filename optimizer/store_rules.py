@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +38,27 @@ class StoreError(RuntimeError):
 
 class AllTrialsStartedError(StoreError):
     """A proposal refused because the planned trials are all completed or in progress (a full study)."""
+
+
+class DesignTakenError(StoreError):
+    """A proposal refused because its design repeats one another cell of the study is building.
+
+    Raised from a ``refuse_near`` check inside the proposal's own transaction (no trial number is
+    used); :attr:`others` are every design the other cells are building at that moment, so the
+    proposing cell can ask again knowing all of them, :attr:`near` the one it repeats and
+    :attr:`distance` how near (unit cube).
+    """
+
+    def __init__(self, near: TrialRecord, distance: float, others: list[TrialRecord]) -> None:
+        super().__init__(
+            f"the design is {distance:.4f} from trial {near.trial}'s (cell {near.cell}'s), which is being built"
+        )
+        self.near, self.distance, self.others = near, distance, others
+
+
+NearCheck = Callable[[list["TrialRecord"]], "tuple[TrialRecord, float] | None"]
+"""A proposal's check of the designs the study's other cells are building: the one its design
+repeats and how near (unit cube), or None when it repeats none (:meth:`TrialStoreBase.propose`)."""
 
 
 def all_started(trial_limit: int, completed: int, in_progress: int) -> AllTrialsStartedError:
@@ -182,11 +203,16 @@ class TrialStoreBase(ABC):
         proposal: dict[str, Any] | None = None,
         sim_time: float | None = None,
         trial_limit: int | None = None,
+        refuse_near: NearCheck | None = None,
     ) -> int:
         """Record a new trial with its design before anything is built; returns its number.
 
         ``trial_limit``: refuse (:class:`AllTrialsStartedError`), in the same transaction, when
         that many trials are completed or in progress already (several cells filling one study).
+        ``refuse_near``: called, in the same transaction and after every earlier proposal of the
+        study is visible, with the trials the other cells are building; when it names one that
+        the design repeats, the proposal is refused with :class:`DesignTakenError`, no number used.
+        A store of one cell has no other cells: the check always passes.
         """
 
     @abstractmethod

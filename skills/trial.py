@@ -18,7 +18,14 @@ from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from cell.tasks import format_reward, task_of_space
-from optimizer.store_rules import AllTrialsStartedError, TrialRecord, TrialStoreBase
+from optimizer.base import MAX_PROPOSAL_ASKS
+from optimizer.store_rules import (
+    AllTrialsStartedError,
+    DesignTakenError,
+    NearCheck,
+    TrialRecord,
+    TrialStoreBase,
+)
 from skills.base import Skill
 from skills.context import SkillContext
 
@@ -37,6 +44,15 @@ class ProposeDesign(Skill):
     FAILURE, with no trial, when the store refuses the proposal because the planned trials are
     all completed or in progress: in a study several cells share, the others took the last ones
     while this cell was thinking (:class:`RecordFailedTrial` then records nothing).
+
+    In a study, the proposal's transaction also checks the design against every design the other
+    cells are building at that moment, not only those known when the ask began (two cells asking
+    at once know nothing of each other's answer). A design that repeats one (nearer than the
+    strategy's :attr:`~optimizer.base.Optimizer.same_design_distance`) is refused, no number
+    used, and the strategy asks again with all of them pending; after
+    :data:`~optimizer.base.MAX_PROPOSAL_ASKS` asks the design is a uniform draw apart from them.
+    The proposal records each refused try (``proposal_tries``: its design, the trial it repeated,
+    the distance). One cell never has another's design to repeat: its asks are as they were.
     """
 
     INPUT_PORTS: dict = {}
@@ -55,6 +71,7 @@ class ProposeDesign(Skill):
         self._started = False
         self._commit: Future[Any] | None = None  # the proposal's commit, or the resumed trial's events
         self._design: dict[str, float] = {}
+        self._tries: list[dict[str, Any]] = []  # refused proposals: each repeated another cell's design
 
     def update(self) -> Status:
         """Poll the store and the optimizer; succeed when the trial is committed, writing the ports."""
@@ -95,6 +112,18 @@ class ProposeDesign(Skill):
             except AllTrialsStartedError as full:  # other cells of the study took the last trials meanwhile
                 self.feedback_message = ctx.proposal_refused = str(full)
                 return Status.FAILURE
+            except DesignTakenError as taken:  # another cell proposed this design while this one thought
+                self._tries.append(
+                    {
+                        "design": self._design,
+                        "repeats_trial": taken.near.trial,
+                        "distance": round(taken.distance, 4),
+                    }
+                )
+                self._commit = None
+                ask_again(ctx, taken.others, apart=len(self._tries) >= MAX_PROPOSAL_ASKS)
+                self.feedback_message = f"{taken}: asking again (try {len(self._tries) + 1})"
+                return Status.RUNNING
             design = self._design
             self.feedback_message = (
                 f"trial {trial}: thought {ctx.ask_done_at - ctx.ask_started_at:.1f} s, "
@@ -116,11 +145,54 @@ class ProposeDesign(Skill):
             "thought_s": round(ctx.ask_done_at - ctx.ask_started_at, 3),
             "cell_waited_s": round(ctx.clock.now() - self._since, 3),
         }
+        refuse_near = None
         if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
             info["observations"] = ctx.ask_observations
             info["pending_trials"] = list(ctx.ask_pending)
+            if self._tries:
+                info["proposal_tries"] = list(self._tries)
+            refuse_near = repeat_check(ctx, design)
         sim_time, limit = ctx.sim_time, ctx.trials_planned
-        return ctx.store_job(lambda store: store.propose(design, info, sim_time=sim_time, trial_limit=limit))
+        return ctx.store_job(
+            lambda store: store.propose(
+                design, info, sim_time=sim_time, trial_limit=limit, refuse_near=refuse_near
+            )
+        )
+
+
+def repeat_check(ctx: SkillContext, design: dict[str, float]) -> NearCheck:
+    """The proposal's check: the other cells' trial whose design ``design`` repeats, by the strategy's resolution."""
+    optimizer, space = ctx.optimizer, ctx.space
+    vector = space.from_mapping(design)
+
+    def check(others: list[TrialRecord]) -> tuple[TrialRecord, float] | None:
+        found = optimizer.repeats(vector, [space.from_mapping(r.design) for r in others])
+        return (others[found[0]], found[1]) if found is not None else None
+
+    return check
+
+
+def ask_again(ctx: SkillContext, others: list[TrialRecord], apart: bool) -> None:
+    """Submit a new ask with every design the other cells are building pending (on the optimizer's thread).
+
+    ``apart``: the asks so far all repeated one, so take a uniform draw apart from them instead
+    (:meth:`~optimizer.base.Optimizer.random_design_apart`).
+    """
+    ctx.ask_pending = [record.trial for record in others]
+    ctx.ask_observations = ctx.optimizer.n_observations
+    pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float)
+
+    def think() -> np.ndarray:
+        if apart:
+            return ctx.optimizer.random_design_apart(pending)
+        return ctx.optimizer.ask(pending=pending)
+
+    ctx.pending_ask = ctx.thinker.submit(think)
+
+    def finished(_future: object) -> None:
+        ctx.ask_done_at = ctx.clock.now()
+
+    ctx.pending_ask.add_done_callback(finished)
 
 
 def start_thinking(ctx: SkillContext) -> None:

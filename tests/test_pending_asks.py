@@ -318,3 +318,32 @@ def test_a_converged_gp_does_not_ask_for_a_design_beside_a_pending_one():
     chosen, _ = _apart_from_pending(acquisition, beside, acquisition(beside), pending, 256, seed=0)
     distance = float(torch.linalg.norm(chosen - pending))
     assert PENDING_SEPARATION <= distance < 0.1
+
+
+# -- the resolution a proposal is checked with (optimizer.base, skills.trial.ProposeDesign) -------------
+
+
+def test_repeats_names_the_nearest_design_closer_than_the_resolution():
+    opt = make_optimizer("random", SPACE, seed=0)
+    assert opt.same_design_distance == RESOLUTION
+    others = np.array([[50.0, 0.0], [10.0, 10.0], [50.5, 0.3]])  # a_mm over 100, b_deg over 60
+    found = opt.repeats(np.array([50.4, 0.0]), others)
+    assert found is not None and found[0] == 0  # the nearer of the two within 0.02 (0.0051 for the third)
+    assert found[1] == pytest.approx(0.4 / 100.0)
+    assert opt.repeats(np.array([52.5, 0.0]), others) is None  # 0.025 from the nearest: another design
+    assert opt.repeats(np.array([50.0, 0.0]), np.empty((0, 2))) is None
+    assert (
+        make_optimizer("fixed", SPACE, design={"a_mm": 50.0, "b_deg": 0.0}).repeats(
+            np.array([50.0, 0.0]), others
+        )
+        is None
+    )  # re-measuring one design is the fixed strategy's point: never a repeat
+
+
+def test_random_design_apart_is_a_reproducible_draw_apart_from_every_pending_one():
+    pending = np.array([[x, b] for x in np.linspace(0.0, 100.0, 11) for b in (-30.0, 0.0, 30.0)])
+    first, second = (make_optimizer("gp" if HAS_BOTORCH else "random", SPACE, seed=4) for _ in range(2))
+    design = first.random_design_apart(pending)
+    assert first.repeats(design, pending) is None
+    assert first.asks_since_tell == 1 and first.last_ask_info["branch"] == "random"
+    assert np.array_equal(design, second.random_design_apart(pending))  # the ask's own stream

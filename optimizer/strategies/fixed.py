@@ -24,6 +24,7 @@ class FixedDesign(Optimizer):
     """
 
     name = "fixed"
+    same_design_distance = 0.0  # re-measuring the one design on every cell is the point: never a repeat
 
     def __init__(self, space: DesignSpace, seed: int = 0, design: Mapping[str, float] | None = None) -> None:
         """Re-measure ``design``, a ``{parameter: value}`` mapping of ``space``'s names."""

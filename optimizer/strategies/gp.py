@@ -63,7 +63,7 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 from linear_operator.utils.warnings import NumericalWarning
 from scipy.stats import qmc
 
-from optimizer.base import Optimizer
+from optimizer.base import SAME_DESIGN_DISTANCE, Optimizer
 from optimizer.initial_design import sobol_design, strategy_initial_ask
 from optimizer.space import DesignSpace
 
@@ -73,8 +73,9 @@ MC_SAMPLES = 128  #: quasi-Monte Carlo samples of the q-acquisitions: BoTorch's 
 #: A design nearer than this to a design another cell is building (distance in the unit cube) repeats
 #: it: the acquisition's best candidate at least this far from every pending design is asked. One
 #: gp cell alone samples its later designs 0.019-0.026 apart on airplane5 (the resolution printed by
-#: tests/benchmarks/study_cells.py), so a pending design is kept at least about that far.
-PENDING_SEPARATION = 0.02
+#: tests/benchmarks/study_cells.py), so a pending design is kept at least about that far: the
+#: strategies' common resolution (optimizer.base.SAME_DESIGN_DISTANCE).
+PENDING_SEPARATION = SAME_DESIGN_DISTANCE
 #: Candidates of a Thompson-sampled design (:meth:`GaussianProcessBO.thompson_design`): a joint
 #: posterior draw over 1024 points costs a 1024 x 1024 Cholesky factor, tens of milliseconds.
 THOMPSON_CANDIDATES = 1024
