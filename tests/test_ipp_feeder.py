@@ -50,6 +50,7 @@ from cell.drivers.ipp_protocol import JOB_CANCELED, PRINTER_TAG, decode_response
 from cell.factory import build_airplane_cell
 from cell.tasks import load_cell_config
 from tests import ipp_printer
+from tests.helpers import wait_until
 from tests.ipp_printer import Printer, _free_port, _unavailable, print_command, script
 
 # The printer's fixtures (tests/ipp_printer.py), named in this module so that its tests can ask for them
@@ -455,16 +456,16 @@ def test_cancelling_a_feed_cancels_its_job(start_printer, tmp_path):
     feeder.open()
     try:
         handle = feeder.feed_sheet()
-        deadline = time.monotonic() + 5.0
-        while feeder.last_job_id is None or handle.progress < 0.2:  # the job is at the printer
-            assert handle.poll() is HandleState.PENDING and time.monotonic() < deadline
-            time.sleep(0.02)
+
+        def at_the_printer() -> bool:
+            assert handle.poll() is HandleState.PENDING  # the 60 s print job cannot have ended
+            return feeder.last_job_id is not None and handle.progress >= 0.2
+
+        wait_until(at_the_printer, "the job to be at the printer")
         handle.cancel()
         assert handle.state is HandleState.CANCELLED
-        deadline = time.monotonic() + 5.0
-        while not job_cancelled(feeder, feeder.last_job_id):  # the worker sends Cancel-Job at its next poll
-            assert time.monotonic() < deadline, "the job was not cancelled"
-            time.sleep(0.05)
+        # the worker sends Cancel-Job at its next poll
+        wait_until(lambda: job_cancelled(feeder, feeder.last_job_id), "the printer to cancel the job")
     finally:
         feeder.close()
 

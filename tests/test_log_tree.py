@@ -10,13 +10,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 
 import pytest
 
 from cell.runtime.runner import Runner
 from cell.runtime.session import execute, plan_run
 from cell.runtime.tree_at_tick import TickNotInLog, render_tree, tree_at
+from tests.helpers import wait_until
 
 pytestmark = pytest.mark.slow(seconds=50)
 
@@ -212,9 +212,7 @@ def test_log_follow_prints_a_live_run_as_it_goes_and_ends_with_it(tmp_path):
         text=True,
     )
     try:
-        deadline = time.monotonic() + 30
-        while not (run_dir / "ticks.jsonl").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_until(lambda: (run_dir / "ticks.jsonl").exists(), "the run to start its tick log")
         follow = subprocess.run(
             CLI + ["log", str(run_dir), "--follow", "--json"], capture_output=True, text=True, timeout=120
         )
