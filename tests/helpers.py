@@ -42,8 +42,9 @@ if TYPE_CHECKING:
     from cell.runtime.rundir import RunDirectory
     from cell.runtime.runner import RunOutcome
 
-WAIT_S = 60.0
-"""The ceiling on any wait for an event in a test: only a guard against hanging for ever."""
+WAIT_S = 120.0
+"""The ceiling on any wait for an event in a test: only a guard against hanging for ever (a loaded
+machine, three CPU burners beside the suite's two workers, slows the slowest waits here to tens of s)."""
 
 POLL_S = 0.005
 """How often a wait looks again (a short poll of the event itself, not a pause before an assert)."""

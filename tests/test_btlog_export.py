@@ -161,7 +161,11 @@ def check_export(run_dir: Path, out: Path) -> tuple[Btlog, list[dict]]:
         at = base + (line[clock] - first) * 1e6
         expected.append(max(at, expected[-1]) if expected else at)
     worst = max(abs(t - e) for t, e in zip(times, expected, strict=True))
-    assert worst <= 2, f"times differ from the log's clock by up to {worst} us"
+    # the exporter counts whole microseconds: each line's time and its session's first are rounded
+    # (half a microsecond each, plus the float's own spacing at epoch seconds, 0.24 us), and a
+    # session starts from where the one before ended, so the error may grow by one per session
+    sessions = len({line["session"] for line in lines})
+    assert worst <= sessions + 1, f"times differ from the log's clock by up to {worst} us"
     return log, lines
 
 

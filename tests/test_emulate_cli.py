@@ -163,7 +163,10 @@ def test_emulate_hx711_plays_its_faults():
     with emulator("hx711", "--faults", "rate:10,garbage=0.5") as emu:
         assert "(10 Hz); faults rate:10,garbage=0.5" in emu.announcement
         with opened(emu.port) as port:
-            lines = port.read_until(lambda text: text.startswith(NOISE))  # line noise before a sample
+            # line noise before a sample (not the reset garbage before the banner, if the open reset it)
+            lines = port.read_until(
+                lambda text: text.startswith(NOISE) and SAMPLE.match(text.removeprefix(NOISE))
+            )
             got = samples(port, 3)
         assert SAMPLE.match(lines[-1].removeprefix(NOISE)), lines[-1]  # the spoiled line: a sample behind it
         assert all((millis - 1200) % 100 == 0 for millis, _, _ in got), got  # 10 Hz from boot at 1200 ms

@@ -265,7 +265,12 @@ def test_the_report_needs_no_display(airplane_run, tmp_path):
 def test_paperbot_report_out_writes_the_files_and_names_each_and_reads_only_without_it(
     airplane_run, tmp_path
 ):
-    before = sorted(p.name for p in airplane_run.path.iterdir())
+    def listing() -> list[str]:
+        # without SQLite's -wal and -shm: a reader of a WAL database makes them if they are not
+        # there (SQLite's own shared-memory index and an empty log), and only a writer removes them
+        return sorted(p.name for p in airplane_run.path.iterdir() if not p.name.endswith(("-wal", "-shm")))
+
+    before, trials_before = listing(), _trials(airplane_run)
     plain = subprocess.run(
         [sys.executable, "-m", "cell.runtime.cli", "report", str(airplane_run.path)],
         capture_output=True,
@@ -285,4 +290,5 @@ def test_paperbot_report_out_writes_the_files_and_names_each_and_reads_only_with
     assert listed[0] == str(out / "report.md") and len(listed) >= 5
     for name in listed:
         assert Path(name).is_file()
-    assert sorted(p.name for p in airplane_run.path.iterdir()) == before  # the run directory is only read
+    assert listing() == before  # the run directory is only read
+    assert _trials(airplane_run) == trials_before  # and so is its store

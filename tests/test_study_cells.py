@@ -29,6 +29,9 @@ from tests.postgres_server import admin, free_port, server_fixtures
 
 pytestmark = [pytest.mark.slow(seconds=110), pytest.mark.postgres]
 
+#: The ceiling on a wait for cell processes to get somewhere (start, import torch, run trials): only a
+#: guard against a hang, long because a loaded machine runs several such processes at once.
+PROCESSES_S = 300.0
 HOST = "127.0.0.212"  # this file's own loopback address
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -177,7 +180,9 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
             return None
         return current if current is not None and current.state == "building" and current.trial > 2 else None
 
-    caught = wait_until(b_building_a_trial_past_the_second, "cell b to be building a trial past the second")
+    caught = wait_until(
+        b_building_a_trial_past_the_second, "cell b to be building a trial past the second", PROCESSES_S
+    )
     b.send_signal(signal.SIGKILL)
     b.wait()
     finished(a)
@@ -259,7 +264,10 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
                 return 0
             return sum(t.state == "completed" for t in trials)
 
-        wait_until(lambda: completed_so_far() >= 3, "three trials completed, with every cell at work")
+        # three cell processes start (each imports torch) and run: minutes on a loaded machine
+        wait_until(
+            lambda: completed_so_far() >= 3, "three trials completed, with every cell at work", PROCESSES_S
+        )
         proxy.cut()
         # every cell notices, parks and tries to reconnect at least once while the link is down
         for name in "abc":
@@ -269,6 +277,7 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
                     and tick_events(tmp_path / name, "store_still_lost")
                 ),
                 f"cell {name} to fail a reconnect while the link is cut",
+                PROCESSES_S,
             )
         proxy.restore()
         for proc in cells:
