@@ -133,8 +133,9 @@ def main(argv: list[str] | None = None) -> int:
                 for name in run.failed:
                     print(f"    FAILED {name}", flush=True)
                 if run.failed:
-                    kept = REPO / f"stress-run{number}.log"
-                    kept.write_text((workdir / f"run{number}.log").read_text())
+                    kept = REPO / "bench" / f"stress-run{number}.log"  # bench/ is git-ignored
+                    kept.parent.mkdir(exist_ok=True)
+                    kept.write_text((workdir / f"run{number}.log").read_text(errors="replace"))
                     print(f"    (its output: {kept})", flush=True)
     finally:
         stop.set()
