@@ -272,6 +272,33 @@ def test_a_rebuilt_optimizer_asks_what_the_uninterrupted_one_would_after_failed_
     store.close()
 
 
+def test_a_rebuilt_optimizer_skips_the_re_asks_of_proposals_that_repeated_another_cells_design(tmp_path):
+    from cell.runtime.session import rebuild_optimizer
+    from optimizer import make_optimizer
+    from optimizer.spaces import get_space
+
+    space = get_space("airplane5")
+    live = make_optimizer("random", space, seed=3)
+    store = TrialStore(tmp_path / "trials.sqlite")
+    live.tell(live.ask(), 1.0)
+    first = store.propose(space.as_dict(live.designs[0]))
+    store.begin_attempt(first)
+    store.mark_measured(first, 1.0, {})
+    store.complete(first)
+    # the next proposal took three asks: two tries repeated designs other cells were building
+    tries = [live.ask(), live.ask()]
+    design = live.ask()
+    proposal = {
+        "proposal_tries": [{"design": space.as_dict(t), "repeats_trial": 9, "distance": 0.0} for t in tries]
+    }
+    caught = store.propose(space.as_dict(design), proposal)
+    store.begin_attempt(caught)  # a stop catches it in progress: it re-runs its recorded design
+    rebuilt = rebuild_optimizer("random", space, 3, store)
+    assert rebuilt.asks_since_tell == live.asks_since_tell == 3
+    assert list(rebuilt.ask()) == list(live.ask())  # the next ask, as the uninterrupted run's
+    store.close()
+
+
 def test_a_trial_caught_measured_keeps_its_measurement_on_resume(tmp_path):
     run = completed_run(tmp_path, trials=1)
     store = TrialStore(run.store_file)

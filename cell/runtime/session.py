@@ -51,7 +51,7 @@ from optimizer.confirmation import ConfirmationPhase
 from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
-from optimizer.store_rules import StoreError, TrialStoreBase
+from optimizer.store_rules import StoreError, TrialRecord, TrialStoreBase
 from skills.context import SkillContext
 from skills.plugins import SkillPluginError
 from trees.loader import TreeError, ValidatedTree, validate_tree
@@ -330,7 +330,8 @@ def rebuild_optimizer(
     were asked for too: the rebuilt strategy skips those asks, so its next design (after the
     caught trial, which re-runs its recorded design) is the one an uninterrupted run would have
     asked for. In a study several cells share, it is told every cell's completed trials, and
-    skips the asks of this store's cell only. Before each of this cell's own trials is told, the
+    skips the asks of this store's cell only (with the re-asks of a proposal whose tries repeated
+    another cell's design, ``proposal_tries``). Before each of this cell's own trials is told, the
     strategy is given back what its ask reported (:meth:`~optimizer.base.Optimizer.recall_ask`).
     """
     strategy = make_optimizer(name, space, seed=seed, **(options or {}))
@@ -348,8 +349,13 @@ def rebuild_optimizer(
     last = own_completed[-1].trial if own_completed else 0
     caught = store.in_progress()
     caught_since = caught is not None and caught.trial > last
-    asked_since = sum(1 for record in store.own(store.trials("failed")) if record.trial > last)
-    opt.skip_asks(asked_since + (1 if caught_since else 0))
+
+    def asks(record: TrialRecord) -> int:
+        """The asks ``record``'s proposal made: one, and one more per try refused as a repeat."""
+        return 1 + len(record.proposal.get("proposal_tries", []))
+
+    asked_since = sum(asks(record) for record in store.own(store.trials("failed")) if record.trial > last)
+    opt.skip_asks(asked_since + (asks(caught) if caught_since else 0))
     if caught_since:  # re-run and told in this session, as its ask reported
         opt.recall_ask(np.asarray(space.from_mapping(caught.design)), caught.proposal)
     return opt
