@@ -54,41 +54,63 @@ def _no_cell_outlives_its_test():
         proc = _cells_started.pop()
         if proc.poll() is None:
             proc.kill()
-        proc.communicate()
+        proc.wait()
 
 
 def start_cell(
     study: str, name: str, tmp_path: Path, trials: int, *extra: str, optimizer: str = "random"
 ) -> subprocess.Popen:
-    """A cell's ``paperbot run`` on the study (its run directory tmp_path/NAME), in the background."""
+    """A cell's ``paperbot run`` on the study (its run directory tmp_path/NAME), in the background.
+
+    Its stderr goes to the file tmp_path/NAME.stderr, not a pipe: a pipe nobody reads while the
+    test waits on something else would stop the cell once it filled.
+    """
     args = ["run", "airplane", "--study", study, "--cell-name", name, "--trials", str(trials)]
     args += ["--optimizer", optimizer, "--run-dir", str(tmp_path / name), "--quiet", *extra]
-    proc = subprocess.Popen(
-        CLI + args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+    with (tmp_path / f"{name}.stderr").open("w") as stderr:
+        proc = subprocess.Popen(CLI + args, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
     _cells_started.append(proc)
     return proc
 
 
-def finished(proc: subprocess.Popen, timeout: float = 120) -> str:
+def _stderr(proc: subprocess.Popen) -> str:
+    run_dir = Path(proc.args[proc.args.index("--run-dir") + 1])
+    return run_dir.with_name(run_dir.name + ".stderr").read_text()
+
+
+def _last_ticks(proc: subprocess.Popen) -> str:
+    ticks = Path(proc.args[proc.args.index("--run-dir") + 1]) / "ticks.jsonl"
+    return "\n".join(ticks.read_text().splitlines()[-6:] if ticks.exists() else ["(no ticks.jsonl)"])
+
+
+def none_ended(procs: list[subprocess.Popen]) -> None:
+    """Fail at once, with its stderr, if a cell's process has ended while the test waits for it to get on."""
+    for proc in procs:
+        if proc.poll() is not None:
+            pytest.fail(
+                f"a cell ended (exit code {proc.returncode}) while the test waited on it; its last tick "
+                f"events:\n{_last_ticks(proc)}\nits stderr:\n{_stderr(proc)}",
+                pytrace=False,
+            )
+
+
+def finished(proc: subprocess.Popen, timeout: float = PROCESSES_S) -> str:
     """Wait for a cell's process; its stderr (the test fails, showing it, if the process failed).
 
-    A cell still running after ``timeout`` is killed, and the failure shows its last tick events
-    (what it was doing when it stopped getting anywhere) beside its stderr.
+    A cell still running after ``timeout`` (a hang guard) is killed, and the failure shows its
+    last tick events (what it was doing when it stopped getting anywhere) beside its stderr.
     """
     try:
-        _, err = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        _, err = proc.communicate()
-        ticks = Path(proc.args[proc.args.index("--run-dir") + 1]) / "ticks.jsonl"
-        last = ticks.read_text().splitlines()[-6:] if ticks.exists() else ["(no ticks.jsonl)"]
+        proc.wait()
         pytest.fail(
-            f"the cell was still running after {timeout} s; its last tick events:\n"
-            + "\n".join(last)
-            + f"\nits stderr:\n{err}",
+            f"the cell was still running after {timeout} s; its last tick events:\n{_last_ticks(proc)}"
+            f"\nits stderr:\n{_stderr(proc)}",
             pytrace=False,
         )
+    err = _stderr(proc)
     assert proc.returncode == 0, err
     return err
 
@@ -144,7 +166,7 @@ def test_cells_asking_a_model_are_told_each_others_trials_and_steer_clear_of_the
         for name in "abc"
     ]
     for proc in cells:
-        finished(proc, timeout=240)
+        finished(proc)
     trials, events = study_trials(study)
     assert_each_trial_once(trials, events, planned)
     from optimizer.spaces import get_space
@@ -173,6 +195,7 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
     b = start_cell(study, "b", tmp_path, planned, "--sim-speed", "100")
 
     def b_building_a_trial_past_the_second():
+        none_ended([a, b])
         try:
             with PostgresTrialStore(study, cell="b", readonly=True) as reader:
                 current = reader.in_progress()
@@ -258,6 +281,7 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
         cells = [start_cell(via_proxy, name, tmp_path, planned, "--sim-speed", "50") for name in "abc"]
 
         def completed_so_far() -> int:
+            none_ended(cells)
             try:
                 trials, _ = study_trials(study)
             except StoreError:  # the study's tables are not made yet
@@ -270,18 +294,21 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
         )
         proxy.cut()
         # every cell notices, parks and tries to reconnect at least once while the link is down
+
+        def failed_a_reconnect(name: str) -> bool:
+            none_ended(cells)  # a cell never ends for a lost link: it parks and tries again
+            ticks = tmp_path / name / "ticks.jsonl"
+            return ticks.exists() and bool(tick_events(tmp_path / name, "store_still_lost"))
+
         for name in "abc":
             wait_until(
-                lambda name=name: (
-                    (tmp_path / name / "ticks.jsonl").exists()
-                    and tick_events(tmp_path / name, "store_still_lost")
-                ),
+                lambda name=name: failed_a_reconnect(name),
                 f"cell {name} to fail a reconnect while the link is cut",
                 PROCESSES_S,
             )
         proxy.restore()
         for proc in cells:
-            finished(proc, timeout=180)
+            finished(proc)
     finally:
         proxy.close()
     trials, events = study_trials(study)
