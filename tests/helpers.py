@@ -1,5 +1,7 @@
 """What many test modules share: waiting on events, a missing service, and driving one skill.
 
+- A manual clock (:class:`ManualClock`) for an emulator that takes one: time moves only when the
+  test says, and :meth:`ManualClock.settle` waits until the emulator's own thread has run a turn.
 - Waiting. A test never sleeps for a fixed time and then asserts: it waits on the event itself (a
   command handle resolved, a state an emulator reports, a row in the store, a line in a log),
   polling it (:func:`wait_until`, :func:`wait_for`). The ceiling :data:`WAIT_S` only keeps a
@@ -18,7 +20,9 @@ Fixtures stay in ``tests/conftest.py``; test modules import from here, never fro
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import os
+import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
@@ -68,6 +72,68 @@ def wait_for(handle: CommandHandle, timeout_s: float = WAIT_S) -> HandleState:
     """Poll ``handle`` until it leaves PENDING and return its state; AssertionError at the ceiling."""
     wait_until(lambda: handle.poll() is not HandleState.PENDING, f"{handle!r} to resolve", timeout_s)
     return handle.state
+
+
+# -- a clock the test moves ---------------------------------------------------------------------------
+
+
+class ManualClock:
+    """An emulator's time base (``clock=...``) that moves only when the test says.
+
+    ``thread`` is the emulator's thread that reads the clock once per turn of its loop (the GRBL
+    firmware's ``grbl-firmware``, the xArm emulator's ticker); :meth:`settle` waits until it has
+    read the clock twice more, so one whole turn then ran at the clock's time: its timers counted
+    down, its holds ended or not, what had arrived was answered. :meth:`running` lets time pass
+    while something else waits (the SDK with ``wait=True``), at most as fast as real time.
+    """
+
+    def __init__(self, thread: str, start: float = 1000.0) -> None:
+        self._now = start
+        self._thread = thread
+        self._turn_reads = 0
+        self._read = threading.Condition()
+
+    def __call__(self) -> float:
+        with self._read:
+            if threading.current_thread().name == self._thread:
+                self._turn_reads += 1
+                self._read.notify_all()
+            return self._now
+
+    def advance(self, seconds: float) -> None:
+        """Move the clock on by ``seconds``."""
+        with self._read:
+            self._now += seconds
+
+    def advance_to(self, t: float) -> None:
+        """Move the clock on to ``t`` (never back: it is a monotonic clock)."""
+        with self._read:
+            assert t >= self._now, "a monotonic clock does not go back"
+            self._now = t
+
+    def settle(self) -> None:
+        """Wait until the emulator's thread has run a whole turn at the clock's time."""
+        with self._read:
+            target = self._turn_reads + 2
+            if not self._read.wait_for(lambda: self._turn_reads >= target, WAIT_S):
+                raise AssertionError(f"{self._thread} ran no turn at t={self._now:g} within {WAIT_S:g} s")
+
+    @contextlib.contextmanager
+    def running(self, step_s: float = 0.005):
+        """Within the block, time passes in steps of ``step_s`` a step's real time apart (or later)."""
+        stop = threading.Event()
+
+        def run() -> None:
+            while not stop.wait(step_s):
+                self.advance(step_s)
+
+        thread = threading.Thread(target=run, name="test-clock", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
 
 
 # -- a service this machine lacks ---------------------------------------------------------------------

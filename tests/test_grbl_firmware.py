@@ -8,7 +8,6 @@ tests run against honest.
 from __future__ import annotations
 
 import contextlib
-import threading
 
 import pytest
 import serial
@@ -16,43 +15,16 @@ import serial
 from cell.drivers.grbl_cutter import parse_status_report
 from cell.emulators.grbl import BANNER, GrblFirmware
 from tests.grbl_terminal import GrblTerminal
-from tests.helpers import WAIT_S, wait_until
+from tests.helpers import ManualClock, wait_until
 
 pytestmark = pytest.mark.device_emulators
 
 UNLOCK = "[MSG:'$H'|'$X' to unlock]"
 
 
-class ManualClock:
-    """A firmware's time base that moves only when the test calls :meth:`advance`.
-
-    The firmware reads its clock once per turn of its main loop (in the thread ``grbl-firmware``),
-    so :meth:`settle`, which waits for two more such reads, returns once a whole turn ran at the
-    clock's time: its timers counted down, its holds ended or not, what had arrived was answered.
-    """
-
-    def __init__(self, start: float = 1000.0, thread: str = "grbl-firmware") -> None:
-        self._now = start
-        self._thread = thread
-        self._reads = 0
-        self._read = threading.Condition()
-
-    def __call__(self) -> float:
-        with self._read:
-            if threading.current_thread().name == self._thread:
-                self._reads += 1
-                self._read.notify_all()
-            return self._now
-
-    def advance(self, seconds: float) -> None:
-        with self._read:
-            self._now += seconds
-
-    def settle(self) -> None:
-        with self._read:
-            target = self._reads + 2
-            if not self._read.wait_for(lambda: self._reads >= target, WAIT_S):
-                raise AssertionError(f"{self._thread} ran no turn at t={self._now:g} within {WAIT_S:g} s")
+def firmware_clock() -> ManualClock:
+    """A manual clock the firmware reads once per turn of its loop (its thread ``grbl-firmware``)."""
+    return ManualClock("grbl-firmware")
 
 
 @contextlib.contextmanager
@@ -73,7 +45,7 @@ def said_after(grbl: GrblFirmware, count: int) -> list[str]:
 
 
 def test_it_boots_with_grbls_banner_and_answers_idle():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(clock=clock) as (grbl, term):
         assert term.read_until("Grbl ") == [BANNER]
         clock.settle()
@@ -82,7 +54,7 @@ def test_it_boots_with_grbls_banner_and_answers_idle():
 
 
 def test_with_homing_enabled_it_boots_locked_and_only_unlock_or_homing_frees_it():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(homing=True, homing_s=0.1, clock=clock) as (grbl, term):
         assert term.read_until(UNLOCK) == [BANNER, UNLOCK]
         assert term.status().startswith("<Alarm|")
@@ -109,7 +81,7 @@ def test_with_homing_enabled_it_boots_locked_and_only_unlock_or_homing_frees_it(
 
 
 def test_homing_needs_homing_enabled_and_an_idle_or_locked_machine():
-    with grbl_terminal(motion_s=0.3, clock=ManualClock()) as (_, term):  # no time passes: it moves on
+    with grbl_terminal(motion_s=0.3, clock=firmware_clock()) as (_, term):  # no time passes: it moves on
         term.read_until("Grbl ")
         assert term.send("$H") == ["error:5"]  # setting disabled
         assert term.send("$Q") == ["error:2"]  # a setting number was expected
@@ -130,7 +102,7 @@ def test_build_info_is_each_emulators_own_and_dollar_i_equals_stores_it_as_the_l
         assert term.send("$I") == ["[VER:1.1h.20190830:CUTTERTWO]", "[OPT:V,15,128]", "ok"]
         assert term.send("$IX") == ["error:3"]  # '=' expected
         assert term.send("G0 X5") == ["ok"]
-    with grbl_terminal(motion_s=0.3, build_info="", clock=ManualClock()) as (_, term):
+    with grbl_terminal(motion_s=0.3, build_info="", clock=firmware_clock()) as (_, term):
         term.read_until("Grbl ")
         assert term.send("$I") == ["[VER:1.1h.20190830:]", "[OPT:V,15,128]", "ok"]  # a fresh EEPROM
         assert term.send("G0 X5") == ["ok"]
@@ -158,7 +130,7 @@ def test_a_failed_homing_cycle_alarms_and_resets():
 
 def test_after_a_soft_limit_it_answers_nothing_until_a_soft_reset():
     offset = (-100.0, -100.0, -50.0)  # work zero inside the machine space [-travel, 0]
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(
         homing=True, soft_limits=True, max_travel_mm=(150.0, 150.0, 60.0), work_offset=offset, clock=clock
     ) as (grbl, term):
@@ -181,7 +153,7 @@ def test_after_a_soft_limit_it_answers_nothing_until_a_soft_reset():
 
 
 def test_a_hard_limit_locks_after_the_line_was_planned():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(alarms={2: 1}, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X1") == ["ok"]
@@ -196,7 +168,7 @@ def test_a_hard_limit_locks_after_the_line_was_planned():
 
 
 def test_a_reset_while_moving_is_alarm_3_and_a_reset_after_a_hold_is_not():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(motion_s=0.5, hold_s=0.05, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X10") == ["ok"]
@@ -220,7 +192,7 @@ def test_a_reset_while_moving_is_alarm_3_and_a_reset_after_a_hold_is_not():
 
 
 def test_a_line_cut_short_by_a_reset_still_gets_its_ok_before_the_banner():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(slow_lines={1: 5.0}, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         said = len(grbl.said_so_far())
@@ -232,7 +204,7 @@ def test_a_line_cut_short_by_a_reset_still_gets_its_ok_before_the_banner():
 
 
 def test_m2_answers_only_after_the_motion_ends():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(motion_s=0.25, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G1 X10 F100") == ["ok"]  # in the planner
@@ -249,7 +221,7 @@ def test_m2_answers_only_after_the_motion_ends():
 
 
 def test_a_dwell_waits_for_the_motion_then_stays_idle():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(motion_s=0.1, clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         assert term.send("G0 X5") == ["ok"]
@@ -270,7 +242,7 @@ def test_a_dwell_waits_for_the_motion_then_stays_idle():
 
 
 def test_lines_wait_while_a_feed_hold_lasts():
-    clock = ManualClock()
+    clock = firmware_clock()
     with grbl_terminal(clock=clock) as (grbl, term):
         term.read_until("Grbl ")
         term.write(b"!")

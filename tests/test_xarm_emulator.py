@@ -8,7 +8,6 @@ bottom in the order a session meets it (connect, enable, move, tools, faults), o
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
 import random
@@ -28,7 +27,7 @@ from cell.emulators.xarm import FaultPlan, XArmEmulator
 from cell.emulators.xarm import protocol as proto
 from cell.emulators.xarm.controller import XArmController, serial_numbers_for
 from cell.emulators.xarm.server import TICKER_THREAD
-from tests.helpers import WAIT_S, wait_until
+from tests.helpers import WAIT_S, ManualClock, wait_until
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
 
@@ -36,59 +35,11 @@ _hosts = itertools.count(40)
 SCALE = 5.0  # moves run five times faster than on the real arm
 
 
-class ManualClock:
-    """An emulator's time base (``XArmEmulator(clock=...)``) that moves only when the test says.
-
-    The emulator reads it under its lock for every frame it serves, every snapshot and every turn
-    of its ticker, so a read through the SDK shows the arm as it is at the time the test chose.
-    :meth:`settle` waits until the ticker (one read a turn) has read it twice more: one whole turn
-    then ran at the clock's time, with the reports that were due sent. :meth:`running` lets time
-    pass while the SDK itself waits (``wait=True``), at most as fast as real time.
-    """
-
-    def __init__(self, start: float = 1000.0) -> None:
-        self._now = start
-        self._ticker_reads = 0
-        self._read = threading.Condition()
-
-    def __call__(self) -> float:
-        with self._read:
-            if threading.current_thread().name == TICKER_THREAD:
-                self._ticker_reads += 1
-                self._read.notify_all()
-            return self._now
-
-    def advance(self, seconds: float) -> None:
-        with self._read:
-            self._now += seconds
-
-    def advance_to(self, t: float) -> None:
-        with self._read:
-            assert t >= self._now, "a monotonic clock does not go back"
-            self._now = t
-
-    def settle(self) -> None:
-        with self._read:
-            target = self._ticker_reads + 2
-            if not self._read.wait_for(lambda: self._ticker_reads >= target, WAIT_S):
-                raise AssertionError(f"the ticker ran no turn at t={self._now:g} within {WAIT_S:g} s")
-
-    @contextlib.contextmanager
-    def running(self, step_s: float = 0.005):
-        """Within the block, time passes in steps of ``step_s`` a step's real time apart (or later)."""
-        stop = threading.Event()
-
-        def run() -> None:
-            while not stop.wait(step_s):
-                self.advance(step_s)
-
-        thread = threading.Thread(target=run, name="test-clock", daemon=True)
-        thread.start()
-        try:
-            yield
-        finally:
-            stop.set()
-            thread.join()
+def emulator_clock() -> ManualClock:
+    """A manual clock the emulator reads under its lock for every frame it serves, every snapshot
+    and once per turn of its ticker (the thread :data:`TICKER_THREAD`): a read through the SDK
+    shows the arm as it is at the time the test chose."""
+    return ManualClock(TICKER_THREAD)
 
 
 def next_host() -> str:
@@ -217,7 +168,7 @@ def test_sdk_connects_and_reads_identity_state_and_pose(emu, arm):
 
 
 def test_report_stream_runs_at_five_hz_and_parses_in_the_sdk(emu_with):
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     clock.settle()  # the ticker's first turn, with its report to nobody, is over: the next is due at +0.2 s
     arm = connect(emu)
@@ -310,7 +261,7 @@ def test_motion_takes_its_time_scaled_and_reads_are_live(emu_with):
     every check holds on a machine of any speed: on the way the arm is where its speed profile
     puts it, a millisecond before its (scaled) time is up it still moves, one after it has arrived.
     """
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
@@ -404,7 +355,7 @@ def test_a_move_read_by_many_clients_never_ends_before_its_time(emu, arm):
 
 
 def test_set_servo_angle_wait_and_no_wait(emu_with):
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
@@ -428,7 +379,7 @@ def test_set_servo_angle_wait_and_no_wait(emu_with):
 
 
 def test_moves_queue_up_and_io_waits_its_turn(emu_with):
-    clock = ManualClock()  # no time passes between the commands: nothing has run yet
+    clock = emulator_clock()  # no time passes between the commands: nothing has run yet
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
@@ -491,7 +442,7 @@ def test_joint_limits_client_side_and_controller_side(emu):
 
 
 def test_stop_now_with_set_state_4_and_emergency_stop(emu_with):
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
@@ -542,7 +493,7 @@ def test_collision_fault_from_the_plan(emu_with):
 
 
 def test_stall_fault_never_completes(emu_with):
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
@@ -610,7 +561,7 @@ def test_planned_estop_is_released_by_the_operator_after_the_hold(emu_with):
 
 
 def test_gripper_round_trip_over_rs485(emu_with):
-    clock = ManualClock()
+    clock = emulator_clock()
     emu = emu_with(clock=clock)
     arm = connect(emu)
     make_ready(arm, clock)
