@@ -404,10 +404,7 @@ class PostgresTrialStore(TrialStoreBase):
 
     def others_in_progress(self) -> list[TrialRecord]:
         """The trials the study's other cells are building (proposed, building, measured), in order."""
-        rows = self._rows(
-            f"{self._SELECT} WHERE cell <> %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial", (self.cell,)
-        )
-        return [self._record(r) for r in rows]
+        return [self._record(r) for r in self._rows(self._OTHERS_IN_PROGRESS, (self.cell,))]
 
     # -- trial state changes --------------------------------------------------------------------
 
@@ -450,11 +447,7 @@ class PostgresTrialStore(TrialStoreBase):
                     raise all_started(trial_limit, int(completed), int(running))
             if refuse_near is not None:
                 others = [
-                    self._record(r)
-                    for r in cur.execute(
-                        f"{self._SELECT} WHERE cell <> %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial",
-                        (self.cell,),
-                    ).fetchall()
+                    self._record(r) for r in cur.execute(self._OTHERS_IN_PROGRESS, (self.cell,)).fetchall()
                 ]
                 taken = refuse_near(others) if others else None
                 if taken is not None:
@@ -531,6 +524,8 @@ class PostgresTrialStore(TrialStoreBase):
     # -- reading --------------------------------------------------------------------------------
 
     _SELECT = f"SELECT {COLUMNS}, cell FROM trials"
+    _OTHERS_IN_PROGRESS = f"{_SELECT} WHERE cell <> %s AND state IN ({IN_PROGRESS_SQL}) ORDER BY trial"
+    """The trials the other cells are building (the parameter: this store's cell), in order."""
 
     @staticmethod
     def _record(row: tuple[Any, ...]) -> TrialRecord:

@@ -10,6 +10,7 @@ store has the trial ``completed``. Each store change runs on the store's own thr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
@@ -187,12 +188,7 @@ def ask_again(ctx: SkillContext, others: list[TrialRecord], apart: bool) -> None
             return ctx.optimizer.random_design_apart(pending)
         return ctx.optimizer.ask(pending=pending)
 
-    ctx.pending_ask = ctx.thinker.submit(think)
-
-    def finished(_future: object) -> None:
-        ctx.ask_done_at = ctx.clock.now()
-
-    ctx.pending_ask.add_done_callback(finished)
+    _submit_ask(ctx, think)
 
 
 def start_thinking(ctx: SkillContext) -> None:
@@ -216,6 +212,11 @@ def start_thinking(ctx: SkillContext) -> None:
         pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float)
         return ctx.optimizer.ask(pending=pending)
 
+    _submit_ask(ctx, think)
+
+
+def _submit_ask(ctx: SkillContext, think: Callable[[], np.ndarray]) -> None:
+    """Run ``think`` on the optimizer's thread as the context's pending ask, noting when it is done."""
     ctx.pending_ask = ctx.thinker.submit(think)
 
     def finished(_future: object) -> None:
