@@ -19,7 +19,7 @@ from cell.drivers.load_cells import (
 )
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.hx711 import HX711Firmware
-from tests.helpers import wait_for
+from tests.helpers import ManualClock, wait_for, wait_until
 
 pytestmark = pytest.mark.device_emulators
 
@@ -50,6 +50,20 @@ def board_and_cells(board_kwargs: dict | None = None, **cells_kwargs):
             yield board, cells
         finally:
             cells.close()
+
+
+def test_the_board_prints_one_sample_per_slot_of_its_clock_and_none_while_it_stands_still():
+    clock = ManualClock("hx711-firmware")
+    with HX711Firmware(BOARD, clock=clock) as board:
+        wait_until(lambda: len(board.sent) >= 1, "the first sample")
+        clock.settle()
+        clock.settle()  # however long the wall clock runs, the board's clock has not moved
+        assert len(board.sent) == 1
+        clock.advance(1.0 + 0.5 / 80.0)  # 80 more slots of an 80 Hz board, and half of one
+        wait_until(lambda: len(board.sent) >= 81, "80 more samples")
+        clock.settle()
+        assert len(board.sent) == 81  # every slot printed (no burst limit on a test's clock), no more
+        assert [s.millis for s in (board.sent[0], board.sent[-1])] == [board.boot_ms, board.boot_ms + 1000]
 
 
 def sent_for(board: HX711Firmware, cells: SerialLoadCells, n: int):

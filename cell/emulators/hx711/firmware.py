@@ -14,7 +14,12 @@ the banner (a real board's identity is its USB serial number, which a pty has no
 ``millis`` is the emulated board's clock: ``boot_ms + round(i * 1000 / rate_hz)`` for sample
 ``i``. ``speedup`` makes the emulator print faster than that clock says (``speedup=8`` prints
 an 80 Hz board's 240 samples in 0.375 s of wall time), for tests that are not about timing;
-the driver judges rates from ``millis``, so it still sees an 80 Hz board. Every sample printed
+the driver judges rates from ``millis``, so it still sees an 80 Hz board. ``clock`` is the time
+base that paces the printing (monotonic seconds, ``time.monotonic`` by default): a test that
+passes a clock of its own decides how many samples are printed, one per slot of
+``1 / (rate_hz * speedup)`` seconds of that clock, every slot printed however far it moved (on
+the wall clock a board that fell more than 0.5 s behind, on a loaded machine, starts again
+from now instead of printing a burst). Every sample printed
 is logged in :attr:`HX711Firmware.sent`, so a test can compare what a driver recorded with what
 the board sent, by ``millis``.
 """
@@ -35,6 +40,7 @@ from cell.emulators.pty_device import PtyDevice
 HX711_MIN = -(2**23)  #: the HX711's smallest count: its output is signed 24-bit (datasheet)
 HX711_MAX = 2**23 - 1  #: its largest
 MILLIS_WRAP = 2**32  #: the board's Arduino ``millis()`` is an unsigned 32-bit counter
+TURN_S = 0.003  #: how often the firmware looks at a clock that is not the wall clock
 
 
 class CellResponse(Protocol):
@@ -96,6 +102,7 @@ class HX711Firmware(PtyDevice):
         script: Callable[[int], Iterable[str]] | None = None,
         seed: int = 0,
         name: str = "hx711",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """A board whose cells read ``idle_n`` newtons until :meth:`play` gives them a profile.
 
@@ -108,7 +115,9 @@ class HX711Firmware(PtyDevice):
         sample while no profile plays, instead of ``idle_n``: the physics the cells stand under
         (a test ties it to a simulated pull test). ``script``, when given, is asked before each
         sample slot ``n`` (1-based, counted from :meth:`start` on, through reboots and silence)
-        which of :data:`SCRIPT_ACTIONS` the board takes then, in order.
+        which of :data:`SCRIPT_ACTIONS` the board takes then, in order. ``clock``: the time
+        base that paces the samples (the module's docstring), read once per turn of the
+        firmware's thread, ``{name}-firmware``.
         """
         super().__init__(name)
         if rate_hz <= 0 or speedup <= 0:
@@ -125,6 +134,7 @@ class HX711Firmware(PtyDevice):
         self.idle_n = idle_n
         self.force_source = force_source
         self.script = script
+        self._clock = clock
         self.sent: deque[SentSample] = deque(maxlen=200_000)  #: every sample printed, oldest first
         self.boots = 0  #: times the board booted (start, :meth:`reboot`)
         self._rng = np.random.default_rng(seed)
@@ -206,14 +216,18 @@ class HX711Firmware(PtyDevice):
         with self._lock:
             self._boot()
         period = 1.0 / (self.rate_hz * self.speedup)
-        next_t = time.monotonic()
+        wall_clock = self._clock is time.monotonic
+        next_t = self._clock()
         slot = 0
         while not self._stopping.is_set():
-            delay = next_t - time.monotonic()
-            if delay > 0 and self._stopping.wait(delay):
+            delay = next_t - self._clock()
+            # a clock of the test's own moves only when it says: look again every few ms
+            if delay > 0 and self._stopping.wait(delay if wall_clock else min(delay, TURN_S)):
                 return
+            if delay > 0 and not wall_clock:
+                continue
             next_t += period
-            if time.monotonic() - next_t > 0.5:  # far behind (a loaded machine): do not burst
+            if wall_clock and time.monotonic() - next_t > 0.5:  # far behind (a loaded machine): no burst
                 next_t = time.monotonic()
             slot += 1
             with self._lock:
