@@ -9,13 +9,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from cell.runtime import cli_parser
-from cell.runtime.rundir import RunDirectory, RunDirError
-from cell.runtime.status import format_status, run_status
+from cell.runtime.rundir import RunDirectory, RunDirError, RunStartingError, clear_starting, mark_starting
+from cell.runtime.status import format_status, run_status, starting_status
 from optimizer.store_rules import StoreError, TrialStoreBase
 from trees.errors import TreeError
 
@@ -52,12 +53,42 @@ def _execute(run: RunDirectory, quiet: bool, skill_lines: bool | None = None) ->
     return EXIT_BY_STATE.get(outcome.state, EXIT_FAILED)
 
 
+def _early_run_dir(args: argparse.Namespace) -> Path | None:
+    """The run directory, known before the slow checks: ``--run-dir``, or the default for a task named by name."""
+    if args.run_dir is not None:
+        return Path(args.run_dir)
+    if "/" in args.tree or args.tree.endswith(".xml") or Path(args.tree).is_file():
+        return None  # a tree file: its task (and so the default directory) is known once it is read
+    return Path("runs") / f"{args.tree}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    """``paperbot run``."""
+    """``paperbot run``.
+
+    The run directory is made at once, with a ``starting`` marker (:func:`cell.runtime.rundir.mark_starting`),
+    before the tree, the cell and the optimizer are checked, so that ``paperbot status`` and
+    ``paperbot log`` on it answer "starting" from the first moment, not "not a run directory".
+    """
+    run_dir = _early_run_dir(args)
+    marker, made = None, False
+    if run_dir is not None:
+        made = not run_dir.exists()
+        marker = mark_starting(run_dir, "run")
+    try:
+        run = _plan(args, run_dir)
+    finally:
+        if marker is not None:
+            clear_starting(marker, made and not (run_dir / "run.json").exists())  # type: ignore[operator]
+    print(f"run directory: {run.path}", file=sys.stderr)
+    return _execute(run, args.quiet, args.skill_lines)
+
+
+def _plan(args: argparse.Namespace, run_dir: Path | None) -> RunDirectory:
+    """:func:`cell.runtime.session.plan_run` with the command's options."""
     from cell.runtime.session import plan_run
     from optimizer.registry import parse_options
 
-    run = plan_run(
+    return plan_run(
         args.tree,
         cell=args.cell,
         trials=args.trials,
@@ -66,7 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         space=args.space,
         faults=args.faults,
-        run_dir=args.run_dir,
+        run_dir=run_dir,
         max_consecutive_failures=args.max_failures,
         sim_speed=args.sim_speed,
         adapt_from=args.adapt_from,
@@ -76,8 +107,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         study=args.study,
         cell_name=args.cell_name,
     )
-    print(f"run directory: {run.path}", file=sys.stderr)
-    return _execute(run, args.quiet, args.skill_lines)
 
 
 def cmd_resume(args: argparse.Namespace) -> int:
@@ -94,9 +123,23 @@ def cmd_resume(args: argparse.Namespace) -> int:
 # -- inspecting runs --------------------------------------------------------------------------------
 
 
+def _starting(exc: RunStartingError) -> int:
+    """A run being created (``starting``): say so and exit 0; one whose creator ended is an error."""
+    if exc.alive is False:
+        raise CliError(str(exc)) from None
+    print(str(exc))
+    return EXIT_OK
+
+
 def cmd_status(args: argparse.Namespace) -> int:
-    """``paperbot status``."""
-    status = run_status(RunDirectory.open(args.run_dir))
+    """``paperbot status``; a run still being created answers ``starting`` (exit 0)."""
+    try:
+        status = run_status(RunDirectory.open(args.run_dir))
+    except RunStartingError as exc:
+        if args.json and exc.alive is not False:
+            print(json.dumps(starting_status(exc), sort_keys=True))
+            return EXIT_OK
+        return _starting(exc)
     print(json.dumps(status, sort_keys=True) if args.json else format_status(status))
     return EXIT_OK
 
@@ -107,7 +150,10 @@ def cmd_log(args: argparse.Namespace) -> int:
     from cell.runtime.rundir import lock_holder_alive
     from cell.runtime.ticklog_reader import follow_tick_log, read_tick_log
 
-    run = RunDirectory.open(args.run_dir)
+    try:
+        run = _open_for_log(args)
+    except RunStartingError as exc:
+        return _starting(exc)
     if args.export is not None:
         return _export_btlog(run, Path(args.export))
     statuses = parse_statuses("FAILURE" if args.only_failures and args.status is None else args.status)
@@ -139,6 +185,17 @@ def cmd_log(args: argparse.Namespace) -> int:
     if shown == 0:
         print("no matching log lines", file=sys.stderr)
     return EXIT_OK
+
+
+def _open_for_log(args: argparse.Namespace, poll_s: float = 0.2) -> RunDirectory:
+    """The run to read; with ``--follow``, a run still being created is waited for, not refused."""
+    while True:
+        try:
+            return RunDirectory.open(args.run_dir)
+        except RunStartingError as exc:
+            if not args.follow or exc.alive is False:
+                raise
+        time.sleep(poll_s)  # a user's --follow, waiting for the run to be created
 
 
 def _export_btlog(run: RunDirectory, out: Path) -> int:

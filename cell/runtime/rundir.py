@@ -9,6 +9,8 @@
       ticks.jsonl     the tick log: one JSON line per behaviour status change
       tree.xml        the tree the run started with (a resume runs this copy)
       lock            the session lock: which process holds the run (see RunLock)
+      starting        only while ``paperbot run`` checks its inputs, before run.json exists:
+                      which process is creating the run (see mark_starting)
 
 run.json is written atomically (temporary file, fsync, rename), so a crash never leaves it torn.
 It records the package version and :data:`RUN_SCHEMA_VERSION`; a run directory written by a
@@ -20,6 +22,7 @@ when the process dies, so ``kill -9`` never leaves a run stuck; read-only comman
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
@@ -41,6 +44,7 @@ STORE_FILE = "trials.sqlite"
 TICK_LOG_FILE = "ticks.jsonl"
 TREE_FILE = "tree.xml"
 LOCK_FILE = "lock"
+STARTING_FILE = "starting"
 RUN_SCHEMA_VERSION = 1
 """The layout of run.json this version writes and reads; a newer one is refused."""
 
@@ -65,6 +69,60 @@ class RunDirError(ValueError):
 
 class RunLockedError(RunDirError):
     """The run is held by another process; the message names it."""
+
+
+class RunStartingError(RunDirError):
+    """A directory that ``paperbot run`` is creating: it has checked nothing yet, so no run.json.
+
+    ``alive`` is whether the creating process still runs (None: cannot tell, another host);
+    ``holder`` is what it wrote of itself (pid, host, command, since). ``status`` and ``log``
+    answer "starting" for it while the process lives, and say that it ended otherwise.
+    """
+
+    def __init__(self, path: Path, holder: dict[str, Any], alive: bool | None) -> None:
+        """The directory, its marker's contents and whether the creating process lives."""
+        self.path, self.holder, self.alive = path, holder, alive
+        since = time.strftime("%H:%M:%S", time.localtime(float(holder.get("since", 0))))
+        who = f"process {holder.get('pid', '?')} (since {since})"
+        if alive is False:
+            text = (
+                f"{path}: {who} was creating a run here and ended before it was created "
+                "(its output says why); start it again"
+            )
+        else:
+            text = (
+                f"{path}: starting: {who} is checking the tree, the cell and the optimizer; "
+                "the run begins in a few seconds"
+            )
+        super().__init__(text)
+
+
+def mark_starting(path: str | Path, command: str) -> Path | None:
+    """Say at once, before the slow checks, that ``path`` is becoming a run: the ``starting`` marker.
+
+    Made only where no run is yet (no run.json); returns the marker's path (None if none was
+    made). :meth:`RunDirectory.create` removes it once run.json is written; the caller removes it
+    (:func:`clear_starting`) when the run could not be created.
+    """
+    directory = Path(path)
+    if directory.exists() and (not directory.is_dir() or (directory / RUN_FILE).exists()):
+        return None
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        marker = directory / STARTING_FILE
+        holder = {"pid": os.getpid(), "host": socket.gethostname(), "command": command, "since": time.time()}
+        write_json_atomic(marker, holder)
+    except OSError:
+        return None  # the run's own checks will say what is wrong with the directory
+    return marker
+
+
+def clear_starting(marker: Path, made_directory: bool) -> None:
+    """Remove a ``starting`` marker (and the directory, if ``made_directory`` and it is left empty)."""
+    marker.unlink(missing_ok=True)
+    if made_directory:
+        with contextlib.suppress(OSError):
+            marker.parent.rmdir()  # only if empty
 
 
 def _process_alive(pid: int) -> bool:
@@ -142,8 +200,13 @@ class RunLock:
 
 def read_lock_holder(run_dir: Path) -> dict[str, Any] | None:
     """Who last held the run's lock (pid, host, command, since), read without taking it; None if nobody did."""
+    return _read_holder(run_dir / LOCK_FILE)
+
+
+def _read_holder(path: Path) -> dict[str, Any] | None:
+    """A process's own record (pid, host, command, since) in ``path``; None if there is none."""
     try:
-        data = json.loads((run_dir / LOCK_FILE).read_text() or "null")
+        data = json.loads(path.read_text() or "null")
     except (OSError, json.JSONDecodeError):
         return None
     return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else None
@@ -151,7 +214,11 @@ def read_lock_holder(run_dir: Path) -> dict[str, Any] | None:
 
 def lock_holder_alive(run_dir: Path) -> bool | None:
     """Whether the last holder of the lock is a live process on this host (None: cannot tell)."""
-    holder = read_lock_holder(run_dir)
+    return _holder_alive(read_lock_holder(run_dir))
+
+
+def _holder_alive(holder: dict[str, Any] | None) -> bool | None:
+    """Whether ``holder`` (pid, host) is a live process on this host (None: cannot tell)."""
     if holder is None:
         return None
     if holder.get("host") != socket.gethostname():
@@ -287,6 +354,7 @@ class RunDirectory:
                 "sessions": [],
             }
             write_json_atomic(run_dir.run_file, record)
+        (run_dir.path / STARTING_FILE).unlink(missing_ok=True)
         return run_dir
 
     @classmethod
@@ -294,6 +362,9 @@ class RunDirectory:
         """An existing run directory; raises RunDirError (one line) if it holds no usable run."""
         run_dir = cls(Path(path))
         if not run_dir.run_file.is_file():
+            starting = _read_holder(run_dir.path / STARTING_FILE)
+            if starting is not None:
+                raise RunStartingError(run_dir.path, starting, _holder_alive(starting))
             raise RunDirError(f"{run_dir.path}: not a run directory (no {RUN_FILE})")
         try:
             data = run_dir.read()

@@ -3,7 +3,7 @@
 The JSON form is an interface other tools rely on (DESIGN.md)::
 
     {"task": str, "optimizer": str, "seed": int,
-     "state": "running|paused|completed|aborted|failed",
+     "state": "starting|running|paused|completed|aborted|failed",
      "trials_planned": int, "trials_completed": int, "trials_failed": int,
      "best": {"trial": int, "reward": float, "design": {name: value}} | null,
      "reward_unit": "m" | "N" | null, ...}
@@ -19,6 +19,10 @@ and best; its state and trial in progress are its cell's own, and ``study`` name
 this run's cell, every cell's counts and the study's ``wall_s`` (from its first event, any
 cell's, to its latest, or to now while this cell runs; null for a run with its own store).
 
+A run that ``paperbot run`` is still creating (checking its tree, cell and optimizer, before
+run.json exists) has the state ``starting``: the same keys, those not known yet null or zero
+(:func:`starting_status`).
+
 A run whose process died without recording an end (``kill -9``, power loss) still says
 ``running`` in its store; ``stale`` is then true: the process that held its lock is gone (or,
 where that cannot be told, nothing has ticked for a minute).
@@ -32,7 +36,7 @@ from typing import Any
 
 from cell.runtime.run_answer import format_answer, read_answer
 from cell.runtime.run_store import open_run_store, study_entry
-from cell.runtime.rundir import RunDirectory, lock_holder_alive
+from cell.runtime.rundir import RunDirectory, RunStartingError, lock_holder_alive
 
 STALE_AFTER_S = 60.0
 
@@ -136,6 +140,37 @@ def run_status(run: RunDirectory) -> dict[str, Any]:
             else None
         ),
     }
+
+
+STATUS_KEYS = (
+    "task", "optimizer", "seed", "state", "reason", "trials_planned", "trials_completed", "trials_failed",
+    "trial_in_progress", "best", "reward_unit", "answer", "space", "run_dir", "sessions", "optimizer_wait_s",
+    "faults", "clock", "cell_kind", "started_at", "last_tick_at", "wall_s", "stale", "study",
+)  # fmt: skip
+"""The keys of every status object, in the order :func:`run_status` writes them."""
+
+
+def starting_status(starting: RunStartingError) -> dict[str, Any]:
+    """The status object of a run being created: state ``starting``, every key of :func:`run_status`.
+
+    Nothing is known yet but the directory and when its process began; the counts are zero and the
+    rest null (``faults`` empty), so a tool that reads the object reads it as it reads any other.
+    """
+    status: dict[str, Any] = dict.fromkeys(STATUS_KEYS)
+    status.update(
+        state="starting",
+        reason=f"process {starting.holder.get('pid', '?')} is checking the tree, the cell and the optimizer",
+        trials_completed=0,
+        trials_failed=0,
+        run_dir=str(starting.path),
+        sessions=0,
+        optimizer_wait_s=0.0,
+        faults={},
+        started_at=_iso(starting.holder.get("since")),
+        wall_s=0.0,
+        stale=False,
+    )
+    return status
 
 
 def _rounded(seconds: float | None) -> float | None:

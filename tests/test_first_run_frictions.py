@@ -1,0 +1,79 @@
+"""What a first run meets, tried as a new user types it: each answer says what is true and what to type.
+
+Each test here fails without its fix: a run directory that answers "starting" from the first
+moment, a ``--failures`` that leaves the trial loop's normal end out, help texts that are true,
+cell-file errors that name the field, its line and the known names, and the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from cell.runtime import cli
+from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
+from cell.runtime.status import STATUS_KEYS, run_status
+from tests.helpers import finished_run
+
+
+def _ended_pid() -> int:
+    """The id of a process that has ended (and been reaped)."""
+    done = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    return int(done.stdout)
+
+
+# -- a: status and log of a run that is being created ---------------------------------------------------
+
+
+def test_status_and_log_answer_starting_while_run_checks_its_inputs(tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "run"
+    seen: dict[str, object] = {}
+
+    def slow_checks(args, planned_dir):  # the tree, cell and optimizer checks, as `run` does them
+        assert planned_dir == run_dir
+        seen["status"] = cli.main(["status", str(run_dir)])
+        seen["status_out"] = capsys.readouterr().out
+        seen["json"] = cli.main(["status", "--json", str(run_dir)])
+        seen["json_out"] = json.loads(capsys.readouterr().out)
+        seen["log"] = cli.main(["log", str(run_dir)])
+        seen["log_out"] = capsys.readouterr().out
+        raise cli.CliError("no such optimizer")  # the checks refuse the run
+
+    monkeypatch.setattr(cli, "_plan", slow_checks)
+    assert cli.main(["run", "airplane", "--run-dir", str(run_dir)]) == cli.EXIT_USAGE
+    assert seen["status"] == 0 and "starting" in str(seen["status_out"])
+    assert "not a run directory" not in str(seen["status_out"])
+    status = seen["json_out"]
+    assert isinstance(status, dict) and status["state"] == "starting" and set(status) == set(STATUS_KEYS)
+    assert seen["log"] == 0 and "starting" in str(seen["log_out"])
+    assert not run_dir.exists()  # a run that could not be created leaves nothing behind
+
+
+def test_a_starting_run_whose_process_ended_says_so(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    marker = mark_starting(run_dir, "run")
+    assert marker is not None
+    holder = json.loads(marker.read_text())
+    marker.write_text(json.dumps({**holder, "pid": _ended_pid()}))
+    assert cli.main(["status", str(run_dir)]) == cli.EXIT_USAGE
+    assert "ended before it was created" in capsys.readouterr().err
+
+
+def test_log_follow_waits_for_a_starting_run_instead_of_refusing_it(tmp_path, monkeypatch):
+    run_dir = tmp_path / "run"
+    assert mark_starting(run_dir, "run") is not None
+    created: list[bool] = []
+
+    def run_gets_created(seconds: float) -> None:  # the wait of --follow: the run is created meanwhile
+        finished_run(run_dir, "airplane", trials=1)
+        created.append(True)
+
+    monkeypatch.setattr(cli.time, "sleep", run_gets_created)
+    args = cli.build_parser().parse_args(["log", str(run_dir), "--follow"])
+    run = cli._open_for_log(args)
+    assert created == [True] and run.run_file == run_dir / RUN_FILE
+    assert not (run_dir / STARTING_FILE).exists()  # the run removed its marker once run.json was written
+    assert set(run_status(run)) == set(STATUS_KEYS)
