@@ -11,7 +11,10 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from cell.runtime import cli
+from cell.runtime.log_query import TrialLoopEnd
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
 from cell.runtime.status import STATUS_KEYS, run_status
 from tests.helpers import finished_run
@@ -77,3 +80,45 @@ def test_log_follow_waits_for_a_starting_run_instead_of_refusing_it(tmp_path, mo
     assert created == [True] and run.run_file == run_dir / RUN_FILE
     assert not (run_dir / STARTING_FILE).exists()  # the run removed its marker once run.json was written
     assert set(run_status(run)) == set(STATUS_KEYS)
+
+
+# -- b: --failures leaves the trial loop's normal end out -----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def clean_run(tmp_path_factory):
+    """A finished run of two trials on the simulated cell, without faults."""
+    run, outcome = finished_run(tmp_path_factory.mktemp("clean") / "run", "airplane", trials=2)
+    assert outcome.state == "completed"
+    return run
+
+
+def test_failures_of_a_clean_run_leave_out_the_trial_loops_normal_end(clean_run, capsys):
+    assert cli.main(["log", str(clean_run.path), "--failures"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and "no matching log lines" in captured.err
+    assert cli.main(["log", str(clean_run.path), "--status", "FAILURE"]) == 0  # every change to FAILURE
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[6] for line in lines] == ["trials_remaining", "one_trial", "trial_loop"]
+
+
+def _status(node: str, behaviour: str, tick: int = 7, to: str = "FAILURE") -> dict[str, object]:
+    return {"event": "status", "session": 0, "tick": tick, "node": node, "behaviour": behaviour, "to": to}
+
+
+def test_a_trial_loop_that_ends_on_a_failed_trial_is_a_failure():
+    loop = "run.all.trial_loop"
+    end = TrialLoopEnd()
+    normal = [
+        _status(f"{loop}.one_trial.trials_remaining", "TrialsRemaining"),
+        _status(f"{loop}.one_trial", "Sequence"),
+        _status(loop, "KeepRunningUntilFailure"),
+        _status("run.all", "Fallback"),  # above the loop: a failure of its own
+    ]
+    assert [end(r) for r in normal] == [True, True, True, False]
+    aborted = [  # too many failed trials: record_failed_trial fails, and the loop with it
+        _status(f"{loop}.one_trial.or.record_failed_trial", "RecordFailedTrial", tick=9),
+        _status(f"{loop}.one_trial", "Sequence", tick=9),
+        _status(loop, "KeepRunningUntilFailure", tick=9),
+    ]
+    assert [end(r) for r in aborted] == [False, False, False]

@@ -145,8 +145,19 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_log(args: argparse.Namespace) -> int:
-    """``paperbot log``: the tick log's lines, filtered; the whole tree at a tick; a Groot2 replay file."""
-    from cell.runtime.log_query import LogFilter, format_record, parse_statuses, parse_time_bound
+    """``paperbot log``: the tick log's lines, filtered; the whole tree at a tick; a Groot2 replay file.
+
+    ``--failures`` shows the changes to FAILURE but the trial loop's normal end (its condition
+    failing once every trial is done, and its ancestors up to the loop in that tick:
+    :class:`cell.runtime.log_query.TrialLoopEnd`); ``--status FAILURE`` shows every one.
+    """
+    from cell.runtime.log_query import (
+        LogFilter,
+        TrialLoopEnd,
+        format_record,
+        parse_statuses,
+        parse_time_bound,
+    )
     from cell.runtime.rundir import lock_holder_alive
     from cell.runtime.ticklog_reader import follow_tick_log, read_tick_log
 
@@ -173,10 +184,11 @@ def cmd_log(args: argparse.Namespace) -> int:
         records = follow_tick_log(run.tick_log_file, live=lambda: bool(lock_holder_alive(run.path)))
     else:
         records = read_tick_log(run.tick_log_file, trial=args.trial, tick=args.tick)
+    loop_end = TrialLoopEnd() if args.only_failures else None
     shown = 0
     try:
         for record in records:
-            if not query.shows(record):
+            if not query.shows(record) or (loop_end is not None and loop_end(record)):
                 continue
             shown += 1
             print(json.dumps(record) if args.json else format_record(record), flush=args.follow)

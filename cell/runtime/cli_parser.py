@@ -146,7 +146,14 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         default=None,
         help="only changes to these statuses: RUNNING, SUCCESS, FAILURE, INVALID (comma list)",
     )
-    log.add_argument("--failures", dest="only_failures", action="store_true", help="only changes to FAILURE")
+    log.add_argument(
+        "--failures",
+        dest="only_failures",
+        action="store_true",
+        help="only changes to FAILURE, leaving out the trial loop's normal end: once every trial is done "
+        "its condition (trials_remaining) fails, and so do its parents up to the loop (one_trial, "
+        "trial_loop) in that tick; --status FAILURE shows those too",
+    )
     log.add_argument(
         "--session", type=int, default=None, help="only this session (0 the first run, 1 the first resume...)"
     )

@@ -117,6 +117,45 @@ class LogFilter:
         return True
 
 
+LOOP_CONDITION = "TrialsRemaining"
+"""The trial loop's condition: it fails, by design, once every planned trial is done."""
+LOOP_NODE = "KeepRunningUntilFailure"
+"""The trial loop itself: it ends when its trial fails, which the condition's failure makes it do."""
+
+
+class TrialLoopEnd:
+    """Tells the trial loop's normal end apart from failures, for ``paperbot log --failures``.
+
+    The rule: when every planned trial is done, the loop's condition (a ``TrialsRemaining`` node)
+    goes to FAILURE, and in the same tick its ancestors up to the loop (the nearest
+    ``KeepRunningUntilFailure``) go to FAILURE with it (``trials_remaining INVALID -> FAILURE``,
+    ``one_trial SUCCESS -> FAILURE``, ``trial_loop RUNNING -> FAILURE``). Those changes are how
+    the loop ends, not failures; every other change to FAILURE is one, a trial loop that ends
+    because a trial could not be recorded included. Records are read in the log's order, in
+    which a node's change comes before its parent's in the same tick, so ``--follow`` applies
+    the rule as the lines come.
+    """
+
+    def __init__(self) -> None:
+        """Nothing seen yet."""
+        self._end: tuple[tuple[Any, Any], str] | None = None  # ((session, tick), the condition's path)
+
+    def __call__(self, record: dict[str, Any]) -> bool:
+        """Whether ``record`` is part of the loop's normal end."""
+        if record.get("event") != "status" or record.get("to") != "FAILURE":
+            return False
+        when_ = (record.get("session"), record.get("tick"))
+        node = str(record.get("node", ""))
+        if record.get("behaviour") == LOOP_CONDITION:
+            self._end = (when_, node)
+            return True
+        if self._end is None or self._end[0] != when_ or not self._end[1].startswith(node + "."):
+            return False
+        if record.get("behaviour") == LOOP_NODE:
+            self._end = None  # the loop has ended: what fails above it is a failure
+        return True
+
+
 def when(record: dict[str, Any]) -> str:
     """The record's time: simulated seconds on a simulated cell, else the wall clock's time of day."""
     if record.get("sim_time") is not None:
