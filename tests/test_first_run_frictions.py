@@ -7,6 +7,7 @@ cell-file errors that name the field, its line and the known names, and the rest
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -122,3 +123,32 @@ def test_a_trial_loop_that_ends_on_a_failed_trial_is_a_failure():
         _status(loop, "KeepRunningUntilFailure", tick=9),
     ]
     assert [end(r) for r in aborted] == [False, False, False]
+
+
+# -- c: report's and cell check's help and hints are true ---------------------------------------------
+
+
+def _help_of(*command: str) -> str:
+    parser = cli.build_parser()
+    for name in command:  # down the subcommands: parse_args would print and exit
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    return " ".join(parser.format_help().split())
+
+
+def test_report_help_says_what_is_written_and_text_writes_nothing(clean_run, tmp_path, capsys):
+    text = _help_of("report")
+    assert "default RUN_DIR/report" not in text and "without it nothing is written" in text
+    assert "--text" in text and "no plots or report.md even with --out" in text
+    out = tmp_path / "report"
+    assert cli.main(["report", str(clean_run.path), "--out", str(out), "--text"]) == 0
+    assert not out.exists() and "trial" in capsys.readouterr().out
+    assert cli.main(["report", str(clean_run.path)]) == 0
+    assert f"--out DIR (e.g. {clean_run.path / 'report'})" in capsys.readouterr().err
+    assert not (clean_run.path / "report").exists()
+
+
+def test_cell_check_of_a_missing_file_suggests_what_cell_check_takes(capsys):
+    assert cli.main(["cell", "check", "nothere.yaml"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "no such cell file" in err and "--cell" not in err and "paperbot cell check sim" in err

@@ -254,7 +254,12 @@ def _show_tree_at(run: RunDirectory, args: argparse.Namespace, statuses: frozens
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """``paperbot report``: the status and every trial, one line each; with --out, the plots and report.md."""
+    """``paperbot report``: the status and every trial, one line each; with --out, the plots and report.md.
+
+    Without ``--out`` nothing is written (the run directory is only read; it may be read-only, or
+    in use), and a line on stderr says how to get the plots; ``--text`` prints the lines only,
+    without that hint and without writing, even with ``--out``.
+    """
     from cell.runtime.run_store import open_run_store, study_entry
 
     run = RunDirectory.open(args.run_dir)
@@ -263,7 +268,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     print()
     if run.store_file.exists() or study_entry(run.read()):
         _print_trials(open_run_store(run, readonly=True), status.get("reward_unit"))
-    if args.out is None:  # a report only reads the run: a run directory may be read-only, or in use
+    if args.out is None or args.text_only:  # a report only reads the run: it may be read-only, or in use
+        if not args.text_only:
+            print(
+                f"plots and report.md: paperbot report {run.path} --out DIR (e.g. {run.path / 'report'})",
+                file=sys.stderr,
+            )
         return EXIT_OK
     from cell.runtime.report import write_report
 
@@ -338,6 +348,11 @@ def cmd_cell_check(args: argparse.Namespace) -> int:
     """``paperbot cell check [--connect]``: validate the file; with --connect, ask each device."""
     from cell.tasks import load_cell_config
 
+    if args.cell != "sim" and not Path(args.cell).is_file():
+        raise CliError(
+            f"{args.cell}: no such cell file ('paperbot cell check sim' checks the simulated cell; "
+            "cell/examples/ holds real cells' files to start from)"
+        )
     config = load_cell_config(args.cell)
     rows = config.device_types()
     devices = ", ".join(

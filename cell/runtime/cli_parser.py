@@ -181,15 +181,23 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     report = sub.add_parser(
         "report",
         help="a run's trials, plots and Markdown summary",
-        description="Status and one line per trial; then PNG plots (reward, landings or force traces, "
-        "failures, time per trial, the best design) and report.md, drawn headless.",
+        description="Status and one line per trial; with --out DIR, also PNG plots (reward, landings or "
+        "force traces, failures, time per trial, the best design) and report.md in DIR, drawn headless.",
     )
     report.add_argument("run_dir")
     report.add_argument(
-        "--out", default=None, help="folder for the plots and report.md (default RUN_DIR/report)"
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="also write the plots and report.md into DIR (e.g. RUN_DIR/report); without it nothing "
+        "is written: the run directory is only read",
     )
     report.add_argument(
-        "--text", dest="text_only", action="store_true", help="only the status and the trial lines"
+        "--text",
+        dest="text_only",
+        action="store_true",
+        help="print only the status and the trial lines: no plots or report.md even with --out, and "
+        "no hint on stderr of how to get them",
     )
     report.set_defaults(func=commands["cmd_report"])
 
@@ -269,7 +277,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
 
     cell = sub.add_parser("cell", help="check a cell file").add_subparsers(dest="cell_command", required=True)
     cell_check = cell.add_parser("check", help="validate a cell YAML file (and connect to its devices)")
-    cell_check.add_argument("cell")
+    cell_check.add_argument("cell", help="a cell YAML file, or 'sim' for the simulated airplane cell")
     cell_check.add_argument(
         "--connect",
         action="store_true",
