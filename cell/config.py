@@ -18,10 +18,12 @@ Errors name the file, the field and (where YAML knows it) the line:
 
 from __future__ import annotations
 
+import difflib
 import ipaddress
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import serial
 import yaml
@@ -562,24 +564,91 @@ def _line_of(node: yaml.Node | None, path: tuple) -> int | None:
     return line
 
 
+def _model_in(annotation: Any, data: object) -> Any:
+    """The model an annotation holds for ``data``: a union's member whose ``type`` is ``data``'s, else its only model."""
+    args = get_args(annotation)
+    if args and get_origin(annotation) is Annotated:
+        return _model_in(args[0], data)
+    if get_origin(annotation) in (Union, UnionType):
+        models = [m for m in args if isinstance(m, type) and issubclass(m, BaseModel)]
+        tag = data.get("type") if isinstance(data, dict) else None
+        tagged = [
+            m
+            for m in models
+            if "type" in m.model_fields and tag in get_args(m.model_fields["type"].annotation)
+        ]
+        return tagged[0] if tagged else models[0] if len(models) == 1 else None
+    return annotation
+
+
+def _fields_at(model: type[BaseModel], path: tuple, data: object) -> list[str]:
+    """The field names of the mapping at ``path`` in the cell (``data`` picks a device's type); [] if not a model."""
+    node: Any = model
+    for part in path:
+        if not (isinstance(node, type) and issubclass(node, BaseModel)) or str(part) not in node.model_fields:
+            return []
+        data = data.get(str(part)) if isinstance(data, dict) else None
+        node = _model_in(node.model_fields[str(part)].annotation, data)
+    return list(node.model_fields) if isinstance(node, type) and issubclass(node, BaseModel) else []
+
+
+def _unknown_field(model: type[BaseModel], path: tuple, data: object) -> str:
+    """``unknown field 'misfed' (did you mean 'misfeed'?)``, with the known names where there are few."""
+    known = [name for name in _fields_at(model, path[:-1], data) if name != "type"]
+    name = str(path[-1])
+    close = difflib.get_close_matches(name, known, n=1)
+    hint = f"did you mean {close[0]!r}?" if close else ""
+    if known and (not close or path[:1] == ("faults",)):
+        hint += ("; " if hint else "") + "known: " + ", ".join(known)
+    return f"unknown field {name!r}" + (f" ({hint})" if hint else "")
+
+
+def _length_problems(items: list[dict[str, Any]]) -> dict[tuple, str]:
+    """A list of numbers too short, one message per field (pydantic says it once per missing number)."""
+    missing: dict[tuple, list[int]] = {}
+    for item in items:
+        loc = item["loc"]
+        if item["type"] == "missing" and loc and isinstance(loc[-1], int):
+            missing.setdefault(tuple(loc[:-1]), []).append(loc[-1])
+    return {
+        field: f"needs {max(indexes) + 1} numbers, got {min(indexes)}" for field, indexes in missing.items()
+    }
+
+
 def _explain(
-    error: ValidationError, source: str, root: yaml.Node | None, tags: frozenset[str]
+    error: ValidationError,
+    source: str,
+    root: yaml.Node | None,
+    tags: frozenset[str],
+    model: type[BaseModel],
+    data: object,
 ) -> CellConfigError:
     lines = []
-    for item in error.errors():
+    items = error.errors()
+    short = _length_problems(items)
+    said: set[tuple] = set()
+    for item in items:
         path = tuple(p for p in item["loc"] if p not in tags)  # drop the union's tag
+        message = item["msg"]
+        loc = tuple(item["loc"])
+        if loc[:-1] in short and item["type"] == "missing":  # one line for the list, at its own line
+            if loc[:-1] in said:
+                continue
+            said.add(loc[:-1])
+            path, message = path[:-1], short[loc[:-1]]
         if item["type"] == "value_error" and not path:  # a whole-cell check names its field first
-            head, colon, rest = item["msg"].removeprefix("Value error, ").partition(": ")
+            head, colon, rest = message.removeprefix("Value error, ").partition(": ")
             if colon and head.isidentifier():
-                path, item["msg"] = (head,), rest
+                path, message = (head,), rest
         field = ".".join(str(p) for p in path) or "(top level)"
         line = _line_of(root, path)
         where = f"{source}:{line}" if line else source
-        message = item["msg"]
         if item["type"] == "union_tag_invalid":
-            message = f"unknown device type {item.get('input', {}).get('type')!r}; " + message
+            ctx = item.get("ctx", {})
+            known = str(ctx.get("expected_tags", ""))
+            message = f"unknown device type {ctx.get('tag')!r}" + (f" (known: {known})" if known else "")
         elif item["type"] == "extra_forbidden":
-            message = "unknown field"
+            message = _unknown_field(model, path, data)
         lines.append(f"{where}: {field}: {message}")
     return CellConfigError("\n".join(lines))
 
@@ -600,7 +669,7 @@ def parse_cell(data: object, source: str = "<cell>", root: yaml.Node | None = No
     try:
         return model.model_validate(data)  # type: ignore[return-value]
     except ValidationError as exc:
-        raise _explain(exc, source, root, tags) from None
+        raise _explain(exc, source, root, tags, model, data) from None
 
 
 _PLUGIN_MODELS: dict[tuple[str, tuple[str, ...]], type[_CellBase]] = {}

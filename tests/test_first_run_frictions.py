@@ -14,10 +14,14 @@ import sys
 
 import pytest
 
+from cell.config import CellConfigError
+from cell.devices.fault_rates import FAULT_KINDS
 from cell.runtime import cli
 from cell.runtime.log_query import TrialLoopEnd
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
+from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import STATUS_KEYS, run_status
+from cell.tasks import load_cell_config
 from tests.helpers import finished_run
 
 
@@ -152,3 +156,49 @@ def test_cell_check_of_a_missing_file_suggests_what_cell_check_takes(capsys):
     assert cli.main(["cell", "check", "nothere.yaml"]) == cli.EXIT_USAGE
     err = capsys.readouterr().err
     assert "no such cell file" in err and "--cell" not in err and "paperbot cell check sim" in err
+
+
+# -- f: cell-file errors: one line per problem, naming the field, its line and the known names ------------
+
+LAB = """\
+name: lab-sim
+tick_hz: 10
+devices:
+  folder:  {type: sim_arm, tool: gripper, park: [200, 250]}
+  presser: {type: sim_arm, tool: presser, park: [450, 250, 300], speeed_mm_s: 100}
+  feeder:  {type: laser_feeder}
+  holders: {type: sim_holder_rack, count: 200, slot: [600, 150, 40]}
+  cameras: {type: sim_cameras}
+faults: {misfed: 0.1, fold_slip: 0.1}
+"""
+
+
+def test_cell_file_errors_name_the_field_its_line_and_the_known_names(tmp_path):
+    path = tmp_path / "lab.yaml"
+    path.write_text(LAB)
+    with pytest.raises(CellConfigError) as error:
+        load_cell_config(path)
+    lines = str(error.value).splitlines()
+    assert sorted(lines) == sorted(
+        [
+            f"{path}:4: devices.folder.park: needs 3 numbers, got 2",
+            f"{path}:5: devices.presser.speeed_mm_s: unknown field 'speeed_mm_s' (did you mean 'speed_mm_s'?)",
+            f"{path}:6: devices.feeder: unknown device type 'laser_feeder' (known: 'sim_feeder', 'ipp_feeder')",
+            f"{path}:9: faults.misfed: unknown field 'misfed' (did you mean 'misfeed'?; known: "
+            + ", ".join(FAULT_KINDS)
+            + ")",
+        ]
+    )
+
+
+def test_a_cell_of_another_task_is_refused_in_plain_words(tmp_path):
+    path = tmp_path / "lab.yaml"
+    path.write_text(
+        LAB.replace("[200, 250]", "[200, 250, 300]")
+        .replace(", speeed_mm_s: 100", "")
+        .replace("laser_feeder", "sim_feeder")
+        .replace("misfed", "misfeed")
+    )
+    with pytest.raises(PlanError) as error:
+        plan_run("gripper", cell=str(path), run_dir=tmp_path / "run")
+    assert str(error.value) == f"{path}: the cell of the airplane task cannot run the gripper task"

@@ -191,7 +191,7 @@ def plan_run(
     task_name = _task_of(tree_file, tree.tasks, space)
     cell_config = load_cell_config(cell, task_name)
     if cell_config.task != task_name:
-        raise PlanError(f"{cell}: a {cell_config.task} cell cannot run the {task_name} task")
+        raise PlanError(f"{cell}: the cell of the {cell_config.task} task cannot run the {task_name} task")
     if object_size_cm is not None:
         if not isinstance(cell_config, GripperCellConfig):
             raise PlanError("--object-size is for the gripper task (the object on the load cells)")
