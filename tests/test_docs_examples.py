@@ -1,12 +1,13 @@
-"""The README's worked examples, run as written on the simulated cell, their shown output checked.
+"""The documentation's worked examples, run as written on the simulated cell, their shown output checked.
 
-The sections "Debugging a run tick by tick" and "Editing a tree to add a recovery step" are a
-session at a shell: each ``$ command`` line is run (in order, in a fresh folder beside a copy of
-``trees/``), a ``diff`` block is applied to the file the section copied, and every output line the
-README shows must appear in the command's output, in order. Tick numbers may differ by a few
+The pages ``docs/debugging.md`` ("Debugging a run tick by tick") and ``docs/editing-a-tree.md``
+("Editing a tree to add a recovery step"), in that order, are one session at a shell: each
+``$ command`` line of a page's code blocks is run (in order, in a fresh folder beside a copy of
+``trees/``), a ``diff`` block is applied to the file the page copied, and every output line the
+page shows must appear in the command's output, in order. Tick numbers may differ by a few
 from machine to machine (the tree ticks on while the simulated clock waits for the camera
-pipeline), and the README says so: numbers are compared masked, and a tick the README names
-in a later command is replaced by the tick the run really had on the line the README shows.
+pipeline), and the page says so: numbers are compared masked, and a tick the page names
+in a later command is replaced by the tick the run really had on the line the page shows.
 """
 
 from __future__ import annotations
@@ -23,13 +24,7 @@ import pytest
 pytestmark = pytest.mark.slow(seconds=40)
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("## Debugging a run tick by tick", "## Editing a tree to add a recovery step")
-
-
-def section(text: str, heading: str) -> str:
-    start = text.index(heading)
-    end = text.find("\n## ", start + len(heading))
-    return text[start : end if end != -1 else None]
+PAGES = ("docs/debugging.md", "docs/editing-a-tree.md")
 
 
 def blocks(text: str) -> list[tuple[str, list[str]]]:
@@ -59,7 +54,7 @@ def masked(line: str) -> str:
 def expect_in_order(shown: list[str], actual: list[str]) -> dict[str, str]:
     """Every shown line (masked; ``...`` lines skipped, a line's ``...`` ends its prefix) in ``actual``, in order.
 
-    Returns the tick numbers of the README lines mapped to those of the matching output lines.
+    Returns the tick numbers of the page's lines mapped to those of the matching output lines.
     """
     ticks: dict[str, str] = {}
     at = 0
@@ -71,17 +66,17 @@ def expect_in_order(shown: list[str], actual: list[str]) -> dict[str, str]:
         for k in range(at, len(actual)):
             got = masked(actual[k])
             if got.startswith(want) if prefix else got == want:
-                for readme_tick, real_tick in zip(
+                for shown_tick, real_tick in zip(
                     re.findall(r"\btick\s+(\d+)", line),
                     re.findall(r"\btick\s+(\d+)", actual[k]),
                     strict=False,
                 ):
-                    ticks.setdefault(readme_tick, real_tick)
+                    ticks.setdefault(shown_tick, real_tick)
                 at = k + 1
                 break
         else:
             raise AssertionError(
-                f"README line not in the output (in order):\n{line}\n--- output:\n" + "\n".join(actual)
+                f"line of the page not in the output (in order):\n{line}\n--- output:\n" + "\n".join(actual)
             )
     return ticks
 
@@ -90,20 +85,19 @@ def apply_diff(path: Path, diff: list[str]) -> None:
     old = "\n".join(line[1:] for line in diff if line.startswith(("-", " "))) + "\n"
     new = "\n".join(line[1:] for line in diff if line.startswith(("+", " "))) + "\n"
     text = path.read_text()
-    assert text.count(old) == 1, f"the README's diff does not apply to {path.name}"
+    assert text.count(old) == 1, f"the page's diff does not apply to {path.name}"
     path.write_text(text.replace(old, new))
 
 
-def test_the_readme_debugging_and_tree_editing_examples_work_as_written(tmp_path):
-    readme = (REPO / "README.md").read_text()
+def test_the_debugging_and_tree_editing_pages_work_as_written(tmp_path):
     shutil.copytree(REPO / "trees", tmp_path / "trees", ignore=shutil.ignore_patterns("__pycache__", "*.py"))
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     env.pop("DISPLAY", None)
     ticks: dict[str, str] = {}
     copied: Path | None = None
     ran = 0
-    for heading in SECTIONS:
-        for lang, lines in blocks(section(readme, heading)):
+    for page in PAGES:
+        for lang, lines in blocks((REPO / page).read_text()):
             if lang == "diff":
                 assert copied is not None, "a diff before the file it edits was copied"
                 apply_diff(copied, lines)
@@ -111,8 +105,8 @@ def test_the_readme_debugging_and_tree_editing_examples_work_as_written(tmp_path
             commands = [i for i, line in enumerate(lines) if line.startswith("$ ")]
             for n, i in enumerate(commands):
                 command = lines[i][2:]
-                for readme_tick, real_tick in ticks.items():
-                    command = re.sub(rf"\b{readme_tick}\b", real_tick, command)
+                for shown_tick, real_tick in ticks.items():
+                    command = re.sub(rf"\b{shown_tick}\b", real_tick, command)
                 shown = lines[i + 1 : commands[n + 1] if n + 1 < len(commands) else len(lines)]
                 result = subprocess.run(
                     command, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300

@@ -1,0 +1,162 @@
+"""The documentation site against the code: commands that parse, a CLI reference that covers the parser.
+
+Every ``paperbot`` command line shown in a code block of README.md or of a page under ``docs/``
+must parse with the real argument parser (:func:`cell.runtime.cli.build_parser`), so that a page
+showing an option that does not exist, or a value of the wrong type, fails here. The rule that
+picks and reads those lines:
+
+- a line of a fenced code block is a command line when, after an optional ``$ `` prompt and an
+  optional ``nohup``, it starts with ``paperbot``; blocks marked ```` ```text ```` are usage
+  synopses or output (``paperbot run {airplane|gripper|TREE.xml} [--cell ...]``), not commands,
+  and are left out. Also a command line: a line outside code blocks that is one inline code span holding a
+  command (`` `paperbot bench ...` ``, as the results pages give each table's command);
+- the command ends at a shell comment (`` #``) or operator (``|``, ``&``, ``;``, ``>``, ``2>``);
+  the rest is split as a shell would (:func:`shlex.split`);
+- a placeholder, a word in capitals, digits and underscores with an optional file extension
+  (``RUN_DIR``, ``N``, ``TREE.xml``, ``CELL.yaml``), is replaced by ``1``, which every argument
+  here accepts (a path, a name, a count, a rate);
+- ``--help`` lines must exit 0; every other line must parse.
+
+The CLI reference page is rendered by the MkDocs hook ``docs/hooks/cli_reference.py``; its
+render function must name every command and subcommand of the parser and every option of each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from cell.runtime.cli import build_parser
+from cell.runtime.status import STATUS_KEYS
+
+REPO = Path(__file__).resolve().parents[1]
+PAGES = sorted([REPO / "README.md", *(REPO / "docs").rglob("*.md")])
+_PROMPT = re.compile(r"^(?:\$ )?(?:nohup )?(paperbot(?: .*)?)$")
+_INLINE = re.compile(r"^`(paperbot [^`]*)`$")
+_END = re.compile(r"\s(?:#|\||&|;|\d*>)")
+_PLACEHOLDER = re.compile(r"^[A-Z][A-Z0-9_]*(?:\.[a-z]+)?$")
+
+
+def code_blocks(text: str) -> list[tuple[str, list[str]]]:
+    """The fenced code blocks of ``text``, indented ones (in a list or a note) included: (language, lines)."""
+    found = re.findall(r"^( *)```(\w*)\n(.*?)^\1```", text, flags=re.S | re.M)
+    return [(lang, [line.removeprefix(indent) for line in body.splitlines()]) for indent, lang, body in found]
+
+
+def command_lines() -> list[tuple[str, str]]:
+    """(``page:line``, command) for every paperbot command line of the pages, by the module's rule."""
+    commands = []
+    for page in PAGES:
+        for lang, lines in code_blocks(page.read_text()):
+            if lang == "text":
+                continue
+            for line in lines:
+                match = _PROMPT.match(line.strip())
+                if match:
+                    commands.append((f"{page.relative_to(REPO)}: {line.strip()}", match.group(1)))
+        for line in page.read_text().splitlines():
+            if (match := _INLINE.match(line.strip())) and "```" not in line:
+                commands.append((f"{page.relative_to(REPO)}: {line.strip()}", match.group(1)))
+    return commands
+
+
+def arguments(command: str) -> list[str]:
+    """The command's arguments after ``paperbot``, cut at a comment or an operator, placeholders filled in."""
+    end = _END.search(command)
+    words = shlex.split(command[: end.start()] if end else command)[1:]
+    return ["1" if _PLACEHOLDER.match(word) else word for word in words]
+
+
+COMMANDS = command_lines()
+
+
+def test_the_pages_show_commands_to_check():
+    assert len(COMMANDS) >= 40, COMMANDS
+    shown = {words[0] for _, command in COMMANDS if (words := arguments(command))}
+    assert {"run", "resume", "status", "log", "report", "tree", "cell", "emulate", "bench"} <= shown
+
+
+@pytest.mark.parametrize(("where", "command"), COMMANDS, ids=[where for where, _ in COMMANDS])
+def test_every_command_in_the_docs_parses(where, command, capsys):
+    args = arguments(command)
+    try:
+        build_parser().parse_args(args)
+    except SystemExit as exc:
+        if "--help" in args or "-h" in args:
+            assert exc.code == 0
+            return
+        raise AssertionError(f"{where}\n{capsys.readouterr().err}") from None
+
+
+def test_the_rule_catches_a_wrong_option_and_a_wrong_value():
+    for bad in (
+        "paperbot run airplane --trails 5",
+        "paperbot log RUN_DIR --trial two",
+        "paperbot tree TREE.xml",
+    ):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(arguments(bad))
+    assert arguments("$ paperbot log RUN_DIR --trial N | grep x  # y"[2:]) == ["log", "1", "--trial", "1"]
+
+
+def _hook():
+    spec = importlib.util.spec_from_file_location(
+        "cli_reference", REPO / "docs" / "hooks" / "cli_reference.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _subcommands(
+    parser: argparse.ArgumentParser, prog: str = "paperbot"
+) -> dict[str, argparse.ArgumentParser]:
+    """Every command that runs something, ``paperbot tree check`` -> its parser, found independently of the hook."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return {prog: parser}
+    found = {}
+    for name, child in subs[0].choices.items():
+        found.update(_subcommands(child, f"{prog} {name}"))
+    return found
+
+
+def test_the_cli_reference_names_every_command_and_option():
+    hook = _hook()
+    page = hook.render()
+    commands = _subcommands(build_parser())
+    assert len(commands) >= 12
+    for prog, parser in commands.items():
+        section = page.split(f"## {prog}\n", 1)
+        assert len(section) == 2, f"{prog} has no section in the CLI reference"
+        own = section[1].split("\n## ", 1)[0]
+        for action in parser._actions:
+            for option in action.option_strings:
+                if option not in ("-h", "--help"):
+                    assert f"`{option}" in own, f"{prog}: {option} is not in its section"
+    page_source = (REPO / "docs" / "cli.md").read_text()
+    assert hook.MARKER in page_source
+    assert hook.on_page_markdown(page_source, None, None, None).count("\n## paperbot ") == len(commands)
+
+
+def test_the_interfaces_page_gets_both_schemas_and_every_status_key():
+    hook = _hook()
+    source = (REPO / "docs" / "architecture" / "interfaces.md").read_text()
+    rendered = hook.on_page_markdown(source, None, None, None)
+    assert hook.SQLITE_MARKER not in rendered and hook.STUDY_MARKER not in rendered
+    assert "CREATE TABLE IF NOT EXISTS trials" in rendered and "CREATE TABLE paperbot_study" in rendered
+    for key in STATUS_KEYS:
+        assert f'"{key}"' in source or f"`{key}`" in source, f"status key {key} is not on the interfaces page"
+
+
+def test_the_readme_links_into_the_docs_resolve():
+    readme = (REPO / "README.md").read_text()
+    links = re.findall(r"\]\(((?:docs/|LICENSE)[^)#]*)(?:#[^)]*)?\)", readme)
+    assert len(links) >= 10
+    for link in links:
+        assert (REPO / link).exists(), link
