@@ -125,7 +125,11 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         "status", help="state of a run", description="State, counts and best trial of a run."
     )
     status.add_argument("run_dir")
-    status.add_argument("--json", action="store_true", help="one JSON object (the interface of DESIGN.md)")
+    status.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object, an interface other tools rely on (docs/architecture/interfaces.md, 'Status JSON')",
+    )
     status.set_defaults(func=commands["cmd_status"])
 
     log = sub.add_parser(
