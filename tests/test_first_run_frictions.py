@@ -202,3 +202,37 @@ def test_a_cell_of_another_task_is_refused_in_plain_words(tmp_path):
     with pytest.raises(PlanError) as error:
         plan_run("gripper", cell=str(path), run_dir=tmp_path / "run")
     assert str(error.value) == f"{path}: the cell of the airplane task cannot run the gripper task"
+
+
+# -- g: the tree check names the command that prints the <TreeNodesModel> block --------------------------
+
+UNDECLARED = """\
+<?xml version="1.0" encoding="UTF-8"?>
+<root BTCPP_format="4">
+    <BehaviorTree ID="Main">
+        <Sequence name="main">
+            <Fold name="fold" side="left" design="{design}"/>
+        </Sequence>
+    </BehaviorTree>
+</root>
+"""
+
+
+def test_an_undeclared_node_names_the_command_whose_block_declares_it(tmp_path, capsys):
+    path = tmp_path / "mine.xml"
+    path.write_text(UNDECLARED)
+    assert cli.main(["tree", "check", str(path)]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"'paperbot tree model {path}' prints the block" in err and "model_xml" not in err
+    assert cli.main(["tree", "model", str(path)]) == 0
+    block = capsys.readouterr().out
+    assert (
+        block.startswith("<TreeNodesModel>")
+        and '<Action ID="Fold">' in block
+        and "ProposeDesign" not in block
+    )
+    path.write_text(
+        UNDECLARED.replace("    <BehaviorTree", block + "    <BehaviorTree", 1)
+    )  # as the message says
+    assert cli.main(["tree", "check", str(path)]) == 0
+    assert capsys.readouterr().out.strip() == f"{path}: ok"

@@ -407,7 +407,8 @@ def test_custom_nodes_must_be_declared() -> None:
         (
             line_of(path, 'name="fold"'),
             "custom node 'Fold' is not declared in <TreeNodesModel>; declare it "
-            "(trees.loader.model_xml writes the block) so that BT.CPP and Groot2 can read this file",
+            f"('paperbot tree model {path}' prints the block to put under <root>) so that BT.CPP and "
+            "Groot2 can read this file",
         ),
     ]
 

@@ -118,8 +118,9 @@ class _ModelChecker:
             if tag not in declared:
                 self.error(
                     element,
-                    f"custom node '{tag}' is not declared in <TreeNodesModel>; declare it (trees.loader."
-                    "model_xml writes the block) so that BT.CPP and Groot2 can read this file",
+                    f"custom node '{tag}' is not declared in <TreeNodesModel>; declare it ('paperbot tree "
+                    f"model {self.document.path}' prints the block to put under <root>) so that BT.CPP and "
+                    "Groot2 can read this file",
                 )
 
     def _check_model_entry(self, entry: ET.Element, declared: dict[str, ET.Element]) -> None:

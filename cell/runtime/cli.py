@@ -344,6 +344,27 @@ def cmd_tree_show(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_tree_model(args: argparse.Namespace) -> int:
+    """``paperbot tree model [TREE]``: the ``<TreeNodesModel>`` block to put under ``<root>``.
+
+    With TREE, the block declares the custom nodes (the cell's skills and the installed plug-ins')
+    that the tree uses; without, every one. It is what the tree check asks for when a node is
+    not declared, written as BT.CPP and Groot2 write it (:func:`trees.nodes_model.model_xml`).
+    """
+    from trees.builtins import BUILTIN_NODES
+    from trees.nodes_model import model_xml
+    from trees.registry import resolve_tree_file, skill_nodes
+    from trees.xml_source import read_tree_document
+
+    registry = skill_nodes()
+    if args.tree is not None:
+        document = read_tree_document(str(resolve_tree_file(args.tree)))
+        used = {element.tag for tree in document.root.iter("BehaviorTree") for element in tree.iter()}
+        registry = {tag: node for tag, node in registry.items() if tag in used}
+    print(model_xml(registry, frozenset(BUILTIN_NODES)), end="")
+    return EXIT_OK
+
+
 def cmd_cell_check(args: argparse.Namespace) -> int:
     """``paperbot cell check [--connect]``: validate the file; with --connect, ask each device."""
     from cell.tasks import load_cell_config
@@ -485,6 +506,7 @@ COMMANDS = {
         "cmd_bench",
         "cmd_tree_check",
         "cmd_tree_show",
+        "cmd_tree_model",
         "cmd_cell_check",
         "cmd_emulate_xarm",
         "cmd_emulate_grbl",

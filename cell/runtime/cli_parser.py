@@ -278,6 +278,20 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     show.add_argument("tree")
     show.add_argument("--png", default=None, help="also draw it to this PNG (needs Graphviz's dot)")
     show.set_defaults(func=commands["cmd_tree_show"])
+    model = tree.add_parser(
+        "model",
+        help="print the <TreeNodesModel> block a tree file needs (for BT.CPP and Groot2)",
+        description="Print the <TreeNodesModel> block declaring the custom nodes (the cell's skills and "
+        "the installed plug-ins'), as BT.CPP and Groot2 write it: put it under <root> in place of the "
+        "old block after adding a skill to a tree or changing one.",
+    )
+    model.add_argument(
+        "tree",
+        nargs="?",
+        default=None,
+        help="only the nodes this tree uses (task name or path; default: every one)",
+    )
+    model.set_defaults(func=commands["cmd_tree_model"])
 
     cell = sub.add_parser("cell", help="check a cell file").add_subparsers(dest="cell_command", required=True)
     cell_check = cell.add_parser("check", help="validate a cell YAML file (and connect to its devices)")
