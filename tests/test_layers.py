@@ -1,4 +1,4 @@
-"""The packages' layers (DESIGN.md): every import goes down, and no package imports one that imports it back.
+"""The packages' layers (docs/architecture/index.md, "Layers"): every import goes down, and no package imports one that imports it back.
 
 The imports are read from the source (every ``import`` and ``from ... import``, also those inside
 functions and under ``TYPE_CHECKING``), so a lazy import that runs up a layer is caught too.
