@@ -144,6 +144,17 @@ def test_the_cli_reference_names_every_command_and_option():
     assert hook.on_page_markdown(page_source, None, None, None).count("\n## paperbot ") == len(commands)
 
 
+def test_the_api_page_shows_sphinx_roles_as_code():
+    hook = _hook()
+    rendered = hook.on_page_content(
+        "the :meth:<code>~optimizer.space.DesignSpace.validate</code> of :class:<code>DesignSpace</code>",
+        None,
+        None,
+        None,
+    )
+    assert rendered == "the <code>validate</code> of <code>DesignSpace</code>"
+
+
 def test_the_interfaces_page_gets_both_schemas_and_every_status_key():
     hook = _hook()
     source = (REPO / "docs" / "architecture" / "interfaces.md").read_text()

@@ -8,12 +8,17 @@ on every build. ``render()`` is what the hook inserts; the tests call it.
 ``docs/architecture/interfaces.md`` holds ``<!-- sqlite-schema -->`` and ``<!-- study-schema -->``,
 replaced with the SQL the trial stores create their tables with (:mod:`optimizer.store`,
 :mod:`optimizer.study_schema`).
+
+The docstrings that mkdocstrings renders on the Python API page use Sphinx's cross-reference roles
+(``:meth:`~optimizer.space.DesignSpace.validate```); :func:`on_page_content` shows each as the
+code it names (``validate``, the last part only after ``~``, as Sphinx does) instead of the raw role.
 """
 
 from __future__ import annotations
 
 import argparse
 import html
+import re
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -22,6 +27,7 @@ MARKER = "<!-- cli-reference -->"
 SQLITE_MARKER = "<!-- sqlite-schema -->"
 STUDY_MARKER = "<!-- study-schema -->"
 REPO = Path(__file__).resolve().parents[2]
+_ROLE = re.compile(r":(?:py:)?(?:mod|func|class|meth|attr|data|exc|obj|const):<code>(~?)([^<]+)</code>")
 WIDTH = 100  # usage lines wrapped at this width, whatever the terminal that builds the docs
 
 
@@ -129,3 +135,10 @@ def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ANN001
         for marker, text in render_schemas().items():
             markdown = markdown.replace(marker, text)
     return markdown
+
+
+def on_page_content(html_text: str, page, config, files) -> str:  # noqa: ANN001 - MkDocs' hook signature
+    """Sphinx roles of the rendered docstrings shown as the code they name."""
+    return _ROLE.sub(
+        lambda m: f"<code>{m.group(2).rsplit('.', 1)[-1] if m.group(1) else m.group(2)}</code>", html_text
+    )
