@@ -8,20 +8,26 @@ cell-file errors that name the field, its line and the known names, and the rest
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 
 from cell.config import CellConfigError
 from cell.devices.fault_rates import FAULT_KINDS
+from cell.devices.handles import DeviceFault
+from cell.drivers import xarm_arm
+from cell.drivers.xarm_codes import controller_state_text
 from cell.runtime import cli
 from cell.runtime.log_query import TrialLoopEnd
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
 from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import STATUS_KEYS, run_status
 from cell.tasks import load_cell_config
+from skills.context import SkillContext
 from tests.helpers import finished_run
 
 
@@ -236,3 +242,51 @@ def test_an_undeclared_node_names_the_command_whose_block_declares_it(tmp_path, 
     )  # as the message says
     assert cli.main(["tree", "check", str(path)]) == 0
     assert capsys.readouterr().out.strip() == f"{path}: ok"
+
+
+# -- h: the emergency stop, the xArm's state, a resumed run --------------------------------------------
+
+
+class _StoppedController:
+    """The SDK's XArmAPI of a controller whose emergency stop stays pressed (error C1, state 4)."""
+
+    error_code = 1
+
+    def __getattr__(self, name):  # clean_warn, clean_error, motion_enable, set_mode, set_state
+        return lambda *args: 0
+
+    def get_state(self):
+        return 0, 4
+
+
+def test_an_emergency_stop_while_making_ready_says_release_it_once(monkeypatch):
+    monkeypatch.setattr(xarm_arm, "READY_TIMEOUT_S", -1.0)  # the wait has run out at its first look
+    settings = SimpleNamespace(host="127.0.0.9", tool="gripper", park=(200.0, 250.0, 300.0))
+    arm = xarm_arm.XArmArm("folder", settings)  # type: ignore[arg-type]
+    arm._api = _StoppedController()
+    with pytest.raises(DeviceFault) as fault:
+        arm._ready_for_motion()
+    assert fault.value.kind == "emergency_stop"
+    ctx = SimpleNamespace(last_fault=None, stop_request=None, stats={"faults": {}})
+    with contextlib.suppress(AttributeError):  # the store's part of record_fault: not this test's
+        SkillContext.record_fault(ctx, fault.value, "home_arms")  # type: ignore[arg-type]
+    assert ctx.stop_request is not None and ctx.stop_request.count("release it") == 1
+
+
+def test_an_xarm_state_is_said_with_what_it_means():
+    assert controller_state_text(2) == "2 (sleeping: idle, ready for motion)"
+    assert "not ready for motion" in controller_state_text(4)
+    assert cli._describe({"version": "2.5", "state": controller_state_text(2)}) == (
+        "connected, firmware 2.5, state 2 (sleeping: idle, ready for motion), no error"
+    )
+
+
+def test_a_resume_says_it_resumes_and_at_which_trial(tmp_path, capsys):
+    run = plan_run("airplane", trials=1, optimizer="random", run_dir=tmp_path / "run")
+    assert cli.main(["resume", str(run.path), "--no-skill-lines"]) == 0
+    err = capsys.readouterr().err
+    assert err.splitlines()[0] == f"resuming run {run.path} at trial 1 (0 of 1 completed, 0 failed)"
+    status = {**run_status(run), "trials_completed": 3, "trials_failed": 1, "trials_planned": 10}
+    assert cli.resume_line({**status, "trial_in_progress": {"trial": 5}}) == (
+        f"resuming run {run.path} at trial 5 (3 of 10 completed, 1 failed)"
+    )

@@ -55,7 +55,12 @@ from cell.devices.interfaces import Pose
 from cell.devices.lifecycle import DeviceOpenError
 from cell.devices.motion_profile import profile_duration
 from cell.devices.safety import TOOL_DOWN_ROLL_DEG, ArmMount
-from cell.drivers.xarm_codes import EMERGENCY_STOP_ERRORS, fault_of_controller_error, fault_of_sdk_code
+from cell.drivers.xarm_codes import (
+    EMERGENCY_STOP_ERRORS,
+    controller_state_text,
+    fault_of_controller_error,
+    fault_of_sdk_code,
+)
 from cell.drivers.xarm_sdk_import import quiet_sdk_import
 
 COMMAND_PORT = 502
@@ -212,7 +217,7 @@ class XArmArm:
         return {
             "version": self.version,
             "serial_number": self.serial_number,
-            "state": state if state_code in (0, 1, 2) else None,
+            "state": controller_state_text(state) if state_code in (0, 1, 2) else None,
             "error_code": error,
             "warn_code": warn,
             "error": fault_of_controller_error(error)[1] if error else "",
@@ -438,13 +443,13 @@ class XArmArm:
                     raise DeviceFault(
                         "emergency_stop",
                         self.name,
-                        f"{fault_of_controller_error(error)[1]}: release it, then home",
+                        f"{fault_of_controller_error(error)[1]} (the emergency stop is still pressed)",
                     )
                 if error:
                     kind, message = fault_of_controller_error(error)
                     raise DeviceFault(kind, self.name, f"{message} (did not clear)")
                 raise DeviceFault(
-                    "arm_error", self.name, f"the controller stays in state {state} (not ready)"
+                    "arm_error", self.name, f"the controller stays in state {controller_state_text(state)}"
                 )
             time.sleep(STATE_POLL_S)
             api.set_state(0)

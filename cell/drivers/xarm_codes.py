@@ -61,6 +61,23 @@ SDK_CODE_TEXT: dict[int, str] = {
 }
 
 
+CONTROLLER_STATE_TEXT: dict[int, str] = {
+    0: "ready: just set to motion",
+    1: "in motion",
+    2: "sleeping: idle, ready for motion",
+    3: "suspended: a motion paused",
+    4: "stopped: not ready for motion until motion is enabled and the state set to 0",
+    5: "configuration changed: not ready for motion until the state is set to 0",
+}
+"""The controller's states (the SDK's ``XArmAPI.state``; xarm/x3/base.py), in words."""
+
+
+def controller_state_text(state: int) -> str:
+    """``2 (sleeping: idle, ready for motion)``: a controller state with what it means."""
+    meaning = CONTROLLER_STATE_TEXT.get(int(state))
+    return f"{state} ({meaning})" if meaning else f"{state} (not a state the xArm SDK documents)"
+
+
 def controller_error_text(code: int) -> str:
     """The vendor's title for a controller error code, e.g. 31 -> 'Collision Caused Abnormal Current'."""
     try:

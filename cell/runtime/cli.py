@@ -117,7 +117,23 @@ def cmd_resume(args: argparse.Namespace) -> int:
         print(format_status(status))
         print(f"{run.path}: run already completed; nothing to resume", file=sys.stderr)
         return EXIT_OK
+    if not args.quiet:
+        print(resume_line(status), file=sys.stderr, flush=True)
     return _execute(run, args.quiet, args.skill_lines)
+
+
+def resume_line(status: dict[str, Any]) -> str:
+    """``resuming run RUN at trial 5 (3 of 10 completed, 1 failed)``: said once before a resumed run's lines.
+
+    The trial is the one in progress when the run stopped (it is taken up again), else the next;
+    in a study the counts are the study's, and its next trial is whichever cell asks first.
+    """
+    done = f"{status['trials_completed']} of {status['trials_planned']} completed, {status['trials_failed']} failed"
+    if status.get("study"):
+        return f"resuming run {status['run_dir']} in study {status['study']['name']} ({done})"
+    current = status.get("trial_in_progress")
+    trial = current["trial"] if current else status["trials_completed"] + status["trials_failed"] + 1
+    return f"resuming run {status['run_dir']} at trial {trial} ({done})"
 
 
 # -- inspecting runs --------------------------------------------------------------------------------
