@@ -171,3 +171,18 @@ def test_the_readme_links_into_the_docs_resolve():
     assert len(links) >= 10
     for link in links:
         assert (REPO / link).exists(), link
+
+
+def test_the_cell_file_of_the_cells_page_and_its_error_are_what_cell_check_says(tmp_path, capsys):
+    from cell.runtime.cli import main
+
+    page = (REPO / "docs" / "cells.md").read_text()
+    yaml = next(lines for lang, lines in code_blocks(page) if lang == "yaml")
+    path = tmp_path / "lab.yaml"
+    path.write_text("\n".join(yaml) + "\n")
+    assert main(["cell", "check", str(path)]) == 0
+    path.write_text("\n".join(yaml).replace("{type: sim_feeder}", "{type: laser_feeder}") + "\n")
+    capsys.readouterr()
+    assert main(["cell", "check", str(path)]) == 2
+    shown = re.search(r"`(lab\.yaml:\d+: devices\.feeder: [^`]*)`", page).group(1)
+    assert capsys.readouterr().err.strip() == f"paperbot: {path}{shown.removeprefix('lab.yaml')}"
