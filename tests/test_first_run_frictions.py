@@ -26,6 +26,8 @@ from cell.runtime.log_query import TrialLoopEnd
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
 from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import STATUS_KEYS, run_status
+from cell.runtime.ticklog_reader import read_tick_log
+from cell.runtime.tree_at_tick import render_tree, tree_at
 from cell.tasks import load_cell_config
 from skills.context import SkillContext
 from tests.helpers import finished_run
@@ -290,3 +292,32 @@ def test_a_resume_says_it_resumes_and_at_which_trial(tmp_path, capsys):
     assert cli.resume_line({**status, "trial_in_progress": {"trial": 5}}) == (
         f"resuming run {run.path} at trial 5 (3 of 10 completed, 1 failed)"
     )
+
+
+# -- e: the tree at a tick never shows an old feedback as current ------------------------------------------
+
+
+def test_the_tree_at_a_tick_shows_the_current_attempt_and_dates_old_feedback(tmp_path):
+    run, outcome = finished_run(tmp_path / "run", "airplane", trials=1, faults="fold_slip=0.5")
+    assert outcome.state == "completed"
+    records = [r for r in read_tick_log(run.tick_log_file) if r.get("event") == "status"]
+    restart = next(  # the build's second attempt starts; the retry itself stays RUNNING, unlogged
+        r["tick"] for r in records if r["node"].endswith(".build_or_recover") and r["from"] == "FAILURE"
+    )
+    changes = {r["tick"] for r in records}
+    tick = next(
+        t for t in range(restart + 2, restart + 10_000) if t not in changes
+    )  # a tick that changed nothing
+    started = next(r["tick"] for r in records if r["node"].endswith(".build_attempts"))
+    snapshot = tree_at(run.tree_copy, run.tick_log_file, tick=tick)
+    lines = {line.split("] ")[1].split()[0]: line for line in render_tree(snapshot).splitlines()}
+    assert f"attempt 2 of 3 running (1 attempt failed since tick {started})" in lines["build_attempts"]
+    assert "attempt 1 of 3" not in lines["build_attempts"]
+    stale = [n for n in snapshot.nodes() if n.status == "RUNNING" and n.feedback and n.changed_at < tick]
+    others = [n for n in stale if n.kind != "RetryUntilSuccessful"]
+    assert others, "no node running on an old feedback at this tick"
+    for node in others:
+        assert (
+            f"last feedback at tick {node.changed_at} ({tick - node.changed_at} ticks earlier): "
+            in lines[node.name]
+        )

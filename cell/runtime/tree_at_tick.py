@@ -24,6 +24,9 @@ from cell.runtime.ticklog_reader import read_session_of_tick, read_tick_log
 STATUS_MARKS = {"RUNNING": "*", "SUCCESS": "\u2713", "FAILURE": "\u2715", "INVALID": "-"}
 
 
+_RETRY_RUNNING = re.compile(r"attempt (\d+) of (\S+) running")
+"""A RetryUntilSuccessful's feedback while it runs (:class:`trees.builtins.RetryUntilSuccessful`)."""
+
 _QUOTED_PATH = re.compile(r"'(?:[\w-]+\.)+([\w-]+)'")
 
 
@@ -47,6 +50,27 @@ class NodeState:
     status: str = "INVALID"  #: the status it had at the end of the tick
     feedback: str = ""  #: its last feedback message in this session
     changed_at: int | None = None  #: the tick of its last status change in this session
+    child_failures: int = (
+        0  #: its children's changes to FAILURE since its own last change (a retry's attempts)
+    )
+
+    def current_feedback(self, tick: int) -> str:
+        """The feedback as it stands at ``tick``, never an old message that reads as current.
+
+        The log keeps a node's feedback at its status changes only, so a node RUNNING since an
+        earlier tick still has that tick's message. A retry's is brought up to date from its
+        child's failures since (``attempt 2 of 3 running``, where the log's message says attempt
+        1); any other is shown as what it is: ``last feedback at tick N (M ticks earlier): ...``.
+        """
+        text = short_paths(self.feedback)
+        if self.status != "RUNNING" or self.changed_at is None or self.changed_at >= tick:
+            return text
+        attempt = _RETRY_RUNNING.fullmatch(self.feedback)
+        if attempt is not None and self.child_failures:
+            now = int(attempt.group(1)) + self.child_failures
+            failed = f"{self.child_failures} attempt{'s' if self.child_failures > 1 else ''} failed"
+            return f"attempt {now} of {attempt.group(2)} running ({failed} since tick {self.changed_at})"
+        return f"last feedback at tick {self.changed_at} ({tick - self.changed_at} ticks earlier): {text}"
 
 
 @dataclass(frozen=True)
@@ -170,15 +194,18 @@ def tree_at(tree_file: Path, log: Path, *, tick: int | None = None, trial: int |
         if record.get("session") != session:  # a new session builds its tree afresh
             session = record.get("session")
             for node in by_path.values():
-                node.status, node.feedback, node.changed_at = "INVALID", "", None
+                node.status, node.feedback, node.changed_at, node.child_failures = "INVALID", "", None, 0
         node = by_path.get(record["node"])
         if node is None:
             raise TickNotInLog(
                 f"{log}: node {record['node']!r} of tick {record['tick']} is not in {tree_file}"
             )
-        node.status, node.changed_at = record["to"], record["tick"]
+        node.status, node.changed_at, node.child_failures = record["to"], record["tick"], 0
         if record.get("feedback"):
             node.feedback = record["feedback"]
+        parent = by_path.get(record["node"].rpartition(".")[0])
+        if parent is not None and record["to"] == "FAILURE":
+            parent.child_failures += 1
         last = record
     if last is None:
         raise TickNotInLog(f"{log}: tick {tick} comes before the log's first status change")
@@ -197,8 +224,9 @@ def render_tree(snapshot: TreeSnapshot, *, status: set[str] | None = None, color
     """A unicode tree of node names with each node's kind, status mark and last feedback.
 
     The running branch is marked ``>>`` (and bold, with ``color``). The log records a node's
-    feedback when its status changes, so a node running since an earlier tick shows the feedback
-    of that tick, marked ``[as of tick N]``. ``status`` keeps only
+    feedback when its status changes, so a node running since an earlier tick has the feedback
+    of that tick: it is shown brought up to date, or as the last feedback with its age
+    (:meth:`NodeState.current_feedback`). ``status`` keeps only
     nodes with those statuses, and the nodes above them, so the shape stays readable.
     """
     running = {id(n) for n in snapshot.running_path()}
@@ -216,9 +244,7 @@ def render_tree(snapshot: TreeSnapshot, *, status: set[str] | None = None, color
         head = ">> " if id(node) in running else "   "
         text = f"{head}{prefix}{connector}[{mark}] {node.name}  ({node.kind})"
         if node.feedback and node.status != "INVALID":
-            text += f"  {short_paths(node.feedback)}"
-            if node.status == "RUNNING" and node.changed_at is not None and node.changed_at < snapshot.tick:
-                text += f"  [as of tick {node.changed_at}]"  # the log keeps feedback at status changes only
+            text += f"  {node.current_feedback(snapshot.tick)}"
         lines.append(style(text, node))
         children = [c for c in node.children if keep is None or id(c) in keep]
         child_prefix = prefix + (
