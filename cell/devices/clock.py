@@ -31,6 +31,10 @@ class WallClock:
         """Seconds of monotonic wall time."""
         return time.monotonic()
 
+    def sleep(self, seconds: float) -> None:
+        """Wait ``seconds`` of real time (the runner's pacing and its waits for a lost study)."""
+        time.sleep(seconds)
+
 
 class SimClock:
     """Simulated time that only moves when :meth:`advance` is called."""

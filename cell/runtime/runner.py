@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import py_trees
 from py_trees.common import Status
 
+from cell.devices.clock import WallClock
 from cell.devices.handles import HandleState
 from cell.runtime.stop_signals import STOP_SIGNALS, StopSignals
 from cell.runtime.ticklog import TickLog
@@ -44,6 +45,7 @@ from skills.context import SkillContext
 PARK_TIMEOUT_S = 120.0
 STORE_RETRY_FIRST_S = 1.0
 STORE_RETRY_MAX_S = 30.0
+STOP_POLL_S = 0.05  #: how often a wait for a lost study looks for a stop signal
 """A study that cannot be reached is tried again after 1 s, then twice as long each time, at most 30 s."""
 __all__ = ["STOP_SIGNALS", "RunOutcome", "Runner"]
 
@@ -77,10 +79,16 @@ class Runner:
         start_tick: int = 0,
         on_tick: Callable[[int], None] | None = None,
         sim_speed: float | None = None,
+        wall: WallClock | None = None,
     ) -> None:
         """Prepare to tick ``root`` every ``tick_period_s`` seconds of the cell's clock.
 
         ``sim_speed`` caps a simulated cell at that many times real time (None: as fast as it goes).
+        ``wall``: the real time the runner paces ticks by, lets simulated time follow while the
+        cell waits on real work, and waits out a lost study's retry delays on (its ``now`` and
+        ``sleep``; :class:`~cell.devices.clock.WallClock` by default), so that a test can pass a
+        clock whose sleeps only move it on. What a tick costs is measured on the real clock
+        whatever ``wall`` is.
         """
         self.root = root
         self.context = context
@@ -89,6 +97,7 @@ class Runner:
         self.tick = start_tick
         self.on_tick = on_tick
         self.sim_speed = sim_speed
+        self.wall = wall if wall is not None else WallClock()
         self.stop = StopSignals(lambda: _haltable(context.cell))
         self.longest_tick_s = 0.0  #: the longest tick of this session, wall seconds (the tick never waits)
         tick_log.attach(root, lambda: context.current_trial)
@@ -97,21 +106,22 @@ class Runner:
 
     def _wait_for_next_tick(self, started_wall: float) -> None:
         clock = self.context.clock
+        wall = self.wall
         if not getattr(clock, "simulated", False):
-            time.sleep(max(0.0, self.period - (time.monotonic() - started_wall)))
+            wall.sleep(max(0.0, self.period - (wall.now() - started_wall)))
             return
         pending = self.context.pending_ask
         working = [pending] if pending is not None and not pending.done() else []
         working += clock.held_work()  # type: ignore[attr-defined]  # the cameras' image work, store and file jobs
         if working:  # real computation the cell waits on: simulated time goes at wall speed meanwhile
-            before = time.monotonic()
+            before = wall.now()
             concurrent.futures.wait(
                 working, timeout=self.period, return_when=concurrent.futures.FIRST_COMPLETED
             )
-            clock.advance(time.monotonic() - before)  # type: ignore[attr-defined]
+            clock.advance(wall.now() - before)  # type: ignore[attr-defined]
         else:
             if self.sim_speed:
-                time.sleep(max(0.0, self.period / self.sim_speed - (time.monotonic() - started_wall)))
+                wall.sleep(max(0.0, self.period / self.sim_speed - (wall.now() - started_wall)))
             clock.advance(self.period)  # type: ignore[attr-defined]
 
     # -- parking ------------------------------------------------------------------------------------
@@ -128,7 +138,7 @@ class Runner:
             if clock.now() > deadline:
                 cell.halt()
                 return "arms did not park in time: halted"
-            started = time.monotonic()
+            started = self.wall.now()
             self._wait_for_next_tick(started)
         failed = [h for h in handles if h.state is not HandleState.DONE]
         return "arms parked" if not failed else f"parking failed: {failed[0].fault}"
@@ -139,21 +149,21 @@ class Runner:
         """Tick until the tree finishes or a stop signal is handled; never raises for a signal."""
         ctx = self.context
         self.stop.__enter__()
-        wall_start, sim_start = time.monotonic(), ctx.clock.now()
+        wall_start, sim_start = self.wall.now(), ctx.clock.now()
         overhead = 0.0
         finishing: set[str] | None = None
         outcome_state, reason = "", ""
         try:
             while True:
-                started = time.monotonic()
+                started, tick_started = self.wall.now(), time.monotonic()
                 self.tick += 1
                 try:
                     ctx.store_worker.raise_if_failed()  # a posted store change that failed: as if it failed here
                     self.tick_log.tick(self.tick, self.root, ctx.sim_time)
-                    overhead += time.monotonic() - started
+                    overhead += time.monotonic() - tick_started
                     if self.on_tick is not None:
                         self.on_tick(self.tick)
-                    self.longest_tick_s = max(self.longest_tick_s, time.monotonic() - started)
+                    self.longest_tick_s = max(self.longest_tick_s, time.monotonic() - tick_started)
                 except StudyConnectionError as lost:  # the shared study: park, wait for it, go on
                     stopped = self._park_until_the_study_answers(lost)
                     if stopped is not None:
@@ -229,7 +239,7 @@ class Runner:
             state=outcome_state,
             reason=reason,
             ticks=self.tick,
-            wall_s=time.monotonic() - wall_start,
+            wall_s=self.wall.now() - wall_start,
             sim_s=ctx.clock.now() - sim_start,
             tick_overhead_s=overhead,
             faults=dict(ctx.stats["faults"]),
@@ -263,11 +273,11 @@ class Runner:
         delay, tries = STORE_RETRY_FIRST_S, 0
         stopped = f"stopped by {{}} while the study could not be reached; {parked}"
         while True:
-            waited_until = time.monotonic() + delay
-            while time.monotonic() < waited_until:
+            waited_until = self.wall.now() + delay
+            while self.wall.now() < waited_until:
                 if self.stop.count:
                     return stopped.format(self.stop.signal_name)
-                time.sleep(0.05)
+                self.wall.sleep(min(STOP_POLL_S, waited_until - self.wall.now()))
             tries += 1
             attempt = ctx.store_job(self._reconnect)  # on the store's thread: a try may wait on the network
             while not attempt.done():
