@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -23,6 +24,8 @@ from cell.drivers import xarm_arm
 from cell.drivers.xarm_codes import controller_state_text
 from cell.runtime import cli
 from cell.runtime.log_query import TrialLoopEnd
+from cell.runtime.progress import RunProgress
+from cell.runtime.run_answer import format_answer
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
 from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import STATUS_KEYS, run_status
@@ -321,3 +324,57 @@ def test_the_tree_at_a_tick_shows_the_current_attempt_and_dates_old_feedback(tmp
             f"last feedback at tick {node.changed_at} ({tick - node.changed_at} ticks earlier): "
             in lines[node.name]
         )
+
+
+# -- d: the time left accounts for asks that grow slower ----------------------------------------------------
+
+
+class _Session:
+    """What RunProgress reads of a session's run context, moved on by the test one trial at a time."""
+
+    def __init__(self, n_initial: int) -> None:
+        self.trials_recorded = 0
+        self.current_trial = None
+        self.stats = {"faults": {}}
+        self.optimizer = SimpleNamespace(n_initial=n_initial, best=lambda: (None, 6.5))
+        self.store_worker = SimpleNamespace(
+            view=SimpleNamespace(counts={"completed": 0, "failed": 0}, last_finished=None)
+        )
+
+    def finish(self, trial: int) -> None:
+        self.trials_recorded = trial
+        self.store_worker.view.counts = {"completed": trial, "failed": 0}
+        self.store_worker.view.last_finished = SimpleNamespace(trial=trial, state="completed", reward=6.5)
+
+
+def test_the_eta_waits_for_model_based_trials_and_extrapolates_their_growth():
+    now = [0.0]
+    stream = io.StringIO()
+    progress = RunProgress(10, stream=stream, task="airplane", clock=lambda: now[0])
+    session = _Session(n_initial=2)
+    progress(session, 0)  # the session starts
+    etas = []
+    for trial in range(1, 6):  # trial k takes 10 + 5 k s: the strategy thinks longer as it learns
+        now[0] += 10 + 5 * trial
+        session.finish(trial)
+        progress(session, trial)
+        etas.append(progress.eta_s())
+    assert etas[:4] == [None] * 4  # not before three trials past the two initial designs
+    assert etas[4] == pytest.approx(
+        sum(10 + 5 * k for k in range(6, 11))
+    )  # 250 s, where the pace so far says 125
+    lines = stream.getvalue().splitlines()
+    assert "ETA" not in lines[3] and lines[4].endswith("ETA 0:04:10)")
+    assert "best 6.500 m" in lines[4]
+
+
+def test_the_confirmed_answers_measurements_carry_their_unit():
+    answer = {
+        "design": {"left_fold_mm": 100.0},
+        "expected_reward": 6.4,
+        "rule": "best_mean",
+        "after_trials": 12,
+        "measurements": [{"design": {"left_fold_mm": 100.0}, "rewards": [6.412, 6.501], "mean": 6.4565}],
+    }
+    lines = format_answer(answer, "gripper")
+    assert lines[-1].endswith("mean 6.457 N of 2 [6.412, 6.501 N]")

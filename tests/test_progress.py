@@ -27,8 +27,9 @@ def test_without_a_terminal_each_finished_trial_is_one_plain_line(tmp_path):
     assert result.returncode == 0, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("trial ")]
     assert [line.split(":")[0] for line in lines] == ["trial 1", "trial 2", "trial 3"]
-    pattern = r"trial \d: ([\d.]+ m|failed \(.*\))  \(\d/3 completed, \d failed, best [\d.]+ m, (no faults|\d+ faults? \(.*\)), ETA \d:\d\d:\d\d\)"
+    pattern = r"trial \d: ([\d.]+ m|failed \(.*\))  \(\d/3 completed, \d failed, best [\d.]+ m, (no faults|\d+ faults? \(.*\))(, ETA \d:\d\d:\d\d)?\)"
     assert all(re.fullmatch(pattern, line) for line in lines), lines
+    assert "ETA" not in lines[0] and lines[-1].endswith(", ETA 0:00:00)")  # no estimate from one trial
     assert "\x1b[" not in result.stderr  # no terminal codes in a journal
     assert lines[-1].startswith("trial 3:") and "(3/3 completed" in lines[-1]
 
@@ -66,9 +67,9 @@ def test_the_bench_shows_its_runs_the_same_way():
     record = {"optimizer": "random", "space": "airplane5", "seed": 2, "best_so_far": [1.0, 2.5]}
     plain = io.StringIO()
     BenchProgress(4, stream=plain)(record, 1, 4)
-    assert plain.getvalue() == "[1/4]   random airplane5 seed 2: best 2.50\n"
+    assert plain.getvalue() == "[1/4]   random airplane5 seed 2: best 2.50 m\n"
     screen = io.StringIO()
     live = BenchProgress(4, console=Console(file=screen, force_terminal=True, width=160))
     live(record, 3, 4)
     live.close()
-    assert "3/4" in screen.getvalue() and "last: random airplane5 seed 2: best 2.50" in screen.getvalue()
+    assert "3/4" in screen.getvalue() and "last: random airplane5 seed 2: best 2.50 m" in screen.getvalue()

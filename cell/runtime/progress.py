@@ -2,7 +2,8 @@
 
 On a terminal, a live display (rich) on stderr: trial k of N, the best reward so far, the skill
 running now and its feedback, the faults met so far, and an estimate of the time left from the
-wall time the trials of this session took. When stderr is not a terminal (``nohup``, systemd,
+wall time the trials of this session took, extrapolated with their growth (a model-based
+strategy thinks longer as it learns: :meth:`RunProgress.eta_s`). When stderr is not a terminal (``nohup``, systemd,
 a pipe) there is nothing to redraw: one plain line per finished trial, which a journal keeps,
 and on a cell on the wall clock (real devices, where a trial takes minutes) one line as each
 skill starts and ends (:class:`SkillLines`; ``--skill-lines``/``--no-skill-lines`` choose). The
@@ -17,16 +18,20 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from typing import IO, Any
 
+import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from cell.tasks import format_reward
+from cell.tasks import format_reward, task_of_space
 from skills.base import Skill
 
 REFRESH_S = 0.25  #: the live display is brought up to date at most this often
 SKILL_LINE_CHARS = 400  #: a skill line longer than this (a long fault message) is cut
+ETA_AFTER_TRIALS = 3
+"""Trials of a session, past its strategy's initial designs, timed before the time left is estimated."""
 
 
 def _short(name: str) -> str:
@@ -138,8 +143,11 @@ class RunProgress:
         stream: IO[str] | None = None,
         skill_lines: bool | None = None,
         task: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Show ``planned`` trials; ``console`` (a rich Console) forces the live display, else it is used on a terminal.
+
+        ``clock`` (wall seconds, monotonic) times the trials for the estimate of the time left.
 
         ``task`` (the run's) gives the rewards shown their unit (``best 6.456 m``; :mod:`cell.tasks`).
 
@@ -159,8 +167,11 @@ class RunProgress:
         self.root: py_trees.behaviour.Behaviour | None = None
         self.counts = (0, 0)  # completed, failed, as the store last said
         self._recorded = -1
-        self._started = time.monotonic()
-        self._first_counts: tuple[int, int] | None = None
+        self._clock = clock
+        self._ends: list[
+            tuple[int, float]
+        ] = []  # (trials finished in the run, clock): at the start, each end
+        self._optimizer: Any = None
         self._refreshed = 0.0
         self._live: Any = None
         if quiet:
@@ -215,14 +226,36 @@ class RunProgress:
                 print(line, file=self.stream, flush=True)
 
     def eta_s(self) -> float | None:
-        """Wall seconds left at this session's pace (None before its first trial ends)."""
-        if self._first_counts is None:
+        """Wall seconds left, extrapolated from this session's trials; None until that means something.
+
+        A model-based strategy thinks longer with every observation (a surrogate fitted to more
+        trials), and its first ``n_initial`` designs come without a model at all, so the first
+        trials' pace says little of the last ones'. The estimate therefore waits for
+        :data:`ETA_AFTER_TRIALS` trials of this session past the strategy's initial designs, then
+        fits the trials' wall times with a straight line in the trial number (least squares,
+        its slope never negative) over them and adds up the line over the trials left.
+        """
+        left = max(0, self.planned - self.counts[0])
+        if left == 0 and self._ends:
+            return 0.0
+        n_initial = int(getattr(self._optimizer, "n_initial", 0) or 0)
+        timed = [(k, d) for k, d in self._durations() if k > n_initial]
+        if len(timed) < ETA_AFTER_TRIALS:
             return None
-        done = sum(self.counts) - sum(self._first_counts)
-        if done <= 0:
-            return None
-        per_trial = (time.monotonic() - self._started) / done
-        return per_trial * max(0, self.planned - self.counts[0])
+        ks = np.array([k for k, _ in timed], dtype=float)
+        ds = np.array([d for _, d in timed], dtype=float)
+        slope = max(0.0, float(np.polyfit(ks, ds, 1)[0])) if np.ptp(ks) > 0 else 0.0
+        level = float(np.mean(ds - slope * ks))  # the line through the mean with that slope
+        last = ks[-1]
+        future = last + np.arange(1, left + 1)
+        return float(np.sum(np.maximum(level + slope * future, 0.0)))
+
+    def _durations(self) -> list[tuple[int, float]]:
+        """(trial number in the run, wall seconds it took) of each trial this session finished after its first."""
+        return [
+            (number, end - start)
+            for (_, start), (number, end) in zip(self._ends[1:], self._ends[2:], strict=False)
+        ]
 
     def running_skill(self) -> str:
         """``name: feedback`` of the deepest running node of the tree, or ``""``."""
@@ -245,9 +278,9 @@ class RunProgress:
             self._recorded = ctx.trials_recorded
             counts = ctx.store_worker.view.counts  # what the store said after its last change: no wait
             previous, self.counts = self.counts, (counts["completed"], counts["failed"])
-            if self._first_counts is None:
-                self._first_counts = self.counts
-                self._started = time.monotonic()
+            self._optimizer = ctx.optimizer
+            if not self._ends or sum(self.counts) > self._ends[-1][0]:
+                self._ends.append((sum(self.counts), self._clock()))
             if self._live is None and self.counts != previous and sum(self.counts) > sum(previous):
                 self._print_trial(ctx)
         if self._live is None:
@@ -339,8 +372,10 @@ class BenchProgress:
             return
         if "regret_so_far" in record:
             best = f"best regret {record['regret_so_far'][-1]:.3g}"
-        else:
-            best = f"best {record['best_so_far'][-1]:.2f}"
+        else:  # the cell suite: a space of a task, whose reward has a unit
+            task = task_of_space(record["space"])
+            unit = f" {task.reward_unit}" if task is not None and task.reward_unit else ""
+            best = f"best {record['best_so_far'][-1]:.2f}{unit}"
         what = f"{record['optimizer']:>8} {record['space']} seed {record['seed']}: {best}"
         if self._bar is not None:
             self._bar.update(self._task, completed=n, total=total, description=f"last: {what.strip()}")

@@ -128,7 +128,8 @@ def format_answer(answer: dict[str, Any], task: str | None = None) -> list[str]:
         f"           by {RULES.get(answer['rule'], answer['rule'])}, after {answer['after_trials']} trials",
     ]
     for m in answer.get("measurements", []):
-        shown = ", ".join(f"{r:.3f}" for r in m["rewards"])
+        unit = format_reward(task, 0.0).removeprefix("0.000")  # " m", " N" or "" for an unknown task
+        shown = ", ".join(f"{r:.3f}" for r in m["rewards"]) + unit
         values = ", ".join(f"{v:.2f}" for v in m["design"].values())
         lines.append(
             f"           ({values}): mean {format_reward(task, m['mean'])} of {len(m['rewards'])} [{shown}]"
