@@ -1,10 +1,11 @@
 """The documentation's worked examples, run as written on the simulated cell, their shown output checked.
 
-The pages ``docs/debugging.md`` ("Debugging a run tick by tick") and ``docs/editing-a-tree.md``
-("Editing a tree to add a recovery step"), in that order, are one session at a shell: each
-``$ command`` line of a page's code blocks is run (in order, in a fresh folder beside a copy of
-``trees/``), a ``diff`` block is applied to the file the page copied, and every output line the
-page shows must appear in the command's output, in order. Tick numbers may differ by a few
+The README's section "A minute's tour of a run", then the pages ``docs/debugging.md`` ("Debugging
+a run tick by tick") and ``docs/editing-a-tree.md`` ("Editing a tree to add a recovery step"), in
+that order, are one session at a shell: each ``$ command`` line of their code blocks is run (in
+order, in a fresh folder beside a copy of ``trees/``), a ``diff`` block is applied to the file the
+page copied, and every output line the page shows must appear in the command's output, in order
+(``...`` alone skips lines, and a line's ``...`` ends what must match of it). Tick numbers may differ by a few
 from machine to machine (the tree ticks on while the simulated clock waits for the camera
 pipeline), and the page says so: numbers are compared masked, and a tick the page names
 in a later command is replaced by the tick the run really had on the line the page shows.
@@ -24,7 +25,20 @@ import pytest
 pytestmark = pytest.mark.slow(seconds=40)
 
 REPO = Path(__file__).resolve().parents[1]
-PAGES = ("docs/debugging.md", "docs/editing-a-tree.md")
+#: (file, the section of it that is run, or None for the whole page)
+PAGES = (
+    ("README.md", "## A minute's tour of a run"),
+    ("docs/debugging.md", None),
+    ("docs/editing-a-tree.md", None),
+)
+
+
+def section(text: str, heading: str | None) -> str:
+    if heading is None:
+        return text
+    start = text.index(heading)
+    end = text.find("\n## ", start + len(heading))
+    return text[start : end if end != -1 else None]
 
 
 def blocks(text: str) -> list[tuple[str, list[str]]]:
@@ -92,12 +106,13 @@ def apply_diff(path: Path, diff: list[str]) -> None:
 def test_the_debugging_and_tree_editing_pages_work_as_written(tmp_path):
     shutil.copytree(REPO / "trees", tmp_path / "trees", ignore=shutil.ignore_patterns("__pycache__", "*.py"))
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env["PYTHONUNBUFFERED"] = "1"  # stdout and stderr in the order a terminal shows them
     env.pop("DISPLAY", None)
     ticks: dict[str, str] = {}
     copied: Path | None = None
     ran = 0
-    for page in PAGES:
-        for lang, lines in blocks((REPO / page).read_text()):
+    for page, heading in PAGES:
+        for lang, lines in blocks(section((REPO / page).read_text(), heading)):
             if lang == "diff":
                 assert copied is not None, "a diff before the file it edits was copied"
                 apply_diff(copied, lines)
@@ -109,14 +124,22 @@ def test_the_debugging_and_tree_editing_pages_work_as_written(tmp_path):
                     command = re.sub(rf"\b{shown_tick}\b", real_tick, command)
                 shown = lines[i + 1 : commands[n + 1] if n + 1 < len(commands) else len(lines)]
                 result = subprocess.run(
-                    command, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+                    command,
+                    shell=True,
+                    cwd=tmp_path,
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                    timeout=300,
                 )
-                assert result.returncode == 0, f"{command}\n{result.stderr}"
+                assert result.returncode == 0, f"{command}\n{result.stdout}"
                 ran += 1
-                ticks.update(expect_in_order(shown, (result.stdout + result.stderr).splitlines()))
+                ticks.update(expect_in_order(shown, result.stdout.splitlines()))
                 if command.startswith("cp "):
                     copied = tmp_path / command.split()[-1]
-    assert ran >= 9
+    assert ran >= 10
+    assert (tmp_path / "runs" / "first" / "answer.json").is_file()
     assert (tmp_path / "runs" / "faulty.btlog").is_file() and (
         tmp_path / "runs" / "faulty-report" / "report.md"
     ).is_file()
