@@ -274,6 +274,10 @@ class TrialStore(TrialStoreBase):
             ).fetchall()
         return [self._record(r) for r in rows]
 
+    def completed_numbers(self) -> set[int]:
+        """The numbers of the completed trials."""
+        return {n for (n,) in self._db.execute("SELECT trial FROM trials WHERE state = 'completed'")}
+
     def in_progress(self) -> TrialRecord | None:
         """The trial that is proposed, building or measured, if any (there is at most one)."""
         row = self._db.execute(

@@ -546,6 +546,10 @@ class PostgresTrialStore(TrialStoreBase):
             rows = self._rows(f"{self._SELECT} WHERE state = %s ORDER BY trial", (state,))
         return [self._record(r) for r in rows]
 
+    def completed_numbers(self) -> set[int]:
+        """The numbers of the study's completed trials (every cell's)."""
+        return {int(n) for (n,) in self._rows("SELECT trial FROM trials WHERE state = 'completed'")}
+
     def in_progress(self) -> TrialRecord | None:
         """The trial of this cell that is proposed, building or measured, if any (there is at most one)."""
         rows = self._rows(

@@ -240,6 +240,20 @@ class TrialStoreBase(ABC):
         """All trials in order, or those in ``state``."""
 
     @abstractmethod
+    def completed_numbers(self) -> set[int]:
+        """The numbers of the completed trials (any cell's): no record decoded, cheap at every ask."""
+
+    def completed_not_in(self, known: set[int]) -> list[TrialRecord]:
+        """The completed trials whose numbers are not in ``known``, in trial order.
+
+        What a cell's optimizer has not been told yet (:meth:`skills.context.SkillContext.catch_up`,
+        before every ask): only those records are read and decoded, so the cost of an ask does not
+        grow with the trials stored before it (a resumed run of thousands of trials).
+        """
+        # membership tests only: ``known`` may be the context's own set, which the tick adds to
+        return [self.get(n) for n in sorted(n for n in self.completed_numbers() if n not in known)]
+
+    @abstractmethod
     def in_progress(self) -> TrialRecord | None:
         """The trial in progress of this store's cell, if any."""
 

@@ -150,7 +150,7 @@ class SkillContext:
         since its last ask (and a trial whose tell a lost connection interrupted). It reads the
         store: call it on the store's thread (:meth:`store_job`) or outside the ticking.
         """
-        fresh = [r for r in self.store.trials("completed") if r.trial not in self.told]
+        fresh = self.store.completed_not_in(self.told)
         for record in fresh:
             self.tell(record.trial, record.design, float(record.reward))  # type: ignore[arg-type]
         return len(fresh)

@@ -355,3 +355,22 @@ def test_an_empty_paper_tray_pauses_the_run_for_a_person(sim):
     )
     assert ctx.stop_request.startswith("paper_out on feeder (load_paper)")
     assert ctx.stop_request.endswith("refill the paper tray")
+
+
+def test_catch_up_tells_and_decodes_only_the_trials_the_optimizer_was_not_told(tmp_path, monkeypatch):
+    ctx, _world = make_context(tmp_path, trials=60)
+    store = ctx.store
+    for i in range(50):
+        trial = store.propose(dict(GOOD_DESIGN, release_deg=20.0 + i % 10))
+        store.begin_attempt(trial)
+        store.mark_measured(trial, float(i), {})
+        store.complete(trial)
+        if i != 17:  # one completed trial whose tell was lost, as a dropped connection leaves it
+            ctx.told.add(trial)
+    decoded = []
+    record = store._record
+    monkeypatch.setattr(store, "_record", lambda row: decoded.append(row) or record(row))
+    assert ctx.catch_up() == 1
+    assert len(decoded) == 1  # the one record read: an ask's cost does not grow with the store
+    assert 18 in ctx.told and ctx.optimizer.n_observations == 1
+    assert ctx.catch_up() == 0

@@ -215,6 +215,21 @@ def test_counts_best_and_consecutive_failures(store):
     assert store.last_finished().trial == 5
 
 
+def test_the_completed_trials_not_yet_known_are_read_alone_in_trial_order(store):
+    for reward in (1.0, 4.0, 2.0):
+        finish(store, reward)
+    store.fail(store.propose({"a": 0.0}), "misfeed")
+    in_progress = store.propose({"a": 5.0})
+    assert store.completed_numbers() == {1, 2, 3}  # not the failed trial, not the one in progress
+    assert [r.trial for r in store.completed_not_in({2})] == [1, 3]
+    assert [r.reward for r in store.completed_not_in(set())] == [1.0, 4.0, 2.0]
+    assert store.completed_not_in({1, 2, 3}) == []
+    store.begin_attempt(in_progress)
+    store.mark_measured(in_progress, 6.0, {})
+    store.complete(in_progress)
+    assert [(r.trial, r.reward) for r in store.completed_not_in({1, 2, 3})] == [(5, 6.0)]
+
+
 def test_the_event_span_runs_from_the_first_event_to_the_latest(store):
     assert store.event_span() is None  # nothing recorded yet
     first = finish(store, 1.0)
