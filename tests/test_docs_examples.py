@@ -1,11 +1,12 @@
 """The documentation's worked examples, run as written on the simulated cell, their shown output checked.
 
-The README's section "A minute's tour of a run", then the pages ``docs/debugging.md`` ("Debugging
-a run tick by tick") and ``docs/editing-a-tree.md`` ("Editing a tree to add a recovery step"), in
-that order, are one session at a shell: each ``$ command`` line of their code blocks is run (in
-order, in a fresh folder beside a copy of ``trees/``), a ``diff`` block is applied to the file the
-page copied, and every output line the page shows must appear in the command's output, in order
-(``...`` alone skips lines, and a line's ``...`` ends what must match of it). Tick numbers may differ by a few
+The README's section "A minute's tour of a run", the page ``docs/getting-started.md``, and the
+pages ``docs/debugging.md`` ("Debugging a run tick by tick") and ``docs/editing-a-tree.md``
+("Editing a tree to add a recovery step"), the last two one session, are sessions at a shell:
+each ``$ command`` line of their code blocks is run (in order, each session in a fresh folder
+beside a copy of ``trees/``), a ``diff`` block is applied to the file the page copied, and every
+output line the page shows must appear in the command's output (stdout and stderr as a terminal
+shows them), in order (``...`` alone skips lines, and a line's ``...`` ends what must match of it). Tick numbers may differ by a few
 from machine to machine (the tree ticks on while the simulated clock waits for the camera
 pipeline), and the page says so: numbers are compared masked, and a tick the page names
 in a later command is replaced by the tick the run really had on the line the page shows.
@@ -22,14 +23,17 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow(seconds=40)
+from tests.helpers import unavailable
+
+pytestmark = pytest.mark.slow(seconds=60)
 
 REPO = Path(__file__).resolve().parents[1]
-#: (file, the section of it that is run, or None for the whole page)
+#: (file, the section of it that is run or None for the whole page, the session it belongs to)
 PAGES = (
-    ("README.md", "## A minute's tour of a run"),
-    ("docs/debugging.md", None),
-    ("docs/editing-a-tree.md", None),
+    ("README.md", "## A minute's tour of a run", "tour"),
+    ("docs/getting-started.md", None, "getting-started"),
+    ("docs/debugging.md", None, "debugging"),
+    ("docs/editing-a-tree.md", None, "debugging"),
 )
 
 
@@ -103,43 +107,53 @@ def apply_diff(path: Path, diff: list[str]) -> None:
     path.write_text(text.replace(old, new))
 
 
-def test_the_debugging_and_tree_editing_pages_work_as_written(tmp_path):
-    shutil.copytree(REPO / "trees", tmp_path / "trees", ignore=shutil.ignore_patterns("__pycache__", "*.py"))
+def test_the_readme_tour_getting_started_debugging_and_tree_editing_work_as_written(tmp_path):
+    if shutil.which("dot") is None:
+        unavailable(
+            "Graphviz's dot is not installed (apt-get install graphviz): getting started draws a tree with it"
+        )
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     env["PYTHONUNBUFFERED"] = "1"  # stdout and stderr in the order a terminal shows them
     env.pop("DISPLAY", None)
-    ticks: dict[str, str] = {}
-    copied: Path | None = None
+    ticks: dict[str, dict[str, str]] = {}
+    copied: dict[str, Path] = {}
     ran = 0
-    for page, heading in PAGES:
+    for page, heading, session in PAGES:
+        folder = tmp_path / session
+        if not folder.exists():
+            shutil.copytree(
+                REPO / "trees", folder / "trees", ignore=shutil.ignore_patterns("__pycache__", "*.py")
+            )
+        seen = ticks.setdefault(session, {})
         for lang, lines in blocks(section((REPO / page).read_text(), heading)):
             if lang == "diff":
-                assert copied is not None, "a diff before the file it edits was copied"
-                apply_diff(copied, lines)
+                assert session in copied, f"{page}: a diff before the file it edits was copied"
+                apply_diff(copied[session], lines)
                 continue
             commands = [i for i, line in enumerate(lines) if line.startswith("$ ")]
             for n, i in enumerate(commands):
                 command = lines[i][2:]
-                for shown_tick, real_tick in ticks.items():
+                for shown_tick, real_tick in seen.items():
                     command = re.sub(rf"\b{shown_tick}\b", real_tick, command)
                 shown = lines[i + 1 : commands[n + 1] if n + 1 < len(commands) else len(lines)]
                 result = subprocess.run(
                     command,
                     shell=True,
-                    cwd=tmp_path,
+                    cwd=folder,
                     env=env,
                     stdout=subprocess.PIPE,
                     stderr=subprocess.STDOUT,
                     text=True,
                     timeout=300,
                 )
-                assert result.returncode == 0, f"{command}\n{result.stdout}"
+                assert result.returncode == 0, f"{page}: {command}\n{result.stdout}"
                 ran += 1
-                ticks.update(expect_in_order(shown, result.stdout.splitlines()))
+                seen.update(expect_in_order(shown, result.stdout.splitlines()))
                 if command.startswith("cp "):
-                    copied = tmp_path / command.split()[-1]
-    assert ran >= 10
-    assert (tmp_path / "runs" / "first" / "answer.json").is_file()
-    assert (tmp_path / "runs" / "faulty.btlog").is_file() and (
-        tmp_path / "runs" / "faulty-report" / "report.md"
+                    copied[session] = folder / command.split()[-1]
+    assert ran >= 17
+    assert (tmp_path / "tour" / "runs" / "first" / "answer.json").is_file()
+    assert (tmp_path / "getting-started" / "my_airplane.png").is_file()
+    assert (tmp_path / "debugging" / "runs" / "faulty.btlog").is_file() and (
+        tmp_path / "debugging" / "runs" / "faulty-report" / "report.md"
     ).is_file()
