@@ -203,6 +203,9 @@ def main() -> None:
         help="run the cells at most this many times real time, so that building takes wall time too",
     )
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 1 cell, own store run")
+    parser.add_argument(
+        "--host", default=HOST, help="the loopback address of the throw-away PostgreSQL server"
+    )
     parser.add_argument("--out", default=None, help="also write every run's figures to this JSON file")
     args = parser.parse_args()
     strategies = [s.strip() for s in args.optimizer.split(",")]
@@ -210,7 +213,7 @@ def main() -> None:
 
     from tests.postgres_server import admin, start_server
 
-    server = start_server(HOST)
+    server = start_server(args.host)
     work_root = Path(tempfile.mkdtemp(prefix="paperbot-study-bench-"))
     records: list[dict[str, Any]] = []
     try:
