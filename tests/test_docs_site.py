@@ -186,3 +186,17 @@ def test_the_cell_file_of_the_cells_page_and_its_error_are_what_cell_check_says(
     assert main(["cell", "check", str(path)]) == 2
     shown = re.search(r"`(lab\.yaml:\d+: devices\.feeder: [^`]*)`", page).group(1)
     assert capsys.readouterr().err.strip() == f"paperbot: {path}{shown.removeprefix('lab.yaml')}"
+
+
+def test_every_file_the_pages_name_exists():
+    """A path of the repository in backticks (`cell/devices/safety.py`, `tests/benchmarks/`) names a file that is there."""
+    named = 0
+    for page in PAGES:
+        for path in re.findall(
+            r"`((?:cell|skills|trees|optimizer|tests|docs|\.ci)/[\w./-]*)`", page.read_text()
+        ):
+            named += 1
+            assert (REPO / path.rstrip("/")).exists(), (
+                f"{page.relative_to(REPO)} names {path}, which is not there"
+            )
+    assert named >= 50
