@@ -3,7 +3,9 @@
 :class:`GrblTerminal` opens a :class:`~cell.emulators.grbl.firmware.GrblFirmware`'s pty with
 pyserial and reads what the firmware says as lines, the way a person at a serial console (or
 GRBL's own ``simple_stream.py``) would: send a line, read up to its ``ok`` or ``error:N``. The
-tests of the emulator use it to compare the firmware's answers with the stock firmware's.
+tests of the emulator use it to compare the firmware's answers with the stock firmware's. A read
+returns as soon as its line came; its ceiling (:data:`~tests.helpers.WAIT_S` by default) only
+keeps a firmware that never answers from hanging the test, on however loaded a machine.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import serial
 
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.grbl.firmware import GrblFirmware
+from tests.helpers import WAIT_S
 
 
 class GrblTerminal:
@@ -46,7 +49,7 @@ class GrblTerminal:
         """Send raw bytes (realtime commands, partial lines)."""
         self.port.write(data)
 
-    def read_until(self, last: str | tuple[str, ...], timeout_s: float = 2.0) -> list[str]:
+    def read_until(self, last: str | tuple[str, ...], timeout_s: float = WAIT_S) -> list[str]:
         """The non-empty lines received up to and including one that starts with ``last``.
 
         Raises ``AssertionError`` (with what came) if none does within ``timeout_s``.
@@ -79,17 +82,17 @@ class GrblTerminal:
                 self._ready.extend(text.strip() for text in self._lines.feed(data))
         return got
 
-    def send(self, line: str, timeout_s: float = 2.0) -> list[str]:
+    def send(self, line: str, timeout_s: float = WAIT_S) -> list[str]:
         """Send one line; return what came up to its ``ok`` or ``error:N`` (messages included)."""
         self.port.write(line.encode("ascii") + b"\n")
         return self.read_until(("ok", "error:"), timeout_s)
 
-    def status(self, timeout_s: float = 2.0) -> str:
+    def status(self, timeout_s: float = WAIT_S) -> str:
         """Send ``?`` and return the status report."""
         self.port.write(b"?")
         return self.read_until("<", timeout_s)[-1]
 
-    def wait_until_still(self, timeout_s: float = 2.0) -> str:
+    def wait_until_still(self, timeout_s: float = WAIT_S) -> str:
         """Poll ``?`` until the machine is not moving; return that status report."""
         deadline = time.monotonic() + timeout_s
         while True:
@@ -98,7 +101,7 @@ class GrblTerminal:
                 return report
             time.sleep(0.005)
 
-    def reset(self, timeout_s: float = 2.0, settle_s: float = 0.03) -> list[str]:
+    def reset(self, timeout_s: float = WAIT_S, settle_s: float = 0.03) -> list[str]:
         """Send a soft reset; return what came up to the banner and within ``settle_s`` after it."""
         self.port.write(b"\x18")
         got = self.read_until("Grbl ", timeout_s)
