@@ -15,16 +15,20 @@ import subprocess
 import sys
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from cell.config import CellConfigError
+from cell.devices.cut_pattern import cut_paths
 from cell.devices.fault_rates import FAULT_KINDS
 from cell.devices.handles import DeviceFault
 from cell.drivers import xarm_arm
 from cell.drivers.xarm_codes import controller_state_text
 from cell.runtime import cli
+from cell.runtime import report_plots as plots
 from cell.runtime.log_query import TrialLoopEnd
 from cell.runtime.progress import RunProgress
+from cell.runtime.report import counted
 from cell.runtime.run_answer import format_answer
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, mark_starting
 from cell.runtime.session import PlanError, plan_run
@@ -32,6 +36,8 @@ from cell.runtime.status import STATUS_KEYS, run_status
 from cell.runtime.ticklog_reader import read_tick_log
 from cell.runtime.tree_at_tick import render_tree, tree_at
 from cell.tasks import load_cell_config
+from cell.vision.runway import standard_layout
+from optimizer.spaces import get_space
 from skills.context import SkillContext
 from tests.helpers import finished_run
 
@@ -378,3 +384,100 @@ def test_the_confirmed_answers_measurements_carry_their_unit():
     }
     lines = format_answer(answer, "gripper")
     assert lines[-1].endswith("mean 6.457 N of 2 [6.412, 6.501 N]")
+
+
+# -- i: the report's plots -------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures the plot functions save, drawn as they are saved (their layout final)."""
+    figures: list = []
+
+    def keep(figure, path):
+        figure.draw_without_rendering()
+        figures.append(figure)
+        return path
+
+    monkeypatch.setattr(plots, "_save", keep)
+    return figures
+
+
+def _overlaps(box, artists) -> list:
+    return [a for a in artists if box.overlaps(a.get_window_extent())]
+
+
+def test_the_best_landings_label_covers_no_floor_marker(drawn, tmp_path):
+    layout = standard_layout()
+    best = (7, 6.0, 0.7)  # beside the curtain, next to the marker at x 6 m: the label's first place covers it
+    plots.plot_landings(layout, [(1, 2.0, 0.1), best], [], 7, "landings", tmp_path / "l.png")
+    ax = drawn[0].axes[0]
+    label = next(t for t in ax.texts if t.get_text().startswith("best: trial 7"))
+    markers = [p for p in ax.patches if p.get_gid() == "floor marker"]
+    assert len(markers) == len(layout.markers)
+    assert _overlaps(label.get_window_extent(), markers) == []
+
+
+def test_the_trial_time_legend_hides_no_bar_of_a_long_run(drawn, tmp_path):
+    points = [
+        plots.TrialPoint(k, "completed", 1.0, attempts=1, duration_s=100.0 + k % 7) for k in range(1, 101)
+    ]
+    plots.plot_trial_times(points, "simulated", "time per trial", tmp_path / "t.png")
+    figure = drawn[0]
+    legends = [*figure.legends, *(ax.get_legend() for ax in figure.axes if ax.get_legend())]
+    bars = [bar for container in figure.axes[0].containers for bar in container]
+    assert len(bars) == 100 and legends
+    for legend in legends:
+        assert _overlaps(legend.get_window_extent(), bars) == []
+
+
+def test_failure_counts_are_singular_for_one_and_agreeing_fault_counts_are_one_bar(drawn, tmp_path):
+    assert counted(1, "failed trial") == "1 failed trial" and counted(2, "fault") == "2 faults"
+    faults = {"fold_slip": 3, "misfeed": 1}
+    plots.plot_failures({"fold_slip": 1}, faults, dict(faults), "1 failed trial", tmp_path / "a.png")
+    plots.plot_failures({"fold_slip": 1}, faults, {"fold_slip": 2, "misfeed": 1}, "x", tmp_path / "b.png")
+    agree, differ = (figure.axes[1] for figure in drawn)
+    assert len(agree.containers) == 1 and "agree" in agree.containers[0].get_label()
+    assert len(differ.containers) == 2  # where the records differ, both show
+
+
+def _distance_to(point, cut) -> float:
+    a, b = np.array(cut.points[0]), np.array(cut.points[-1])
+    t = np.clip(np.dot(point - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+    return float(np.linalg.norm(point - (a + t * (b - a))))
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.5, 1.0])
+def test_each_gripper_cut_label_sits_by_its_own_cut(drawn, tmp_path, fraction):
+    space = get_space("gripper4")
+    design = dict(
+        zip(space.names, space.project(space.low + fraction * (space.high - space.low)), strict=True)
+    )
+    pattern = cut_paths(design)
+    plots.plot_gripper_design(pattern, "", "best gripper", tmp_path / "g.png")
+    ax = drawn[0].axes[0]
+    to_data = ax.transData.inverted()
+    for cut in pattern.cuts:
+        label = next(t for t in ax.texts if t.get_text() == cut.name.replace("_", " "))
+        box = label.get_window_extent()
+        edge = [
+            (x, y)
+            for f in np.linspace(0.0, 1.0, 25)
+            for x, y in (
+                (box.x0 + f * box.width, box.y0),
+                (box.x0 + f * box.width, box.y1),
+                (box.x0, box.y0 + f * box.height),
+                (box.x1, box.y0 + f * box.height),
+            )
+        ]
+        outline = to_data.transform(edge)  # the label's outline in sheet mm
+        nearest = min(pattern.cuts, key=lambda c: min(_distance_to(q, c) for q in outline))
+        assert nearest.name == cut.name  # the cut nearest the label is the one it names
+
+
+def test_the_airplane_designs_legend_says_what_shading_and_dashes_are(drawn, tmp_path):
+    folds = {"left_fold_mm": 100.0, "left_fold_deg": 45.0, "right_fold_mm": 100.0, "right_fold_deg": 45.0}
+    plots.plot_airplane_design(folds, "", "best plane", tmp_path / "p.png")
+    labels = [text.get_text() for legend in drawn[0].legends for text in legend.get_texts()]
+    assert any(label.startswith("shaded:") for label in labels)
+    assert any(label.startswith("dashed:") for label in labels)

@@ -79,7 +79,7 @@ class Report:
 
     def lines(self) -> list[str]:
         """One line per file written, for the CLI to print."""
-        return [f"{self.markdown}  summary ({len(self.images)} figures)"] + [
+        return [f"{self.markdown}  summary ({counted(len(self.images), 'figure')})"] + [
             f"{path}  {self.captions[name]}" for name, path in self.images.items()
         ]
 
@@ -95,6 +95,11 @@ class _Section:
 
 
 # -- sections ------------------------------------------------------------------------------------------
+
+
+def counted(n: int, noun: str) -> str:
+    """``1 failed trial``, ``2 failed trials``: a count and its noun, singular for one."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _reward_of(task: str) -> tuple[str, str]:
@@ -144,7 +149,7 @@ def _landings_section(data: RunData, out: Path) -> _Section:
         if not polygons:
             without.append(f"{t} ({why or 'the masks show no blob'})")
     best = data.best
-    title = f"landing positions from above ({len(points)} landings)"
+    title = f"landing positions from above ({counted(len(points), 'landing')})"
     plots.plot_landings(
         layout, points, outlines, best.trial if best else None, title, out / PLOT_FILES["landings"]
     )
@@ -226,13 +231,15 @@ def _failures_section(data: RunData, out: Path) -> _Section:
     if not data.run.tick_log_file.is_file():
         section.notes.append("No tick log (ticks.jsonl): faults are counted from the store only.")
     if not (reasons or store_faults or log_faults):
-        section.notes.append(f"No trial failed and no fault was recorded ({len(data.trials)} trials).")
+        section.notes.append(
+            f"No trial failed and no fault was recorded ({counted(len(data.trials), 'trial')})."
+        )
         return section
     plots.plot_failures(
         reasons,
         store_faults,
         log_faults,
-        f"{len(failed)} failed trials, {sum(store_faults.values())} faults",
+        f"{counted(len(failed), 'failed trial')}, {counted(sum(store_faults.values()), 'fault')}",
         out / PLOT_FILES["failures"],
     )
     section.image = "failures"

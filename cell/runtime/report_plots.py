@@ -137,7 +137,8 @@ def plot_rewards(points: Sequence[TrialPoint], reward_label: str, title: str, pa
     return _save(figure, path)
 
 
-def _draw_runway(ax: Axes, layout: RunwayLayout) -> None:
+def _draw_runway(ax: Axes, layout: RunwayLayout) -> list[Rectangle]:
+    """The runway's floor, curtains, launch line, camera views and floor markers; returns the markers' patches."""
     half = layout.half_width_m
     ax.add_patch(
         Rectangle((0.0, -half), layout.length_m, 2 * half, facecolor="0.93", edgecolor="none", zorder=0)
@@ -146,11 +147,14 @@ def _draw_runway(ax: Axes, layout: RunwayLayout) -> None:
         ax.plot([0.0, layout.length_m], [y, y], color="0.4", linewidth=1.5, zorder=1)
     ax.plot([0.0, 0.0], [-half, half], color="black", linewidth=2, zorder=1)
     ax.text(0.05, 0.0, "launch line", rotation=90, va="center", ha="left", fontsize="x-small", color="0.3")
+    markers = []
     for marker in layout.markers:
         h = marker.side_m / 2
-        ax.add_patch(
-            Rectangle((marker.x_m - h, marker.y_m - h), marker.side_m, marker.side_m, color="black", zorder=1)
+        patch = Rectangle(
+            (marker.x_m - h, marker.y_m - h), marker.side_m, marker.side_m, color="black", zorder=1
         )
+        patch.set_gid("floor marker")
+        markers.append(ax.add_patch(patch))
     for view, style in zip(layout.views, ("--", ":"), strict=False):
         (x0, x1), (y0, y1) = view.x_range_m, view.y_range_m
         ax.add_patch(
@@ -159,6 +163,51 @@ def _draw_runway(ax: Axes, layout: RunwayLayout) -> None:
             )
         )
         ax.text(x0 + 0.05, y0 + 0.04, f"camera {view.name}", va="top", fontsize="x-small", color="0.45")
+    return markers
+
+
+LABEL_OFFSETS_PT = ((0, -14), (0, 14), (0, -30), (0, 30), (60, 0), (-60, 0))
+"""Where a point's label may go (points from it, on screen), tried in this order."""
+
+
+def _label_clear_of(ax: Axes, text: str, xy: tuple[float, float], obstacles: Sequence[Rectangle]) -> None:
+    """Label ``xy`` with ``text`` at the first of :data:`LABEL_OFFSETS_PT` where it covers none of ``obstacles``.
+
+    The layout is computed first (the figure drawn without rendering) so the extents compared are
+    those of the saved picture; where every place covers one, the first is used.
+    """
+    figure = ax.figure
+    for offset in LABEL_OFFSETS_PT:
+        label = ax.annotate(
+            text,
+            xy,
+            xytext=offset,
+            textcoords="offset points",
+            ha="center",
+            va="center",
+            fontsize="small",
+            arrowprops={"arrowstyle": "-", "color": "0.3"},
+        )
+        label.set_in_layout(False)  # a label inside the axes moves nothing else
+        figure.draw_without_rendering()
+        box = label.get_window_extent()
+        inside = ax.get_window_extent().contains(box.x0, box.y0) and ax.get_window_extent().contains(
+            box.x1, box.y1
+        )
+        if inside and not any(box.overlaps(o.get_window_extent()) for o in obstacles):
+            return
+        label.remove()
+    label = ax.annotate(
+        text,
+        xy,
+        xytext=LABEL_OFFSETS_PT[0],
+        textcoords="offset points",
+        ha="center",
+        va="center",
+        fontsize="small",
+        arrowprops={"arrowstyle": "-", "color": "0.3"},
+    )
+    label.set_in_layout(False)
 
 
 def plot_landings(
@@ -178,7 +227,7 @@ def plot_landings(
     """
     figure = _figure(12.0, 3.9)
     ax = figure.add_subplot()
-    _draw_runway(ax, layout)
+    markers = _draw_runway(ax, layout)
     trials = [t for t, _, _ in points] + [t for t, _ in outlines]
     norm = Normalize(min(trials, default=1), max(max(trials, default=1), min(trials, default=1) + 1))
     cmap = colormaps[TRIAL_COLOURS]
@@ -199,17 +248,6 @@ def plot_landings(
             zorder=4,
             label="landing point (trial store)",
         )
-    for trial, x, y in points:
-        if trial == best_trial:
-            ax.annotate(
-                f"best: trial {trial}, {x:.2f} m",
-                (x, y),
-                xytext=(0, -14),
-                textcoords="offset points",
-                ha="center",
-                fontsize="small",
-                arrowprops={"arrowstyle": "-", "color": "0.3"},
-            )
     xs = [x for _, x, _ in points] + [float(p[:, 0].max()) for _, p in outlines]
     ax.set_xlim(min(-0.5, min(xs, default=0.0) - 0.3), max(layout.length_m + 0.5, max(xs, default=0.0) + 0.3))
     ax.set_ylim(1.25, -1.25)  # +y (the thrower's right) downwards: the view from above
@@ -222,6 +260,9 @@ def plot_landings(
     bar.update_ticks()
     if points:
         ax.legend(loc="upper right", fontsize="x-small")
+    for trial, x, y in points:
+        if trial == best_trial:  # last, once the axes are final: clear of the floor markers
+            _label_clear_of(ax, f"best: trial {trial}, {x:.2f} m", (x, y), markers)
     return _save(figure, path)
 
 
@@ -310,7 +351,8 @@ def plot_failures(
 
     A trial fails once its retries are exhausted, so a run meets many more faults than it has
     failed trials; the two are counted apart. The faults are counted from the store's ``fault``
-    events and, beside them, from the tick log's FAILURE lines that name a fault kind, so a
+    events and from the tick log's FAILURE lines that name a fault kind: one bar a kind where
+    the two agree (as they do in a sound run), the two side by side where they differ, so a
     difference between the two records shows.
     """
     rows = max(len(reasons), len(set(store_faults) | set(log_faults)))
@@ -329,11 +371,17 @@ def plot_failures(
     kinds = sorted(set(store_faults) | set(log_faults), key=lambda k: (-store_faults.get(k, 0), k))
     if kinds:
         at = np.arange(len(kinds))
-        for offset, counts, label in (
-            (-0.2, store_faults, "store: fault events"),
-            (0.2, log_faults, "tick log: skill FAILURE lines"),
-        ):
-            bars = right.barh(at + offset, [counts.get(k, 0) for k in kinds], height=0.4, label=label)
+        agree = all(store_faults.get(k, 0) == log_faults.get(k, 0) for k in kinds)
+        series = (
+            [(0.0, 0.5, store_faults, "store fault events and tick log FAILURE lines (they agree)")]
+            if agree
+            else [
+                (-0.2, 0.4, store_faults, "store: fault events"),
+                (0.2, 0.4, log_faults, "tick log: skill FAILURE lines"),
+            ]
+        )
+        for offset, height, counts, label in series:
+            bars = right.barh(at + offset, [counts.get(k, 0) for k in kinds], height=height, label=label)
             right.bar_label(bars, padding=2, fontsize="small")
         right.set_yticks(at, kinds)
         right.invert_yaxis()
@@ -381,7 +429,7 @@ def plot_trial_times(points: Sequence[TrialPoint], unit: str, title: str, path: 
     ax.set_title(title)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    _legend_below(ax, 4)  # under the figure: over the axes it would hide bars of a long run
     return _save(figure, path)
 
 
@@ -444,6 +492,11 @@ def plot_airplane_design(folds: Mapping[str, float], caption: str, title: str, p
         )
         corner, target = sheet.corner_position(side), sheet.corner_target(side, fold_mm, fold_deg)
         ax.annotate("", target, xytext=corner, arrowprops={"arrowstyle": "->", "color": colour, "lw": 1})
+    ax.add_patch(
+        Rectangle((0, 0), 0, 0, facecolor="0.5", alpha=0.3, label="shaded: the flap a fold turns over")
+    )
+    ax.plot([], [], color="0.3", linestyle="--", linewidth=1, label="dashed: where the flap lies once folded")
+    ax.plot([], [], color="0.3", marker=">", markersize=4, linewidth=1, label="arrow: the corner's way")
     ax.scatter(*sheet.HOLDER_SPOT_MM, marker="s", s=60, color="black", zorder=4, label="throwing holder")
     ax.text(w / 2, h + 4, "nose edge", ha="center", va="bottom", fontsize="small")
     ax.text(w / 2, -4, "tail edge", ha="center", va="top", fontsize="small")
@@ -457,6 +510,35 @@ def plot_airplane_design(folds: Mapping[str, float], caption: str, title: str, p
     return _save(figure, path)
 
 
+CUT_LABEL_GAP_MM = 1.5
+"""How far a cut's label stands off the cut's outer point."""
+
+
+def _cut_label_place(points: np.ndarray, centre: np.ndarray) -> tuple[tuple[float, float], tuple[str, str]]:
+    """Where a cut's label goes, and its alignment: on the cut's side away from the sheet's centre.
+
+    The cuts are parallel strokes side by side, so a label beside the middle of one, on the
+    centre's side, reaches the next. A cut off the centre line is labelled beside its middle on
+    its outer side; a cut on the centre line (a central cut) beyond its outer end. The text is
+    aligned to grow away from the cut.
+    """
+    start, stop = points[0], points[-1]
+    along = (stop - start) / max(float(np.linalg.norm(stop - start)), 1e-9)
+    across = np.array([-along[1], along[0]])
+    mid = (start + stop) / 2
+    side = float(np.dot(mid - centre, across))
+    if abs(side) > CUT_LABEL_GAP_MM:
+        direction = across * np.sign(side)
+        anchor = mid
+    else:
+        anchor = max((start, stop), key=lambda q: float(np.linalg.norm(q - centre)))
+        direction = (anchor - centre) / max(float(np.linalg.norm(anchor - centre)), 1e-9)
+    x, y = anchor + CUT_LABEL_GAP_MM * direction
+    ha = "left" if direction[0] > 0.3 else "right" if direction[0] < -0.3 else "center"
+    va = "bottom" if direction[1] > 0.3 else "top" if direction[1] < -0.3 else "center"
+    return (float(x), float(y)), (ha, va)
+
+
 def plot_gripper_design(pattern: CutPattern, caption: str, title: str, path: Path) -> Path:
     """The best gripper's cut pattern on its 76.2 mm sheet, the grasped corners and the pull directions."""
     figure = _figure(5.6, 6.0)
@@ -468,8 +550,8 @@ def plot_gripper_design(pattern: CutPattern, caption: str, title: str, path: Pat
     for cut, colour in zip(pattern.cuts, colours, strict=False):
         pts = np.array(cut.points)
         ax.plot(pts[:, 0], pts[:, 1], color=colour, linewidth=2.2)
-        mid = pts.mean(axis=0)
-        ax.text(mid[0] + 1.5, mid[1] - 1.5, cut.name.replace("_", " "), fontsize="x-small", color=colour)
+        (x, y), (ha, va) = _cut_label_place(pts, np.array([s / 2, s / 2]))
+        ax.text(x, y, cut.name.replace("_", " "), fontsize="x-small", color=colour, ha=ha, va=va)
     ax.plot([], [], color="tab:red", linewidth=2.2, label="central cuts")
     ax.plot([], [], color="tab:purple", linewidth=2.2, label="side cuts")
     ax.scatter([0, s], [0, s], s=70, color="tab:green", zorder=4, label="grasped corners")
