@@ -77,6 +77,24 @@ def test_status_and_log_answer_starting_while_run_checks_its_inputs(tmp_path, mo
     assert not run_dir.exists()  # a run that could not be created leaves nothing behind
 
 
+def test_a_run_in_the_default_directory_is_starting_at_once_and_a_refused_one_leaves_no_folder(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)  # no runs/ folder yet
+    seen: dict[str, object] = {}
+
+    def slow_checks(args, planned_dir):
+        seen["dir"] = planned_dir
+        seen["status"] = cli.main(["status", str(planned_dir)])
+        raise cli.CliError("no such optimizer")
+
+    monkeypatch.setattr(cli, "_plan", slow_checks)
+    assert cli.main(["run", "airplane"]) == cli.EXIT_USAGE
+    assert str(seen["dir"]).startswith("runs/airplane-") and seen["status"] == 0
+    assert "starting" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []  # neither the run's folder nor runs/ is left
+
+
 def test_a_starting_run_whose_process_ended_says_so(tmp_path, capsys):
     run_dir = tmp_path / "run"
     marker = mark_starting(run_dir, "run")

@@ -15,7 +15,15 @@ from pathlib import Path
 from typing import Any
 
 from cell.runtime import cli_parser
-from cell.runtime.rundir import RunDirectory, RunDirError, RunStartingError, clear_starting, mark_starting
+from cell.runtime.rundir import (
+    RUN_FILE,
+    RunDirectory,
+    RunDirError,
+    RunStartingError,
+    clear_starting,
+    first_missing,
+    mark_starting,
+)
 from cell.runtime.status import format_status, run_status, starting_status
 from optimizer.store_rules import StoreError, TrialStoreBase
 from trees.errors import TreeError
@@ -70,15 +78,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     ``paperbot log`` on it answer "starting" from the first moment, not "not a run directory".
     """
     run_dir = _early_run_dir(args)
-    marker, made = None, False
+    marker, made = None, None
     if run_dir is not None:
-        made = not run_dir.exists()
+        made = first_missing(run_dir)
         marker = mark_starting(run_dir, "run")
     try:
         run = _plan(args, run_dir)
     finally:
         if marker is not None:
-            clear_starting(marker, made and not (run_dir / "run.json").exists())  # type: ignore[operator]
+            clear_starting(marker, None if (marker.parent / RUN_FILE).exists() else made)
     print(f"run directory: {run.path}", file=sys.stderr)
     return _execute(run, args.quiet, args.skill_lines)
 

@@ -22,7 +22,6 @@ when the process dies, so ``kill -9`` never leaves a run stuck; read-only comman
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import hashlib
 import json
@@ -117,12 +116,34 @@ def mark_starting(path: str | Path, command: str) -> Path | None:
     return marker
 
 
-def clear_starting(marker: Path, made_directory: bool) -> None:
-    """Remove a ``starting`` marker (and the directory, if ``made_directory`` and it is left empty)."""
+def clear_starting(marker: Path, made: Path | None) -> None:
+    """Remove a ``starting`` marker, and the folders it was made in from its own up to ``made``, as far as they are empty.
+
+    ``made`` is the outermost folder that did not exist before the marker (None: none was made,
+    or the run was created and keeps them).
+    """
     marker.unlink(missing_ok=True)
-    if made_directory:
-        with contextlib.suppress(OSError):
-            marker.parent.rmdir()  # only if empty
+    if made is None:
+        return
+    folder = marker.parent
+    while True:
+        try:
+            folder.rmdir()  # only if empty
+        except OSError:
+            return
+        if folder == made or folder.parent == folder:
+            return
+        folder = folder.parent
+
+
+def first_missing(path: Path) -> Path | None:
+    """The outermost folder of ``path`` (itself included) that does not exist yet; None if ``path`` exists."""
+    missing = None
+    for folder in (path, *path.parents):
+        if folder.exists():
+            break
+        missing = folder
+    return missing
 
 
 def _process_alive(pid: int) -> bool:
