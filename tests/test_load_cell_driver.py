@@ -19,7 +19,7 @@ from cell.drivers.load_cells import (
 )
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.hx711 import HX711Firmware
-from tests.helpers import ManualClock, wait_for, wait_until
+from tests.helpers import WAIT_S, ManualClock, wait_for, wait_until
 
 pytestmark = pytest.mark.device_emulators
 
@@ -41,8 +41,9 @@ def pull_profile(n: int = 240, rate_hz: float = 80.0) -> tuple[np.ndarray, np.nd
 @contextlib.contextmanager
 def board_and_cells(board_kwargs: dict | None = None, **cells_kwargs):
     board = HX711Firmware(BOARD, **({"speedup": 8.0} | (board_kwargs or {})))
-    # generous where the test is not about the timeout: a loaded 2-core machine can stall threads
-    cells_kwargs = {"sample_timeout_s": 1.0, "open_timeout_s": 2.0} | cells_kwargs
+    # the suite's ceiling where the test is not about the timeout: a wait ends as soon as the
+    # samples come, and a loaded machine can stall the board's thread for seconds
+    cells_kwargs = {"sample_timeout_s": WAIT_S, "open_timeout_s": WAIT_S} | cells_kwargs
     with board:
         cells = SerialLoadCells(board.port, SLOPES, **cells_kwargs)
         cells.open()
@@ -219,7 +220,7 @@ def test_silence_fails_the_recording_with_a_loadcell_timeout():
         gap = re.search(r"no valid sample line for ([0-9.]+) s", record.fault.message)
         assert gap is not None and float(gap.group(1)) >= 0.2, record.fault.message
         board.resume()
-        cells.sample_timeout_s = 1.0  # (a loaded machine may stall the threads for 0.2 s)
+        cells.sample_timeout_s = WAIT_S  # (a loaded machine may stall the threads for seconds)
         again = cells.record(10)  # the driver recovers when the board talks again
         assert wait_for(again) is HandleState.DONE, again.fault
 
