@@ -499,3 +499,14 @@ def test_the_airplane_designs_legend_says_what_shading_and_dashes_are(drawn, tmp
     labels = [text.get_text() for legend in drawn[0].legends for text in legend.get_texts()]
     assert any(label.startswith("shaded:") for label in labels)
     assert any(label.startswith("dashed:") for label in labels)
+
+
+def test_ctrl_c_while_log_follow_waits_for_a_starting_run_ends_it_quietly(tmp_path, monkeypatch):
+    run_dir = tmp_path / "run"
+    assert mark_starting(run_dir, "run") is not None
+
+    def ctrl_c(seconds: float) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli.time, "sleep", ctrl_c)
+    assert cli.main(["log", str(run_dir), "--follow"]) == cli.EXIT_OK

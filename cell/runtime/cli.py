@@ -189,6 +189,8 @@ def cmd_log(args: argparse.Namespace) -> int:
         run = _open_for_log(args)
     except RunStartingError as exc:
         return _starting(exc)
+    except KeyboardInterrupt:  # Ctrl-C ends --follow, also while it waits for the run to be created
+        return EXIT_OK
     if args.export is not None:
         return _export_btlog(run, Path(args.export))
     statuses = parse_statuses("FAILURE" if args.only_failures and args.status is None else args.status)
