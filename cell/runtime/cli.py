@@ -39,12 +39,17 @@ class CliError(Exception):
 # -- run and resume -------------------------------------------------------------------------------
 
 
-def _execute(run: RunDirectory, quiet: bool, skill_lines: bool | None = None) -> int:
+def _execute(
+    run: RunDirectory, quiet: bool, skill_lines: bool | None = None, heading: str | None = None
+) -> int:
+    """Run a session of ``run`` with its progress shown; ``heading`` is said once the session has started."""
     from cell.runtime.progress import RunProgress
     from cell.runtime.session import CellOpenError, execute
 
     config = run.read()
-    progress = RunProgress(int(config["trials_planned"]), quiet, skill_lines=skill_lines, task=config["task"])
+    progress = RunProgress(
+        int(config["trials_planned"]), quiet, skill_lines=skill_lines, task=config["task"], heading=heading
+    )
     try:
         outcome = execute(run, on_tick=progress, on_tree=progress.watch)
     except CellOpenError as exc:
@@ -125,9 +130,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
         print(format_status(status))
         print(f"{run.path}: run already completed; nothing to resume", file=sys.stderr)
         return EXIT_OK
-    if not args.quiet:
-        print(resume_line(status), file=sys.stderr, flush=True)
-    return _execute(run, args.quiet, args.skill_lines)
+    return _execute(run, args.quiet, args.skill_lines, heading=resume_line(status))
 
 
 def resume_line(status: dict[str, Any]) -> str:
@@ -276,6 +279,25 @@ def _show_tree_at(run: RunDirectory, args: argparse.Namespace, statuses: frozens
     trial = f"trial {snapshot.trial}" if snapshot.trial is not None else "between trials"
     print(f"tick {snapshot.tick}  session {snapshot.session}  {trial}  {when(snapshot.when).strip()}")
     print(render_tree(snapshot, status=set(statuses) if statuses else None, color=sys.stdout.isatty()))
+    return EXIT_OK
+
+
+def cmd_stop(args: argparse.Namespace) -> int:
+    """``paperbot stop RUN_DIR [--after-trial]``: ask the process running the run to stop (:mod:`cell.runtime.stop_request`)."""
+    from cell.runtime.stop_request import request_stop
+
+    print(request_stop(args.run_dir, after_trial=args.after_trial))
+    print(f"continue later with 'paperbot resume {args.run_dir}'", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``paperbot serve``: the web dashboard (:mod:`cell.web`), until Ctrl-C."""
+    try:
+        from cell.web.serve import serve
+    except ImportError as exc:
+        raise CliError(f"serve needs the web extra: pip install 'paperbot[web]' ({exc})") from None
+    serve([Path(p) for p in args.runs_dir], host=args.host, port=args.port)
     return EXIT_OK
 
 
@@ -529,6 +551,8 @@ COMMANDS = {
         "cmd_status",
         "cmd_log",
         "cmd_report",
+        "cmd_stop",
+        "cmd_serve",
         "cmd_bench",
         "cmd_tree_check",
         "cmd_tree_show",

@@ -182,6 +182,35 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     log.add_argument("--json", action="store_true", help="raw JSON lines (with --tree: the tree as JSON)")
     log.set_defaults(func=commands["cmd_log"])
 
+    stop = sub.add_parser(
+        "stop",
+        help="stop a running run, as Ctrl-C does, or after the trial in progress",
+        description="Stop the process running RUN_DIR (found through the run's lock): it finishes the "
+        "running skill, parks the arms and pauses, as on SIGINT; with --after-trial, it first finishes "
+        "and records the trial in progress. Continue with paperbot resume RUN_DIR.",
+    )
+    stop.add_argument("run_dir")
+    stop.add_argument(
+        "--after-trial",
+        action="store_true",
+        help="stop once the trial in progress is recorded (completed or failed), then park and pause",
+    )
+    stop.set_defaults(func=commands["cmd_stop"])
+
+    serve = sub.add_parser(
+        "serve",
+        help="a live web dashboard of run directories (pip install 'paperbot[web]')",
+        description="Serve a web dashboard of the runs in RUNS_DIR (run directories, or folders of them; "
+        "default runs/): their state, progress, rewards, tree and tick log, live, read-only, with a "
+        "stop and a stop-after-this-trial button per run. Bound to 127.0.0.1 by default; any other "
+        "--host needs the token it prints at its first start (kept in RUNS_DIR/.paperbot-serve-token): "
+        "without it, other machines see the pages but cannot press the buttons.",
+    )
+    serve.add_argument("runs_dir", nargs="*", default=["runs"], help="run directories or folders of them")
+    serve.add_argument("--host", default="127.0.0.1", help="the address to bind (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8765, help="the port (default 8765)")
+    serve.set_defaults(func=commands["cmd_serve"])
+
     report = sub.add_parser(
         "report",
         help="a run's trials, plots and Markdown summary",

@@ -30,12 +30,14 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import py_trees
 from py_trees.common import Status
 
 from cell.devices.clock import WallClock
 from cell.devices.handles import HandleState
+from cell.runtime.stop_request import StopRequestWatcher
 from cell.runtime.stop_signals import STOP_SIGNALS, StopSignals
 from cell.runtime.ticklog import TickLog
 from optimizer.study_connection import StudyConnectionError
@@ -80,6 +82,7 @@ class Runner:
         on_tick: Callable[[int], None] | None = None,
         sim_speed: float | None = None,
         wall: WallClock | None = None,
+        stop_request: Path | None = None,
     ) -> None:
         """Prepare to tick ``root`` every ``tick_period_s`` seconds of the cell's clock.
 
@@ -88,7 +91,8 @@ class Runner:
         cell waits on real work, and waits out a lost study's retry delays on (its ``now`` and
         ``sleep``; :class:`~cell.devices.clock.WallClock` by default), so that a test can pass a
         clock whose sleeps only move it on. What a tick costs is measured on the real clock
-        whatever ``wall`` is.
+        whatever ``wall`` is. ``stop_request``: the file whose appearance asks the run to stop once
+        the trial in progress is recorded (:mod:`cell.runtime.stop_request`; None: not watched).
         """
         self.root = root
         self.context = context
@@ -99,6 +103,7 @@ class Runner:
         self.sim_speed = sim_speed
         self.wall = wall if wall is not None else WallClock()
         self.stop = StopSignals(lambda: _haltable(context.cell))
+        self.stop_request = StopRequestWatcher(stop_request)
         self.longest_tick_s = 0.0  #: the longest tick of this session, wall seconds (the tick never waits)
         tick_log.attach(root, lambda: context.current_trial)
 
@@ -149,6 +154,8 @@ class Runner:
         """Tick until the tree finishes or a stop signal is handled; never raises for a signal."""
         ctx = self.context
         self.stop.__enter__()
+        self.stop_request.start()
+        after_trial: int | None = None  # a stop after the trial: stop once this many trials are finished
         wall_start, sim_start = self.wall.now(), ctx.clock.now()
         overhead = 0.0
         finishing: set[str] | None = None
@@ -201,21 +208,38 @@ class Runner:
                     ctx.cell.halt()
                     outcome_state, reason = "paused", f"halted at once by a second {self.stop.signal_name}"
                     break
-                if self.stop.count == 1:
+                if after_trial is None and self.stop_request.requested:
+                    view = ctx.store_worker.view
+                    after_trial = _finished(view.counts) + (1 if view.in_progress is not None else 0)
+                    self.tick_log.event(
+                        "stop_after_trial",
+                        tick=self.tick,
+                        reason="stop after this trial",
+                        trial=view.in_progress.trial if view.in_progress is not None else None,
+                    )
+                trial_done = (
+                    after_trial is not None and _finished(ctx.store_worker.view.counts) >= after_trial
+                )
+                if self.stop.count == 1 or (trial_done and finishing is None):
                     if finishing is None:
                         finishing = _running_skills(self.root)
                         self.tick_log.event(
                             "signal",
                             tick=self.tick,
-                            signal=self.stop.signal_name,
+                            signal=self.stop.signal_name if self.stop.count else "stop request",
                             action="finish running skill, park, pause",
                             running=sorted(finishing),
                         )
-                    if not (finishing & _running_skills(self.root)):
-                        self._halt_tree()
-                        parked = self.park_arms()
-                        outcome_state, reason = "paused", f"stopped by {self.stop.signal_name}; {parked}"
-                        break
+                if finishing is not None and not (finishing & _running_skills(self.root)):
+                    self._halt_tree()
+                    parked = self.park_arms()
+                    by = (
+                        self.stop.signal_name
+                        if self.stop.count
+                        else "a stop request after the trial (paperbot stop --after-trial)"
+                    )
+                    outcome_state, reason = "paused", f"stopped by {by}; {parked}"
+                    break
                 self._wait_for_next_tick(started)
         except Exception as exc:
             # the way out must not fail in turn: a full disk that broke a write breaks the next ones too
@@ -233,6 +257,7 @@ class Runner:
                 reason += f"; parking failed too: {park_exc}"
         finally:
             self.stop.__exit__(None, None, None)
+            self.stop_request.close()
         with contextlib.suppress(OSError):
             self.tick_log.event("run_ended", tick=self.tick, state=outcome_state, reason=reason)
         outcome = RunOutcome(
@@ -316,6 +341,11 @@ class Runner:
             return "root failed"
         node = failed[-1]
         return f"{node.name}: {node.feedback_message}"
+
+
+def _finished(counts: dict[str, int]) -> int:
+    """Trials recorded so far, completed or failed."""
+    return int(counts.get("completed", 0)) + int(counts.get("failed", 0))
 
 
 def _haltable(cell: object) -> list[object]:

@@ -43,6 +43,7 @@ from cell.runtime.run_store import (
 )
 from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
 from cell.runtime.runner import Runner, RunOutcome
+from cell.runtime.stop_request import STOP_REQUEST_FILE
 from cell.runtime.ticklog import TickLog
 from cell.tasks import DEFAULT_TASK, TASKS, load_cell_config, task_named, task_of_space
 from optimizer import make_optimizer
@@ -495,6 +496,7 @@ def _execute_session(
         start_tick=start_tick,
         on_tick=after_tick,
         sim_speed=config.get("sim_speed"),
+        stop_request=run.path / STOP_REQUEST_FILE,
     )
     if on_tree is not None:
         on_tree(root)

@@ -1,0 +1,78 @@
+"""A run's page, live: server-sent events that carry its fragments whenever its files change.
+
+The stream looks at the run's files (run.json, the store and its journal, the tick log) every
+:data:`POLL_S`; when one changed it reads the run again (on a worker thread: the reads never hold
+up the server's loop) and sends one ``update`` event: ``{"status": {...}, "html": {id: fragment}}``.
+A comment line every :data:`KEEPALIVE_S` keeps proxies from closing a quiet stream. The stream
+ends when the client goes away.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+import anyio
+import anyio.to_thread
+
+from cell.runtime.web import render
+from cell.runtime.web.runs import RunView, view
+
+POLL_S = 0.25
+KEEPALIVE_S = 15.0
+WATCHED = ("run.json", "trials.sqlite", "trials.sqlite-wal", "ticks.jsonl", "starting")
+
+
+def fingerprint(path: Path) -> tuple[Any, ...]:
+    """What changes whenever the run records something: each watched file's size and modification time."""
+    marks = []
+    for name in WATCHED:
+        try:
+            st = (path / name).stat()
+            marks.append((st.st_size, st.st_mtime_ns))
+        except OSError:
+            marks.append(None)
+    return tuple(marks)
+
+
+def update(name: str, run_view: RunView, query: str = "") -> dict[str, Any]:
+    """The event's data: the status in brief and every fragment."""
+    status = run_view.status
+    return {
+        "status": {
+            "state": status.get("state"),
+            "trials_completed": status.get("trials_completed"),
+            "trials_failed": status.get("trials_failed"),
+            "tick": run_view.tree_tick,
+            "running": run_view.running[-1] if run_view.running else None,
+        },
+        "html": render.fragments(name, run_view, query),
+    }
+
+
+def sse(event: str, data: dict[str, Any]) -> str:
+    """One server-sent event."""
+    return f"event: {event}\ndata: {json.dumps(data)}\n\n"
+
+
+async def events(
+    name: str, path: Path, query: str, disconnected: Callable[[], Any], poll_s: float = POLL_S
+) -> AsyncIterator[str]:
+    """The run's updates, one per change of its files, until ``await disconnected()`` says the client left."""
+    last: tuple[Any, ...] | None = None
+    quiet_since = time.monotonic()
+    yield "retry: 2000\n\n"
+    while not await disconnected():
+        mark = fingerprint(path)
+        if mark != last:
+            last = mark
+            run_view = await anyio.to_thread.run_sync(view, path)
+            yield sse("update", update(name, run_view, query))
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since > KEEPALIVE_S:
+            yield ": keep-alive\n\n"
+            quiet_since = time.monotonic()
+        await anyio.sleep(poll_s)
