@@ -144,10 +144,13 @@ class RunProgress:
         skill_lines: bool | None = None,
         task: str | None = None,
         clock: Callable[[], float] = time.monotonic,
+        heading: str | None = None,
     ) -> None:
         """Show ``planned`` trials; ``console`` (a rich Console) forces the live display, else it is used on a terminal.
 
         ``clock`` (wall seconds, monotonic) times the trials for the estimate of the time left.
+        ``heading`` is a line said once, at the session's first tick (its lock held, its cell
+        open), before any other (a resume's ``resuming run ... at trial N``).
 
         ``task`` (the run's) gives the rewards shown their unit (``best 6.456 m``; :mod:`cell.tasks`).
 
@@ -168,6 +171,7 @@ class RunProgress:
         self.counts = (0, 0)  # completed, failed, as the store last said
         self._recorded = -1
         self._clock = clock
+        self._heading = heading
         self._ends: list[
             tuple[int, float]
         ] = []  # (trials finished in the run, clock): at the start, each end
@@ -220,10 +224,14 @@ class RunProgress:
         if self._skills is None:
             return
         for line in self._skills.changes(ctx.clock.now(), ctx.current_trial):
-            if self._live is not None:
-                self._live.console.print(line, markup=False, highlight=False)
-            else:
-                print(line, file=self.stream, flush=True)
+            self._say(line)
+
+    def _say(self, line: str) -> None:
+        """One line above the live display, or on the stream without one."""
+        if self._live is not None:
+            self._live.console.print(line, markup=False, highlight=False)
+        else:
+            print(line, file=self.stream, flush=True)
 
     def eta_s(self) -> float | None:
         """Wall seconds left, extrapolated from this session's trials; None until that means something.
@@ -271,6 +279,9 @@ class RunProgress:
         """Bring the display up to date after tick ``tick`` (cheap: most ticks change nothing shown)."""
         if self.quiet:
             return
+        if self._heading is not None:
+            self._say(self._heading)
+            self._heading = None
         self._last_ctx = ctx
         self._show_skills(ctx)
         new_trial = ctx.trials_recorded != self._recorded
