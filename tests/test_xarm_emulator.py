@@ -471,24 +471,40 @@ def test_stop_now_with_set_state_4_and_emergency_stop(emu_with):
 
 
 def test_collision_fault_from_the_plan(emu_with):
-    emu = emu_with(faults="collision@2")
+    clock = emulator_clock()
+    emu = emu_with(faults="collision@2", clock=clock)
     arm = connect(emu)
-    make_ready(arm)
+    make_ready(arm, clock)
     start, end = [300.0, -100.0, 200.0, 180.0, 0.0, 0.0], [300.0, 100.0, 200.0, 180.0, 0.0, 0.0]
-    assert arm.set_position(*start, speed=300, wait=True) == 0  # motion command 1: fine
-    # motion command 2: collision half way, the SDK says HAS_ERROR. Slow (4.1 s on the real arm, 0.8 s
-    # scaled) so that the collision comes after the frame the SDK sends right after the move's reply
-    # (see test_serve_runs_until_sigint_and_prints_connections_and_faults).
-    assert arm.set_position(*end, speed=50, mvacc=500, wait=True) == 1
-    assert arm.error_code == 31
-    wait_until(lambda: arm.get_state() == (0, 4))
+    with clock.running():
+        assert arm.set_position(*start, speed=300, wait=True) == 0  # motion command 1: fine
+    sent = len(emu.commands)
+    answer: dict[str, int] = {}
+    waiting = threading.Thread(  # motion command 2: collision half way, the SDK says HAS_ERROR
+        target=lambda: answer.setdefault("code", arm.set_position(*end, speed=50, mvacc=500, wait=True))
+    )
+    waiting.start()
+
+    def in_its_wait() -> bool:  # the SDK polls the state after the move's reply: it waits for the move
+        names = [c.name for c in emu.commands[sent:]]
+        return "MOVE_LINE" in names and "GET_STATE" in names[names.index("MOVE_LINE") :]
+
+    # the clock stands still until then, so the collision comes while the SDK waits, however late
+    # a loaded machine runs its thread
+    wait_until(in_its_wait, "the SDK waiting for the move")
+    with clock.running():
+        waiting.join(WAIT_S)
+        assert answer == {"code": 1}
+        assert arm.error_code == 31
+        wait_until(lambda: arm.get_state() == (0, 4))
     _, stopped = arm.get_position()
     assert between(start, end, stopped)  # stopped where it was, about half way
     assert abs(stopped[1]) < 20
     assert arm.set_position(*end, speed=200, wait=False) == 1  # refused until recovery
     assert arm.get_position()[1] == stopped
-    make_ready(arm)
-    assert arm.set_position(*end, speed=200, mvacc=2000, wait=True) == 0
+    make_ready(arm, clock)
+    with clock.running():
+        assert arm.set_position(*end, speed=200, mvacc=2000, wait=True) == 0
     assert pose_close(arm.get_position()[1], end)
 
 
