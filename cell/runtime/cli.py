@@ -292,10 +292,12 @@ def cmd_stop(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    """``paperbot serve``: the web dashboard (:mod:`cell.web`), until Ctrl-C."""
+    """``paperbot serve``: the web dashboard (:mod:`cell.runtime.web`), until Ctrl-C."""
     try:
-        from cell.web.serve import serve
-    except ImportError as exc:
+        from cell.runtime.web.serve import serve
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("starlette", "uvicorn", "multipart", "python_multipart"):
+            raise
         raise CliError(f"serve needs the web extra: pip install 'paperbot[web]' ({exc})") from None
     serve([Path(p) for p in args.runs_dir], host=args.host, port=args.port)
     return EXIT_OK

@@ -1,0 +1,310 @@
+"""``paperbot serve`` and ``paperbot stop``: the dashboard's routes, its file guard and token, and real runs stopped.
+
+The routes run in Starlette's TestClient over a finished run of the simulated cell; the live
+tests start ``paperbot run`` and ``paperbot serve`` as processes (this file's own loopback
+address, 127.0.0.230), follow the event stream until the progress changes, and stop a run after
+its trial in progress from the dashboard and from the command line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import stat
+import subprocess
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("starlette", reason="the web extra: pip install -e '.[web]'")
+httpx = pytest.importorskip("httpx", reason="the test extra: pip install -e '.[test]'")
+
+from starlette.testclient import TestClient  # noqa: E402
+
+from cell.runtime.web.app import create_app  # noqa: E402
+from cell.runtime.web.guard import inside  # noqa: E402
+from cell.runtime.web.token import TOKEN_FILE, load_or_make  # noqa: E402
+from tests.helpers import WAIT_S, finished_run, unavailable  # noqa: E402
+from tests.web_processes import CLI, dashboard, killed_if_left, start_run, status_of, tick_log_line  # noqa: E402
+
+pytestmark = pytest.mark.slow(seconds=90)
+
+HOST = "127.0.0.230"  # this file's own loopback address (tests/test_web_browser.py has .231)
+OUTSIDER = ("192.0.2.7", 40000)  # a client on the lab network (TEST-NET-1), not on loopback
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A folder holding one finished run with faults (3 trials)."""
+    folder = tmp_path_factory.mktemp("runs")
+    finished_run(folder / "night", "airplane", 3, faults="fold_slip=0.3", seed=1)
+    return folder
+
+
+def client(runs: Path, who: tuple[str, int] = ("127.0.0.1", 40000), bind: str = "127.0.0.1") -> TestClient:
+    token = load_or_make(runs)
+    return TestClient(create_app([runs], token, bind_host=bind), base_url=f"http://{bind}:8765", client=who)
+
+
+def token_of(runs: Path) -> str:
+    return (runs / TOKEN_FILE).read_text().strip()
+
+
+# -- pages ----------------------------------------------------------------------------------------------
+
+
+def test_the_runs_list_shows_state_task_strategy_trials_best_with_its_unit_and_faults(runs):
+    page = client(runs).get("/")
+    assert page.status_code == 200
+    row = re.search(r"<tr><td><a href='/run/night'>night</a>.*?</tr>", page.text)
+    assert row, page.text
+    cells = re.findall(r"<td>(.*?)</td>", row.group(0))
+    status = status_of(runs / "night")
+    assert "completed" in cells[1] and cells[2] == "airplane" and cells[3] == "random"
+    assert cells[4] == "3/3 (0 failed)"
+    assert cells[5] == f"{status['best']['reward']:.3f} m (trial {status['best']['trial']})"
+    assert "ago" in cells[6] and "fold_slip" in cells[7]
+    listed = client(runs).get("/runs.json").json()["night"]
+    assert listed["trials_completed"] == 3 and listed["faults_seen"]["fold_slip"] >= 1
+
+
+def test_a_runs_page_shows_progress_chart_tree_log_and_saved_files_and_loads_nothing_from_elsewhere(runs):
+    page = client(runs).get("/run/night").text
+    assert "3 of 3</b>" in page
+    assert "<svg id='reward-chart'" in page and page.count("<circle") == 3
+    assert "data-path='airplane_run'" in page and "data-path='airplane_run.run_all_trials.trial_loop'" in page
+    assert "run_ended" in page  # the latest tick-log lines, as paperbot log prints them
+    assert "/run/night/files/trials/0001/landing_near.jpg" in page
+    assert "fold_slip" in page  # faults seen
+    assert not re.search(r"""(src|href|action)=['"]?(https?:)?//""", page), (
+        "everything comes from the dashboard"
+    )
+    assert "data-events='/run/night/events'" in page or 'data-events="/run/night/events"' in page
+
+
+def test_a_run_that_cannot_be_read_is_a_row_with_its_reason_not_an_error(runs, tmp_path):
+    broken = tmp_path / "runs"
+    (broken / "bad").mkdir(parents=True)
+    (broken / "bad" / "run.json").write_text("{not json")
+    page = client(broken).get("/")
+    assert page.status_code == 200 and "unreadable" in page.text and "run.json" in page.text
+
+
+def test_the_dashboard_reads_a_read_only_run_directory(runs, tmp_path):
+    mount_point = tmp_path / "ro"
+    mount_point.mkdir()
+    bound = subprocess.run(["mount", "--bind", str(runs), str(mount_point)], capture_output=True, text=True)
+    if bound.returncode != 0:
+        unavailable(f"cannot bind-mount a read-only copy (needs root): {bound.stderr.strip()}")
+    try:
+        subprocess.run(["mount", "-o", "remount,ro,bind", str(mount_point)], check=True, capture_output=True)
+        with pytest.raises(OSError):
+            (mount_point / "probe").write_text("x")
+        app = client(mount_point)
+        assert app.get("/").status_code == 200
+        page = app.get("/run/night").text
+        assert "3 of 3</b>" in page and "<svg id='reward-chart'" in page
+        assert app.get("/run/night/files/trials/0001/landing_near.jpg").status_code == 200
+    finally:
+        subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
+
+
+# -- the file guard -------------------------------------------------------------------------------------
+
+
+def test_only_files_inside_the_run_directory_are_served(runs, tmp_path):
+    run = runs / "night"
+    secret = tmp_path / "secret.txt"
+    secret.write_text("not the run's")
+    (run / "out_link").unlink(missing_ok=True)
+    (run / "out_link").symlink_to(secret)
+    (run / "in_link").unlink(missing_ok=True)
+    (run / "in_link").symlink_to(run / "run.json")
+    (run / "loop").unlink(missing_ok=True)
+    (run / "loop").symlink_to(run / "loop")
+    assert inside(run, "run.json") == (run / "run.json").resolve()
+    assert inside(run, "in_link") == (run / "run.json").resolve()  # a link that stays inside
+    for refused in (
+        "../secret.txt",
+        "trials/../../secret.txt",
+        "trials/..",
+        str(secret),
+        "/etc/passwd",
+        "out_link",
+        "loop",
+        "trials",
+        "trials//0001",
+        "missing.txt",
+        "a\\..\\b",
+        "",
+    ):
+        assert inside(run, refused) is None, refused
+    app = client(runs)
+    assert app.get("/run/night/files/run.json").json()["task"] == "airplane"
+    for path in (
+        "%2e%2e/%2e%2e/etc/passwd",
+        "%2E%2E%2Fsecret.txt",
+        "out_link",
+        "%2Fetc%2Fpasswd",
+        "/etc/passwd",
+    ):
+        answer = app.get(f"/run/night/files/{path}")
+        assert answer.status_code == 404 and "not the run's" not in answer.text, path
+    assert app.get("/run/elsewhere/files/run.json").status_code == 404
+
+
+# -- the token and who may press the buttons --------------------------------------------------------
+
+
+def test_the_token_is_made_once_kept_0600_and_read_again(tmp_path):
+    made = load_or_make(tmp_path)
+    assert made.made and made.path == tmp_path / TOKEN_FILE and len(made.value) >= 32
+    assert stat.S_IMODE(os.stat(made.path).st_mode) == 0o600
+    again = load_or_make(tmp_path)
+    assert not again.made and again.value == made.value
+    assert again.matches(made.value) and not again.matches(made.value[:-1] + "x") and not again.matches(None)
+
+
+def test_the_token_is_kept_in_the_runs_folder_also_when_serve_is_given_a_run(tmp_path):
+    from cell.runtime.web.serve import token_folder
+
+    assert token_folder([tmp_path]) == tmp_path
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "run.json").write_text("{}")
+    assert token_folder([tmp_path / "r"]) == tmp_path  # a run named itself: its folder keeps the token
+
+
+def test_without_the_token_a_client_on_the_network_sees_the_pages_read_only(runs):
+    outsider = client(runs, who=OUTSIDER, bind="0.0.0.0")
+    page = outsider.get("/run/night")
+    assert page.status_code == 200 and "3 of 3</b>" in page.text
+    assert (
+        "stop-after-trial" not in page.text and token_of(runs) not in page.text and "Read-only" in page.text
+    )
+    for form in ({}, {"after_trial": "1"}, {"token": "guess"}):
+        assert outsider.post("/run/night/stop", data=form).status_code == 403
+    with_token = outsider.get("/run/night", params={"token": token_of(runs)})
+    assert "stop-after-trial" in with_token.text
+
+
+def test_every_control_needs_the_token_in_the_form_or_header_not_a_cookie(runs):
+    local = client(runs)
+    page = local.get("/run/night").text
+    assert "id='stop-after-trial'" in page and token_of(runs) in page  # loopback: the form carries it
+    assert local.post("/run/night/stop", data={"after_trial": "1"}).status_code == 403
+    local.cookies.set("token", token_of(runs))
+    assert local.post("/run/night/stop", data={"after_trial": "1"}).status_code == 403
+    local.cookies.clear()
+    # with the token the stop is asked for; a finished run has nothing to stop
+    answer = local.post(
+        "/run/night/stop",
+        data={"after_trial": "1"},
+        headers={"x-paperbot-token": token_of(runs), "accept": "application/json"},
+    )
+    assert answer.status_code == 409 and "not running" in answer.json()["error"]
+    answer = local.post("/run/night/stop", data={"token": token_of(runs)}, follow_redirects=False)
+    assert answer.status_code == 303 and "refused" in answer.headers["location"]
+    assert not (runs / "night" / "stop_after_trial").exists()
+
+
+def test_a_loopback_dashboard_answers_only_to_loopback_host_names(runs):
+    local = client(runs)
+    assert local.get("/", headers={"host": "127.0.0.1:8765"}).status_code == 200
+    assert local.get("/", headers={"host": "localhost:8765"}).status_code == 200
+    assert local.get("/", headers={"host": "attacker.example:8765"}).status_code == 400
+
+
+# -- live: a real run, a real server ------------------------------------------------------------------
+
+
+def events(response: httpx.Response):
+    """The ``update`` events of a server-sent event stream, parsed."""
+    kind = None
+    for line in response.iter_lines():
+        if line.startswith("event: "):
+            kind = line.removeprefix("event: ")
+        elif line.startswith("data: ") and kind == "update":
+            yield json.loads(line.removeprefix("data: "))
+
+
+def test_the_stream_follows_a_running_run_and_its_page_stops_it_after_the_trial(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    run_dir = runs / "live"
+    with killed_if_left(start_run(run_dir, trials=3)) as proc:
+        tick_log_line(run_dir, proc, event="run_started")
+        with dashboard(runs, HOST) as (base, token):
+            seen = []
+            with httpx.stream("GET", f"{base}/run/live/events", timeout=WAIT_S) as response:
+                assert response.headers["content-type"].startswith("text/event-stream")
+                for update in events(response):
+                    seen.append(update["status"])
+                    if update["status"]["trials_completed"] != seen[0]["trials_completed"]:
+                        break
+            assert seen[-1]["trials_completed"] > seen[0]["trials_completed"]
+            assert {s["state"] for s in seen} == {"running"}
+            assert (
+                "<svg id='reward-chart'" in update["html"]["chart"] and "on-branch" in update["html"]["tree"]
+            )
+            before = status_of(run_dir)
+            answer = httpx.post(
+                f"{base}/run/live/stop",
+                data={"token": token, "after_trial": "1"},
+                headers={"accept": "application/json"},
+                timeout=WAIT_S,
+            )
+            assert answer.status_code == 200, answer.text
+            proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 130
+    after = status_of(run_dir)
+    assert (
+        after["state"] == "paused"
+        and "after the trial" in after["reason"]
+        and "arms parked" in after["reason"]
+    )
+    assert after["trial_in_progress"] is None, "the trial in progress was recorded before the stop"
+    done_before = before["trials_completed"] + before["trials_failed"]
+    assert after["trials_completed"] + after["trials_failed"] >= done_before + (
+        1 if before["trial_in_progress"] else 0
+    )
+    assert not (run_dir / "stop_after_trial").exists()
+
+
+def test_paperbot_stop_after_trial_then_resume_completes(tmp_path):
+    run_dir = tmp_path / "run"
+    with killed_if_left(start_run(run_dir, trials=3)) as proc:
+        line = tick_log_line(run_dir, proc, trial=2, behaviour="LoadPaper", to="RUNNING")
+        stopped = subprocess.run(
+            CLI + ["stop", str(run_dir), "--after-trial"], capture_output=True, text=True, timeout=WAIT_S
+        )
+        assert stopped.returncode == 0, stopped.stderr
+        assert f"process {proc.pid}" in stopped.stdout
+        proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 130
+    status = status_of(run_dir)
+    assert status["state"] == "paused" and "after the trial" in status["reason"]
+    assert status["trials_completed"] + status["trials_failed"] == 2 and status["trial_in_progress"] is None
+    lines = [json.loads(raw) for raw in (run_dir / "ticks.jsonl").read_text().splitlines()]
+    request = next(r for r in lines if r["event"] == "stop_after_trial")
+    assert request["trial"] == 2 and request["tick"] >= line["tick"]
+    refused = subprocess.run(CLI + ["stop", str(run_dir)], capture_output=True, text=True, timeout=WAIT_S)
+    assert refused.returncode == 2 and "not running" in refused.stderr
+    resumed = subprocess.run(
+        CLI + ["resume", str(run_dir), "--quiet"], capture_output=True, text=True, timeout=WAIT_S
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert status_of(run_dir)["state"] == "completed" and status_of(run_dir)["trials_completed"] == 3
+
+
+def test_paperbot_stop_finishes_the_running_skill_parks_and_pauses(tmp_path):
+    run_dir = tmp_path / "run"
+    with killed_if_left(start_run(run_dir, trials=3)) as proc:
+        tick_log_line(run_dir, proc, trial=2, behaviour="LoadPaper", to="RUNNING")
+        stopped = subprocess.run(CLI + ["stop", str(run_dir)], capture_output=True, text=True, timeout=WAIT_S)
+        assert stopped.returncode == 0 and "SIGINT" in stopped.stdout, stopped.stderr
+        proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 130
+    status = status_of(run_dir)
+    assert status["state"] == "paused" and "SIGINT" in status["reason"] and "arms parked" in status["reason"]
+    assert status["trial_in_progress"] is not None, "a plain stop does not wait for the trial"

@@ -1,0 +1,107 @@
+"""Real processes for the dashboard's tests: a ``paperbot run`` on the simulated cell and ``paperbot serve``.
+
+Each test file serves on a loopback address of its own (tests/test_web_dashboard.py 127.0.0.230,
+tests/test_web_browser.py 127.0.0.231), on a port the OS picked free. Waits are on events (a
+line, an answer) with :data:`tests.helpers.WAIT_S` as their ceiling.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from cell.runtime.rundir import RunDirectory
+from cell.runtime.status import run_status
+from cell.runtime.web.token import TOKEN_FILE
+from tests.helpers import wait_until
+
+CLI = [sys.executable, "-m", "cell.runtime.cli"]
+
+
+def start_run(run_dir: Path, trials: int, seed: int = 2, sim_speed: float = 20.0) -> subprocess.Popen:
+    """``paperbot run airplane`` on the simulated cell at ``sim_speed`` times real time (the random strategy: it asks at once)."""
+    args = ["run", "airplane", "--trials", str(trials), "--seed", str(seed), "--optimizer", "random"]
+    args += ["--run-dir", str(run_dir), "--sim-speed", str(sim_speed), "--quiet"]
+    return subprocess.Popen(
+        CLI + args, cwd=run_dir.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+@contextlib.contextmanager
+def killed_if_left(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """``proc``, killed on the way out if it still runs then (a test that failed before it ended)."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields: Any) -> dict[str, Any]:
+    """The running run's first tick-log line that has ``fields`` (waited for; the run must not end first)."""
+    path, offset = run_dir / "ticks.jsonl", [0]
+
+    def found() -> dict[str, Any] | None:
+        assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
+        if not path.exists():
+            return None
+        with path.open("rb") as log:
+            log.seek(offset[0])
+            data = log.read()
+        whole = data.rfind(b"\n") + 1  # a line still being written is read next time
+        offset[0] += whole
+        for raw in data[:whole].splitlines():
+            line = json.loads(raw) if raw.strip() else {}
+            if all(line.get(key) == value for key, value in fields.items()):
+                return line
+        return None
+
+    return wait_until(found, f"a tick-log line with {fields}")
+
+
+def status_of(run_dir: Path) -> dict[str, Any]:
+    """``paperbot status --json``'s object of the run."""
+    return run_status(RunDirectory.open(run_dir))
+
+
+def free_port(host: str) -> int:
+    """A port free on ``host`` now."""
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+@contextlib.contextmanager
+def dashboard(runs: Path, host: str) -> Iterator[tuple[str, str]]:
+    """``paperbot serve RUNS --host HOST`` as a process: its base URL and token, once it answers."""
+    port = free_port(host)
+    proc = subprocess.Popen(
+        [*CLI, "serve", str(runs), "--host", host, "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    base = f"http://{host}:{port}"
+
+    def answers() -> bool:
+        assert proc.poll() is None, f"paperbot serve ended: {proc.communicate()[1]}"
+        try:
+            return httpx.get(base + "/runs.json", timeout=5).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    try:
+        wait_until(answers, f"paperbot serve answering on {base}")
+        yield base, (runs / TOKEN_FILE).read_text().strip()
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=60)
