@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import random
+import subprocess
 
 import py_trees
 import pytest
@@ -15,7 +16,7 @@ import torch
 
 import cell.emulators.xarm.pytest_plugin as xarm_plugin
 from cell.drivers.xarm_sdk_import import prepare_sdk_import
-from tests.helpers import make_context
+from tests.helpers import make_context, unavailable
 
 pytest_plugins = ["cell.emulators.xarm.pytest_plugin"]  # the xarm_emulator fixture
 
@@ -56,6 +57,20 @@ def sim(tmp_path):
     ctx, world = make_context(tmp_path)
     yield ctx, world
     ctx.close()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 3 MB tmpfs, to fill up (mounting needs root: skipped with the reason elsewhere, failed under CI)."""
+    mount_point = tmp_path / "small"
+    mount_point.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount_point)], capture_output=True, text=True
+    )
+    if mounted.returncode != 0:
+        unavailable(f"cannot mount a small tmpfs to fill up: {mounted.stderr.strip()}")
+    yield mount_point
+    subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
 
 
 #: Markers the tests get from the fixtures they use: what each needs from the machine, so that

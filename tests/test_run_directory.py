@@ -16,7 +16,7 @@ from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
-from tests.helpers import unavailable, wait_until
+from tests.helpers import wait_until
 from trees.registry import TASK_TREES
 
 pytestmark = pytest.mark.slow(seconds=80)
@@ -317,21 +317,6 @@ def test_a_trial_caught_measured_keeps_its_measurement_on_resume(tmp_path):
     assert [e["state"] for e in store.events(trial)] == ["proposed", "building", "measured", "completed"]
     assert store.counts()["completed"] == 2
     store.close()
-
-
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 3 MB tmpfs, to fill up (mounting needs root: skipped with the reason elsewhere, failed under CI)."""
-
-    mount_point = tmp_path / "small"
-    mount_point.mkdir()
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount_point)], capture_output=True, text=True
-    )
-    if mounted.returncode != 0:
-        unavailable(f"cannot mount a small tmpfs to fill up: {mounted.stderr.strip()}")
-    yield mount_point
-    subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
 
 
 def test_a_full_disk_fails_the_run_cleanly_and_resume_completes_once_space_is_freed(small_disk):

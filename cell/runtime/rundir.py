@@ -238,6 +238,31 @@ def lock_holder_alive(run_dir: Path) -> bool | None:
     return _holder_alive(read_lock_holder(run_dir))
 
 
+def lock_held(run_dir: Path) -> bool | None:
+    """Whether a process of this host holds the run's lock now, read from ``/proc/locks`` without taking it.
+
+    None where that cannot be told (no ``/proc/locks``). A lock file that is not there is held by
+    nobody. The lock is matched by the file's inode number alone (device numbers are written
+    differently by some file systems): a stranger's lock on another file system's same inode can
+    only make a dead run look alive, never the other way round.
+    """
+    try:
+        inode = str((run_dir / LOCK_FILE).stat().st_ino)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return None
+    try:
+        table = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    for line in table.splitlines():
+        fields = line.split()  # "1: FLOCK ADVISORY WRITE pid maj:min:inode start end" ("->" for a waiter)
+        if len(fields) >= 6 and fields[1] == "FLOCK" and fields[5].rsplit(":", 1)[-1] == inode:
+            return True
+    return False
+
+
 def _holder_alive(holder: dict[str, Any] | None) -> bool | None:
     """Whether ``holder`` (pid, host) is a live process on this host (None: cannot tell)."""
     if holder is None:

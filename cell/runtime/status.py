@@ -24,19 +24,26 @@ run.json exists) has the state ``starting``: the same keys, those not known yet 
 (:func:`starting_status`).
 
 A run whose process died without recording an end (``kill -9``, power loss) still says
-``running`` in its store; ``stale`` is then true: the process that held its lock is gone (or,
-where that cannot be told, nothing has ticked for a minute).
+``running`` in its store; ``stale`` is then true: no process holds its lock (on this host, at
+once), or, where that cannot be told, nothing has ticked for a minute.
 """
 
 from __future__ import annotations
 
+import socket
 import time
 from datetime import datetime
 from typing import Any
 
 from cell.runtime.run_answer import format_answer, read_answer
 from cell.runtime.run_store import open_run_store, study_entry
-from cell.runtime.rundir import RunDirectory, RunStartingError, lock_holder_alive
+from cell.runtime.rundir import (
+    RunDirectory,
+    RunStartingError,
+    lock_held,
+    lock_holder_alive,
+    read_lock_holder,
+)
 
 STALE_AFTER_S = 60.0
 
@@ -180,9 +187,16 @@ def _rounded(seconds: float | None) -> float | None:
 def _gone(run: RunDirectory, log_age: float | None) -> bool:
     """Whether a run that says ``running`` has lost its process.
 
-    Its lock's holder is dead, or, where that cannot be told (another host), nothing has ticked
-    for :data:`STALE_AFTER_S`.
+    No process of this host holds its lock (:func:`~cell.runtime.rundir.lock_held`: at once, also
+    when the holder's record was lost or its pid was taken by another process), or its lock's
+    holder is dead, or, where neither can be told (another host), nothing has ticked for
+    :data:`STALE_AFTER_S`.
     """
+    holder = read_lock_holder(run.path)
+    if holder is None or holder.get("host") == socket.gethostname():
+        held = lock_held(run.path)  # the lock itself: a holder record lost to a full disk, or a reused pid
+        if held is not None:
+            return not held
     alive = lock_holder_alive(run.path)
     if alive is not None:
         return not alive
