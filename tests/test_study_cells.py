@@ -111,7 +111,7 @@ def finished(proc: subprocess.Popen, timeout: float = PROCESSES_S) -> str:
             pytrace=False,
         )
     err = _stderr(proc)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 0, f"{err}\nits last tick events:\n{_last_ticks(proc)}"
     return err
 
 

@@ -60,7 +60,7 @@ def _execute(
     status = run_status(run)
     print(format_status(status))
     if outcome.state == "paused":
-        print(f"paused: continue with 'paperbot resume {run.path}'", file=sys.stderr)
+        print(f"paused ({outcome.reason}): continue with 'paperbot resume {run.path}'", file=sys.stderr)
     elif outcome.state != "completed":
         print(f"{outcome.state}: {outcome.reason}", file=sys.stderr)
     return EXIT_BY_STATE.get(outcome.state, EXIT_FAILED)
