@@ -3,13 +3,17 @@ run shown running, a closed terminal, a signal during start-up, an inverted cell
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+from cell.runtime.cli import main as cli_main
 from cell.runtime.rundir import LOCK_FILE, RunDirectory
+from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.session import plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
@@ -47,3 +51,51 @@ def test_a_run_said_running_whose_lock_nobody_holds_is_stale_at_once(tmp_path):
         assert status["state"] == "running" and status["stale"] is True, holder
         shown = cli("status", str(run_dir))
         assert shown.returncode == 0 and "the process is gone" in shown.stdout
+
+
+def fill(disk: Path) -> None:
+    """Leave ``disk`` (a tmpfs) with no free byte."""
+    with (disk / f"filler{len(list(disk.iterdir()))}").open("wb", buffering=0) as filler:
+        with contextlib.suppress(OSError):
+            while True:
+                filler.write(b"\0" * 4096)
+    assert shutil.disk_usage(disk).free == 0
+
+
+def test_a_run_whose_trials_complete_but_whose_end_cannot_be_recorded_fails_in_one_line(
+    small_disk, monkeypatch, capsys
+):
+    run = plan_run("airplane", trials=2, seed=3, optimizer="random", run_dir=small_disk / "run")
+    ran = Runner.run
+
+    def then_fill(runner: Runner) -> RunOutcome:
+        outcome = ran(runner)
+        assert outcome.state == "completed"
+        fill(small_disk)  # the disk fills as the session ends: its record cannot be written
+        return outcome
+
+    monkeypatch.setattr(Runner, "run", then_fill)
+    assert cli_main(["resume", str(run.path), "--quiet"]) == 1
+    reason = capsys.readouterr().err.strip().splitlines()[-1]
+    assert reason.startswith("failed: all planned trials completed; not recorded: "), reason
+    assert "No space left on device" in reason and reason.endswith("(free space, then paperbot resume)")
+    assert "ended" not in run.read()["sessions"][-1]
+
+
+def test_resume_on_a_full_disk_is_one_line_and_changes_nothing(small_disk):
+    run = plan_run("airplane", trials=2, seed=3, optimizer="random", run_dir=small_disk / "run")
+    writer = TrialStore(run.store_file)
+    writer.set_run_state("paused", "stopped")  # a WAL written, and kept open by a reader (status, a dashboard)
+    reader = TrialStore(run.store_file, readonly=True)
+    writer.close()
+    try:
+        reader.counts()
+        before = run.run_file.read_bytes()
+        fill(small_disk)
+        line = one_line(cli("resume", str(run.path), "--quiet"), 2)
+    finally:
+        reader.close()
+    assert "run.json: the session cannot be recorded: no space left on device (0 bytes free)" in line, line
+    assert line.endswith("(nothing was started)"), line
+    assert run.run_file.read_bytes() == before
+    assert not list(run.path.glob("run.json*.tmp"))

@@ -498,7 +498,15 @@ class RunDirectory:
         sessions.append(
             {"kind": kind, "started": time.time(), "tree_file": tree_file, "tree_sha256": tree_sha256}
         )
-        write_json_atomic(self.run_file, data)
+        try:
+            write_json_atomic(self.run_file, data)
+        except OSError as exc:  # a full disk before anything moved: one line, run.json as it was
+            free = shutil.disk_usage(self.path).free
+            why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
+            raise RunDirError(
+                f"{self.run_file}: the session cannot be recorded: {why}; "
+                "free space or fix the disk, then resume (nothing was started)"
+            ) from None
         return len(sessions) - 1
 
     def end_session(self, number: int, **summary: Any) -> None:

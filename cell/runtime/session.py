@@ -561,6 +561,8 @@ def _execute_session(
     store.close()
     if problems:
         outcome.reason += "; not recorded: " + "; ".join(problems) + " (free space, then paperbot resume)"
+        if outcome.state == "completed":  # every trial done, but the run's end is not on disk: not a success
+            outcome.state = "failed"
     return outcome
 
 
