@@ -284,6 +284,16 @@ LOW_SPACE_BYTES = 1 << 20
 """Below this much free space a store that cannot be opened is blamed on the full disk, not on damage."""
 
 
+def not_started(path: Path, what: str, exc: Exception) -> RunDirError:
+    """The one line refusing a session whose ``path`` could not be written before anything started.
+
+    A disk with under :data:`LOW_SPACE_BYTES` free is named as full, with its free bytes.
+    """
+    free = shutil.disk_usage(path.parent).free
+    why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
+    return RunDirError(f"{path}: {what}: {why}; free space or fix the disk, then resume (nothing was started)")
+
+
 def store_problem(path: Path) -> str | None:
     """What is wrong with a trial store file, read-only (None when it is a store this version reads)."""
     if path.stat().st_size == 0:
@@ -501,12 +511,7 @@ class RunDirectory:
         try:
             write_json_atomic(self.run_file, data)
         except OSError as exc:  # a full disk before anything moved: one line, run.json as it was
-            free = shutil.disk_usage(self.path).free
-            why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
-            raise RunDirError(
-                f"{self.run_file}: the session cannot be recorded: {why}; "
-                "free space or fix the disk, then resume (nothing was started)"
-            ) from None
+            raise not_started(self.run_file, "the session cannot be recorded", exc) from None
         return len(sessions) - 1
 
     def end_session(self, number: int, **summary: Any) -> None:

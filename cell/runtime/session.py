@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import shutil
 import sqlite3
 import time
 from collections.abc import Callable, Mapping
@@ -41,7 +40,7 @@ from cell.runtime.run_store import (
     study_entry,
     study_settings,
 )
-from cell.runtime.rundir import LOW_SPACE_BYTES, RunDirectory, RunDirError, file_sha256
+from cell.runtime.rundir import RunDirectory, RunDirError, file_sha256, not_started
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.stop_request import STOP_REQUEST_FILE
 from cell.runtime.ticklog import TickLog
@@ -577,12 +576,7 @@ def _open_store(run: RunDirectory) -> TrialStoreBase:
     try:
         return TrialStore(run.store_file)
     except sqlite3.OperationalError as exc:
-        free = shutil.disk_usage(run.path).free
-        why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
-        raise RunDirError(
-            f"{run.store_file}: cannot be opened for writing: {why}; "
-            "free space or fix the disk, then resume (nothing was started)"
-        ) from None
+        raise not_started(run.store_file, "cannot be opened for writing", exc) from None
 
 
 def _save_weights(optimizer: Optimizer, path: Path) -> str | None:
