@@ -24,6 +24,7 @@ markdown_extensions:
 
 hooks:
   - docs/hooks/cli_reference.py
+  - docs/hooks/bench_tables.py
 
 plugins:
   - search

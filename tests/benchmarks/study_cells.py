@@ -107,6 +107,8 @@ def run_cells(
         releases = [json.loads(line) for line in (work / "gate" / "releases.jsonl").read_text().splitlines()]
     return {
         "strategy": strategy,
+        "trials": args.trials,
+        "space": args.space,
         "seed": seed,
         "cells": cells,
         "study": study is not None,
@@ -207,7 +209,20 @@ def main() -> None:
         "--host", default=HOST, help="the loopback address of the throw-away PostgreSQL server"
     )
     parser.add_argument("--out", default=None, help="also write every run's figures to this JSON file")
+    parser.add_argument(
+        "--table-from",
+        nargs="+",
+        type=Path,
+        metavar="RESULTS",
+        help="run nothing: print the table of these results files (written by --out)",
+    )
     args = parser.parse_args()
+    if args.table_from:
+        print(summary_table(load_results(args.table_from)))
+        return
+    command = "python tests/benchmarks/study_cells.py " + " ".join(
+        arg for arg in sys.argv[1:] if not arg.startswith("--out") and arg != args.out
+    )
     strategies = [s.strip() for s in args.optimizer.split(",")]
     configs = configurations(args)
 
@@ -231,14 +246,15 @@ def main() -> None:
                     record = run_cells(args, strategy, seed, cells, study, gated, work)
                     records.append(record)
                     if args.out:  # after each run: an interrupted benchmark keeps what it measured
-                        Path(args.out).write_text(json.dumps(records, indent=1))
+                        results = {"command": command, "runs": records}
+                        Path(args.out).write_text(json.dumps(results, indent=1))
                     print(run_line(record), flush=True)
     finally:
         server.stop()
         shutil.rmtree(server.root, ignore_errors=True)
         shutil.rmtree(work_root, ignore_errors=True)
     print()
-    print(summary_table(records, args))
+    print(summary_table([dict(r, command=command) for r in records]))
 
 
 def run_line(record: dict[str, Any]) -> str:
@@ -260,16 +276,31 @@ def run_line(record: dict[str, Any]) -> str:
     )
 
 
-def summary_table(records: list[dict[str, Any]], args: argparse.Namespace) -> str:
-    """The Markdown table of medians per (strategy, configuration), ratios against the baseline when run."""
-    lines = [
-        f"{args.trials} trials in all on {args.space}, {args.seeds} seed(s) per row: medians over the seeds,"
-        " nearest in progress the least over them, duplicates, re-asks and held together summed;"
-        " ratios against one cell with its own store",
+def load_results(paths: list[Path]) -> list[dict[str, Any]]:
+    """The runs of the results files ``--out`` wrote, in order (each file's ``command`` kept in its runs)."""
+    runs: list[dict[str, Any]] = []
+    for path in paths:
+        results = json.loads(Path(path).read_text())
+        runs += [dict(run, command=results["command"]) for run in results["runs"]]
+    return runs
+
+
+def summary_table(records: list[dict[str, Any]]) -> str:
+    """The Markdown table of medians per (strategy, configuration), ratios against the baseline when run.
+
+    The commands that measured the rows come first; the docs' results page is this table,
+    rendered from the committed results files at build time (``docs/hooks/bench_tables.py``).
+    """
+    commands = list(dict.fromkeys(r.get("command", "") for r in records if r.get("command")))
+    lines = [f"`{command}`" for command in commands] + [
         "",
-        "| strategy | configuration | wall s | ratio | simulated h | ratio | best reward | resolution"
-        " | nearest in progress (same-design distance) | duplicates | re-asks | asks held together |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "Medians over the seeds; nearest in progress the least over them; duplicates, re-asks and"
+        " asks held together summed; ratios against one cell with its own store, where it ran.",
+        "",
+        "| strategy | configuration | seeds | trials | wall s | ratio | simulated h | ratio | best reward"
+        " | resolution | nearest in progress (same-design distance) | duplicates | re-asks"
+        " | asks held together |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for strategy in dict.fromkeys(r["strategy"] for r in records):
         rows = [r for r in records if r["strategy"] == strategy]
@@ -285,6 +316,8 @@ def summary_table(records: list[dict[str, Any]], args: argparse.Namespace) -> st
             row = [
                 strategy,
                 label(cells, study, overlap == "gated"),
+                str(len({r["seed"] for r in group})),
+                str(group[0].get("trials", "")),
                 f"{wall:.1f}",
                 f"{wall / base_wall:.2f}" if base_wall else "-",
                 f"{sim:.2f}",
