@@ -48,6 +48,7 @@ nav:
   - Getting started: getting-started.md
   - Using it:
       - Running overnight: overnight.md
+      - Watching from a browser: watching-from-a-browser.md
       - Debugging tick by tick: debugging.md
       - Editing a tree: editing-a-tree.md
       - A run and its directory: run-directory.md
