@@ -78,15 +78,25 @@ class CellConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # a NaN or an infinity is refused as not a finite number (a NaN compared with a bound passes or
+    # fails it at random, and pydantic then named the bound: "should be <= 600" for a NaN)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class WorkspaceConfig(_Strict):
-    """Box the tool must stay in (cell frame, mm)."""
+    """Box the tool must stay in (cell frame, mm): each axis (low, high), low below high."""
 
     x: tuple[float, float] = (-700.0, 700.0)
     y: tuple[float, float] = (-700.0, 700.0)
     z: tuple[float, float] = (-5.0, 900.0)
+
+    @field_validator("x", "y", "z")
+    @classmethod
+    def _low_below_high(cls, bounds: tuple[float, float]) -> tuple[float, float]:
+        low, high = bounds
+        if not low < high:
+            raise ValueError(f"low {low:g} must be below high {high:g} (give [low, high])")
+        return bounds
 
 
 class SimArmConfig(_Strict):
@@ -734,9 +744,46 @@ def load_cell_file(path: str | Path) -> AnyCellConfig:
         raise CellConfigError(f"{path}: cannot be read: {exc.strerror}") from None
     try:
         root = yaml.compose(text, Loader=_UniqueKeyLoader)
+        _refuse_alias_bomb(root, path)
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark else str(path)
         raise CellConfigError(f"{where}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
     return parse_cell(data, str(path), root)
+
+
+MAX_EXPANDED_NODES = 10_000
+"""The most values a cell file may hold once its YAML aliases are expanded (a real one holds a
+few hundred): past it, aliases of aliases (an alias bomb) would have validation walk millions."""
+
+
+def _values(node: yaml.Node) -> list[yaml.Node]:
+    """A mapping's values or a sequence's items (nothing for a scalar)."""
+    if isinstance(node, yaml.MappingNode):
+        return [value for _key, value in node.value]
+    return list(node.value) if isinstance(node, yaml.SequenceNode) else []
+
+
+def _refuse_alias_bomb(root: yaml.Node | None, path: Path) -> None:
+    """One line at the first value whose aliases expand past :data:`MAX_EXPANDED_NODES` values."""
+    sizes: dict[int, int] = {}
+
+    def size(node: yaml.Node) -> int:  # an alias is the same node object again: each is sized once
+        if id(node) not in sizes:
+            keys = [key for key, _value in node.value] if isinstance(node, yaml.MappingNode) else []
+            sizes[id(node)] = 1 + sum(size(child) for child in keys + _values(node))
+        return sizes[id(node)]
+
+    if root is None or size(root) <= MAX_EXPANDED_NODES:
+        return
+    node = root
+    while True:  # down to the first value over the limit whose own parts are each under it
+        over = next((child for child in _values(node) if size(child) > MAX_EXPANDED_NODES), None)
+        if over is None:
+            break
+        node = over
+    raise CellConfigError(
+        f"{path}:{node.start_mark.line + 1}: YAML aliases expand this value to {size(node):,} values "
+        f"(a cell file holds at most {MAX_EXPANDED_NODES:,}): an alias bomb, not a cell"
+    )

@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from cell.runtime.cli import main as cli_main
 from cell.runtime.rundir import LOCK_FILE, RunDirectory
 from cell.runtime.runner import Runner, RunOutcome
@@ -45,7 +47,10 @@ def said_running(tmp_path: Path, holder: str) -> Path:
 
 def test_a_run_said_running_whose_lock_nobody_holds_is_stale_at_once(tmp_path):
     # the holder's record lost (a full disk truncated it), or naming a pid now another process's
-    for holder in ("", json.dumps({"pid": os.getpid(), "host": os.uname().nodename, "command": "run", "since": 0})):
+    for holder in (
+        "",
+        json.dumps({"pid": os.getpid(), "host": os.uname().nodename, "command": "run", "since": 0}),
+    ):
         run_dir = said_running(tmp_path / str(len(holder)), holder)
         status = run_status(RunDirectory.open(run_dir))
         assert status["state"] == "running" and status["stale"] is True, holder
@@ -84,8 +89,8 @@ def test_a_run_whose_trials_complete_but_whose_end_cannot_be_recorded_fails_in_o
 
 def test_resume_on_a_full_disk_is_one_line_and_changes_nothing(small_disk):
     run = plan_run("airplane", trials=2, seed=3, optimizer="random", run_dir=small_disk / "run")
-    writer = TrialStore(run.store_file)
-    writer.set_run_state("paused", "stopped")  # a WAL written, and kept open by a reader (status, a dashboard)
+    writer = TrialStore(run.store_file)  # a WAL written, and kept open by a reader (status, a dashboard)
+    writer.set_run_state("paused", "stopped")
     reader = TrialStore(run.store_file, readonly=True)
     writer.close()
     try:
@@ -99,3 +104,57 @@ def test_resume_on_a_full_disk_is_one_line_and_changes_nothing(small_disk):
     assert line.endswith("(nothing was started)"), line
     assert run.run_file.read_bytes() == before
     assert not list(run.path.glob("run.json*.tmp"))
+
+
+CELL = """\
+name: lab
+task: airplane
+devices:
+  folder: {type: sim_arm, tool: gripper, park: [200, 250, 300]FOLDER}
+  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
+  feeder: {type: sim_feeder}
+  holders: {type: sim_holder_rack}
+  cameras: {type: sim_cameras}
+"""
+ALIAS_BOMB = "".join(
+    f"{name}: &{name} [{', '.join([f'*{before}' if before else '0'] * 9)}]\n"
+    for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
+)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            CELL.replace("FOLDER", ", workspace: {x: [700, -700]}"),
+            ":4: devices.folder.workspace.x: Value error, low 700 must be below high -700 (give [low, high])",
+        ),
+        (
+            CELL.replace("FOLDER", ", speed_mm_s: .nan"),
+            ":4: devices.folder.speed_mm_s: Input should be a finite number",
+        ),
+        (
+            CELL.replace("FOLDER", ", workspace: {z: [-5, .nan]}"),
+            ":4: devices.folder.workspace.z.1: Input should be a finite number",
+        ),
+        (ALIAS_BOMB + CELL.replace("FOLDER", ""), ":5: YAML aliases expand this value to 66,430 values"),
+    ],
+    ids=["inverted-workspace", "nan", "nan-in-workspace", "alias-bomb"],
+)
+def test_a_bad_cell_file_is_one_line_from_check_and_run_and_nothing_is_created(tmp_path, text, message):
+    cell = tmp_path / "lab.yaml"
+    cell.write_text(text)
+    assert message in one_line(cli("cell", "check", str(cell)), 2)
+    run_dir = tmp_path / "runs" / "one"
+    assert message in one_line(cli("run", "airplane", "--cell", str(cell), "--run-dir", str(run_dir)), 2)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_number_that_is_not_one_is_one_line_with_argparse_exit_code(tmp_path):
+    line = one_line(cli("run", "airplane", "--trials", "abc", "--run-dir", str(tmp_path / "run")), 2)
+    assert line == "paperbot: --trials: 'abc' is not a whole number"
+    assert (
+        one_line(cli("run", "airplane", "--sim-speed", "fast"), 2)
+        == "paperbot: --sim-speed: 'fast' is not a number"
+    )
+    assert not (tmp_path / "run").exists()

@@ -7,6 +7,7 @@ user reads in ``paperbot COMMAND --help``, kept apart so that each of the two re
 from __future__ import annotations
 
 import argparse
+import re
 from collections.abc import Callable, Mapping
 
 Command = Callable[[argparse.Namespace], int]
@@ -25,11 +26,28 @@ def _skill_lines_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+_BAD_NUMBER = re.compile(r"argument (\S+): invalid (int|float) value: (.*)")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, but a number it cannot read is one line: ``paperbot: --trials: 'abc' is not a whole number``.
+
+    The exit code stays argparse's 2; every other usage error keeps argparse's usage block.
+    Subcommands' parsers are of the same class (argparse makes them with the parent's).
+    """
+
+    def error(self, message: str):  # type: ignore[override]
+        bad = _BAD_NUMBER.fullmatch(message)
+        if bad:
+            option, kind, value = bad.groups()
+            what = "a whole number" if kind == "int" else "a number"
+            self.exit(2, f"paperbot: {option.split('/')[-1]}: {value} is not {what}\n")
+        super().error(message)
+
+
 def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     """The argument parser of every command; ``commands`` maps each handler's name (``cmd_run``...) to it."""
-    parser = argparse.ArgumentParser(
-        prog="paperbot", description="Design paper tools by trial and error on a robot cell."
-    )
+    parser = _Parser(prog="paperbot", description="Design paper tools by trial and error on a robot cell.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser(
