@@ -8,6 +8,7 @@ its trial in progress from the dashboard and from the command line.
 
 from __future__ import annotations
 
+import html
 import json
 import os
 import re
@@ -81,6 +82,45 @@ def test_a_runs_page_shows_progress_chart_tree_log_and_saved_files_and_loads_not
         "everything comes from the dashboard"
     )
     assert "data-events='/run/night/events'" in page or 'data-events="/run/night/events"' in page
+
+
+def cli_json(*args: str) -> list:
+    done = subprocess.run(CLI + list(args) + ["--json"], capture_output=True, text=True, timeout=WAIT_S)
+    assert done.returncode == 0, done.stderr
+    return [json.loads(line) for line in done.stdout.splitlines()]
+
+
+def test_the_tree_at_any_tick_is_the_rebuild_of_log_at_tick(runs):
+    records = cli_json("log", str(runs / "night"), "--trial", "2")
+    tick = records[len(records) // 2]["tick"]
+    (expected,) = cli_json("log", str(runs / "night"), "--at-tick", str(tick))
+    page = client(runs).get("/run/night/tree", params={"tick": tick})
+    assert page.status_code == 200 and f"at tick {tick}" in page.text
+    shown = dict(re.findall(r"data-path='([^']+)' data-status='([A-Z]+)'", page.text))
+    assert shown == {n["path"]: n["status"] for n in expected["nodes"]}
+    assert client(runs).get("/run/night/tree", params={"trial": 2}).status_code == 200
+    assert client(runs).get("/run/night/tree", params={"tick": 10**9}).status_code == 404
+    assert client(runs).get("/run/night/tree", params={"tick": "x"}).status_code == 404
+
+
+def test_the_log_page_applies_the_filters_of_paperbot_log(runs):
+    expected = subprocess.run(
+        CLI + ["log", str(runs / "night"), "--failures"], capture_output=True, text=True, timeout=WAIT_S
+    ).stdout.splitlines()
+    assert expected, "the run with faults has failures to show"
+    page = client(runs).get("/run/night/log", params={"failures": "1"})
+    assert page.status_code == 200 and f"{len(expected)} matching lines" in page.text
+    for line in expected:
+        assert html.escape(line) in page.text
+    by_trial = client(runs).get(
+        "/run/night/log", params={"trial": "1", "node": "*fold*", "status": "SUCCESS"}
+    )
+    assert (
+        by_trial.status_code == 200
+        and "fold_left_wing" in by_trial.text
+        and "trial    2" not in by_trial.text
+    )
+    assert client(runs).get("/run/night/log", params={"status": "SLEEPING"}).status_code == 400
 
 
 def test_a_run_that_cannot_be_read_is_a_row_with_its_reason_not_an_error(runs, tmp_path):

@@ -6,6 +6,8 @@
 ``GET /run/NAME``                       a run's page, kept live by its event stream
 ``GET /run/NAME/events``                the stream (:mod:`.stream`)
 ``GET /run/NAME/status.json``           the run's status object
+``GET /run/NAME/tree?tick=N``           the tree at tick N (``trial=N``: when trial N ended), as ``log --at-tick``
+``GET /run/NAME/log?trial=&node=...``   the tick log with ``paperbot log``'s filters
 ``GET /run/NAME/files/PATH``            a file inside the run directory (:mod:`.guard`)
 ``POST /run/NAME/stop``                 stop it (``after_trial=1``: after the trial); needs the token
 ======================================  ==================================================
@@ -20,6 +22,7 @@ renaming itself to 127.0.0.1 (DNS rebinding).
 from __future__ import annotations
 
 import ipaddress
+from html import escape
 from pathlib import Path
 from urllib.parse import urlencode, urlsplit
 
@@ -41,9 +44,10 @@ from starlette.types import Receive, Scope, Send
 
 from cell.runtime.rundir import RunDirError
 from cell.runtime.stop_request import request_stop
+from cell.runtime.tree_at_tick import TickNotInLog
 from cell.runtime.web import render, stream
 from cell.runtime.web.guard import inside
-from cell.runtime.web.runs import find_runs, summary, view
+from cell.runtime.web.runs import find_runs, log_lines, query_number, summary, tree_then, view
 from cell.runtime.web.token import HEADER, Token
 
 NOTICES = {
@@ -121,6 +125,40 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
 
+    async def run_tree(request: Request) -> Response:
+        found = run_path(request)
+        if found is None:
+            return PlainTextResponse("no such run", status_code=404)
+        name, path = found
+        try:
+            tick, trial = (query_number(k, request.query_params.get(k)) for k in ("tick", "trial"))
+            if tick is None and trial is None:
+                raise ValueError("give a tick or a trial")
+            root, at, running, what = await anyio.to_thread.run_sync(tree_then, path, tick, trial)
+        except (TickNotInLog, RunDirError, ValueError) as exc:
+            return HTMLResponse(
+                render.sub_page(name, "the tree", f"<p>{escape(str(exc))}</p>"), status_code=404
+            )
+        body = f"<p>{escape(what)}</p>" + render.tree(root, running, at)
+        return HTMLResponse(render.sub_page(name, f"the tree at tick {at}", body, query_of(request)))
+
+    async def run_log(request: Request) -> Response:
+        found = run_path(request)
+        if found is None:
+            return PlainTextResponse("no such run", status_code=404)
+        name, path = found
+        try:
+            lines, matched = await anyio.to_thread.run_sync(log_lines, path, dict(request.query_params))
+        except ValueError as exc:
+            return HTMLResponse(
+                render.sub_page(name, "the tick log", f"<p>{escape(str(exc))}</p>"), status_code=400
+            )
+        said = f"<p>{matched} matching lines" + (
+            f", the last {len(lines)} shown" if matched > len(lines) else ""
+        )
+        body = said + "</p>" + render.latest(lines)
+        return HTMLResponse(render.sub_page(name, "the tick log", body, query_of(request)))
+
     async def run_file(request: Request) -> Response:
         found = run_path(request)
         if found is None:
@@ -159,6 +197,8 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         Route("/run/{name}", run_page),
         Route("/run/{name}/status.json", run_status),
         Route("/run/{name}/events", run_events),
+        Route("/run/{name}/tree", run_tree),
+        Route("/run/{name}/log", run_log),
         Route("/run/{name}/files/{path:path}", run_file),
         Route("/run/{name}/stop", run_stop, methods=["POST"]),
     ]

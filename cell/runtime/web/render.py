@@ -287,5 +287,32 @@ def run_page(name: str, view: RunView, token: str | None, query: str, notice: st
         + f"<div id='study'>{parts['study']}</div>"
         + f"</div><div><h2>tree</h2><div id='tree'>{parts['tree']}</div></div></div>"
         + f"<h2>latest tick-log lines</h2><div id='latest'>{parts['latest']}</div>"
+        + f"<h2>looking back</h2>{look_back(name, query)}"
     )
     return page(f"{name}: paperbot", body, events_url=f"/run/{quote(name)}/events{query}")
+
+
+def look_back(name: str, query: str = "") -> str:
+    """Two GET forms: the tree at any tick (or a trial's end) and the tick log with ``paperbot log``'s filters."""
+    token = ""
+    if query:
+        token = f"<input type='hidden' name='token' value='{escape(query.removeprefix('?token='))}'>"
+    return (
+        f"<form method='get' action='/run/{quote(name)}/tree'>{token}the tree at tick "
+        "<input name='tick' size='7'> or at the end of trial <input name='trial' size='4'> "
+        "<button type='submit'>show</button></form>"
+        f"<form method='get' action='/run/{quote(name)}/log'>{token}the tick log: trial "
+        "<input name='trial' size='4'> tick <input name='tick' size='7'> node <input name='node' size='16'> "
+        "status <input name='status' size='10' placeholder='FAILURE'> "
+        "<label><input type='checkbox' name='failures' value='1'> failures only</label> "
+        "<button type='submit'>show</button></form>"
+    )
+
+
+def sub_page(name: str, title: str, body: str, query: str = "") -> str:
+    """A page under a run's (the tree at a tick, a log query), with the way back."""
+    return page(
+        f"{name}: {title}",
+        f"<p><a href='/run/{quote(name)}{escape(query)}'>back to {escape(name)}</a></p>"
+        f"<h1>{escape(name)}: {escape(title)}</h1>{body}",
+    )

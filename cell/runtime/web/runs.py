@@ -201,3 +201,68 @@ def view(path: Path) -> RunView:
         files=_saved_files(run),
         problem=problem,
     )
+
+
+SHOWN_LOG_LINES = 500
+"""The most lines a log query's page shows (its last ones); the count says how many matched."""
+
+
+def query_number(key: str, text: str | None) -> int | None:
+    """A query's number (None when not given); ValueError naming ``key`` otherwise."""
+    if text is None or not text.strip():
+        return None
+    if not text.strip().lstrip("-").isdigit():
+        raise ValueError(f"{key}: {text!r} is not a number")
+    return int(text)
+
+
+def log_lines(path: Path, query: dict[str, str]) -> tuple[list[str], int]:
+    """The tick log's lines that ``paperbot log`` would print with these filters: (the last shown, how many matched).
+
+    ``query``: ``trial``, ``tick``, ``session`` (numbers), ``node`` (a glob or part of a path),
+    ``status`` (a comma list) and ``failures`` (``1``: FAILURE changes but the trial loop's normal
+    end, as ``--failures``). Raises ValueError (LogQueryError) naming a filter it cannot read.
+    """
+    from cell.runtime.log_query import LogFilter, TrialLoopEnd, parse_statuses
+    from cell.runtime.ticklog_reader import read_tick_log
+
+    def number(key: str) -> int | None:
+        return query_number(key, query.get(key))
+
+    failures = query.get("failures") in ("1", "on", "true")
+    status_text = query.get("status", "").strip() or ("FAILURE" if failures else None)
+    trial, tick = number("trial"), number("tick")
+    wanted = LogFilter(
+        trial=trial,
+        tick=tick,
+        statuses=parse_statuses(status_text),
+        node=query.get("node", "").strip() or None,
+        session=number("session"),
+    )
+    loop_end = TrialLoopEnd() if failures else None
+    shown: list[str] = []
+    matched = 0
+    for record in read_tick_log(path / "ticks.jsonl", trial=trial, tick=tick):
+        if not wanted.shows(record) or (loop_end is not None and loop_end(record)):
+            continue
+        matched += 1
+        shown.append(format_record(record))
+        if len(shown) > SHOWN_LOG_LINES:
+            del shown[0]
+    return shown, matched
+
+
+def tree_then(path: Path, tick: int | None, trial: int | None) -> tuple[NodeState, int, list[str], str]:
+    """The tree at ``tick``, or when ``trial`` ended (``paperbot log --at-tick N`` / ``--trial N --tree``).
+
+    Returns (root, tick, running branch, what it is); raises TickNotInLog (a sentence) where the log has no such moment.
+    """
+    run = RunDirectory.open(path)
+    snapshot = tree_at(run.tree_copy, run.tick_log_file, tick=tick, trial=None if tick is not None else trial)
+    trial_text = f"trial {snapshot.trial}" if snapshot.trial is not None else "between trials"
+    return (
+        snapshot.root,
+        snapshot.tick,
+        [n.path for n in snapshot.running_path()],
+        f"tick {snapshot.tick}, session {snapshot.session}, {trial_text}",
+    )

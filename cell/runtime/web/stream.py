@@ -3,6 +3,8 @@
 The stream looks at the run's files (run.json, the store and its journal, the tick log) every
 :data:`POLL_S`; when one changed it reads the run again (on a worker thread: the reads never hold
 up the server's loop) and sends one ``update`` event: ``{"status": {...}, "html": {id: fragment}}``.
+The readings are shared (:class:`SharedViews`): however many pages follow a run, it is read once
+per change of its files.
 A comment line every :data:`KEEPALIVE_S` keeps proxies from closing a quiet stream. The stream
 ends when the client goes away.
 """
@@ -10,6 +12,7 @@ ends when the client goes away.
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -21,7 +24,7 @@ import anyio.to_thread
 from cell.runtime.web import render
 from cell.runtime.web.runs import RunView, view
 
-POLL_S = 0.25
+POLL_S = 0.5
 KEEPALIVE_S = 15.0
 WATCHED = ("run.json", "trials.sqlite", "trials.sqlite-wal", "ticks.jsonl", "starting")
 
@@ -36,6 +39,31 @@ def fingerprint(path: Path) -> tuple[Any, ...]:
         except OSError:
             marks.append(None)
     return tuple(marks)
+
+
+class SharedViews:
+    """The latest reading of each run by its files' fingerprint: every stream of a run shares one read per change."""
+
+    def __init__(self) -> None:
+        """No reading yet."""
+        self._lock = threading.Lock()
+        self._latest: dict[Path, tuple[tuple[Any, ...], RunView]] = {}
+        self._reading: dict[Path, threading.Lock] = {}
+
+    def get(self, path: Path, mark: tuple[Any, ...]) -> RunView:
+        """The reading of ``path`` for files in state ``mark`` (read now unless another stream just did)."""
+        with self._lock:
+            reading = self._reading.setdefault(path, threading.Lock())
+        with reading:  # a second stream of the run waits for the first one's read and takes it
+            latest = self._latest.get(path)
+            if latest is not None and latest[0] == mark:
+                return latest[1]
+            run_view = view(path)
+            self._latest[path] = (mark, run_view)
+            return run_view
+
+
+VIEWS = SharedViews()
 
 
 def update(name: str, run_view: RunView, query: str = "") -> dict[str, Any]:
@@ -69,7 +97,7 @@ async def events(
         mark = fingerprint(path)
         if mark != last:
             last = mark
-            run_view = await anyio.to_thread.run_sync(view, path)
+            run_view = await anyio.to_thread.run_sync(VIEWS.get, path, mark)
             yield sse("update", update(name, run_view, query))
             quiet_since = time.monotonic()
         elif time.monotonic() - quiet_since > KEEPALIVE_S:
