@@ -22,6 +22,7 @@ renaming itself to 127.0.0.1 (DNS rebinding).
 from __future__ import annotations
 
 import ipaddress
+from collections.abc import Awaitable, Callable
 from html import escape
 from pathlib import Path
 from urllib.parse import urlencode, urlsplit
@@ -81,10 +82,19 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         offered = request.query_params.get("token")
         return "?" + urlencode({"token": offered}) if token.matches(offered) else ""
 
-    def run_path(request: Request) -> tuple[str, Path] | None:
-        name = request.path_params["name"]
-        path = find_runs(roots).get(name)
-        return (name, path) if path is not None else None
+    def of_a_run(
+        handler: Callable[[Request, str, Path], Awaitable[Response]],
+    ) -> Callable[[Request], Awaitable[Response]]:
+        """``handler(request, name, path)`` for a served run's routes; 404 for a name that is none."""
+
+        async def route(request: Request) -> Response:
+            name = request.path_params["name"]
+            path = find_runs(roots).get(name)
+            if path is None:
+                return PlainTextResponse("no such run", status_code=404)
+            return await handler(request, name, path)
+
+        return route
 
     async def index(request: Request) -> Response:
         runs = await anyio.to_thread.run_sync(lambda: {n: summary(p) for n, p in find_runs(roots).items()})
@@ -95,11 +105,7 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         runs = await anyio.to_thread.run_sync(lambda: {n: summary(p) for n, p in find_runs(roots).items()})
         return JSONResponse(runs)
 
-    async def run_page(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
-        name, path = found
+    async def run_page(request: Request, name: str, path: Path) -> Response:
         run_view = await anyio.to_thread.run_sync(view, path)
         shown = token.value if trusted(request) else None
         notice = NOTICES.get(request.query_params.get("asked", ""))
@@ -108,28 +114,17 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
             notice = "The stop was refused: " + error[:300]
         return HTMLResponse(render.run_page(name, run_view, shown, query_of(request), notice))
 
-    async def run_status(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return JSONResponse({"error": "no such run"}, status_code=404)
-        return JSONResponse(await anyio.to_thread.run_sync(summary, found[1]))
+    async def run_status(request: Request, name: str, path: Path) -> Response:
+        return JSONResponse(await anyio.to_thread.run_sync(summary, path))
 
-    async def run_events(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
-        name, path = found
+    async def run_events(request: Request, name: str, path: Path) -> Response:
         return StreamingResponse(
             stream.events(name, path, query_of(request), request.is_disconnected),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
 
-    async def run_tree(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
-        name, path = found
+    async def run_tree(request: Request, name: str, path: Path) -> Response:
         try:
             tick, trial = (query_number(k, request.query_params.get(k)) for k in ("tick", "trial"))
             if tick is None and trial is None:
@@ -142,11 +137,7 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         body = f"<p>{escape(what)}</p>" + render.tree(root, running, at)
         return HTMLResponse(render.sub_page(name, f"the tree at tick {at}", body, query_of(request)))
 
-    async def run_log(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
-        name, path = found
+    async def run_log(request: Request, name: str, path: Path) -> Response:
         try:
             lines, matched = await anyio.to_thread.run_sync(log_lines, path, dict(request.query_params))
         except ValueError as exc:
@@ -159,25 +150,18 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         body = said + "</p>" + render.latest(lines)
         return HTMLResponse(render.sub_page(name, "the tick log", body, query_of(request)))
 
-    async def run_file(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
-        target = inside(found[1], request.path_params["path"])
+    async def run_file(request: Request, name: str, path: Path) -> Response:
+        target = inside(path, request.path_params["path"])
         if target is None:
             return PlainTextResponse("not a file of this run", status_code=404)
         return FileResponse(target)
 
-    async def run_stop(request: Request) -> Response:
-        found = run_path(request)
-        if found is None:
-            return PlainTextResponse("no such run", status_code=404)
+    async def run_stop(request: Request, name: str, path: Path) -> Response:
         form = await request.form()
         offered = form.get("token") or request.headers.get(HEADER)
         if not token.matches(offered if isinstance(offered, str) else None):
             return PlainTextResponse("the controls need the dashboard's token", status_code=403)
         after_trial = form.get("after_trial") in ("1", "true", "on")
-        name, path = found
         back = f"/run/{name}"
         query = {"token": offered} if request.query_params.get("token") else {}
         try:
@@ -194,13 +178,13 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
     routes = [
         Route("/", index),
         Route("/runs.json", runs_json),
-        Route("/run/{name}", run_page),
-        Route("/run/{name}/status.json", run_status),
-        Route("/run/{name}/events", run_events),
-        Route("/run/{name}/tree", run_tree),
-        Route("/run/{name}/log", run_log),
-        Route("/run/{name}/files/{path:path}", run_file),
-        Route("/run/{name}/stop", run_stop, methods=["POST"]),
+        Route("/run/{name}", of_a_run(run_page)),
+        Route("/run/{name}/status.json", of_a_run(run_status)),
+        Route("/run/{name}/events", of_a_run(run_events)),
+        Route("/run/{name}/tree", of_a_run(run_tree)),
+        Route("/run/{name}/log", of_a_run(run_log)),
+        Route("/run/{name}/files/{path:path}", of_a_run(run_file)),
+        Route("/run/{name}/stop", of_a_run(run_stop), methods=["POST"]),
     ]
     return LoopbackHostOnly(Starlette(routes=routes), bind_host)
 
