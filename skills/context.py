@@ -33,6 +33,11 @@ from skills.store_worker import StoreWorker
 
 T = TypeVar("T")
 
+IMAGE_MODES = ("all", "masks", "failed")
+"""What camera images a trial keeps in ``RUN_DIR/trials/NNNN/`` (``paperbot run --images``): every
+landing frame and change mask (about 150 kB a trial), the masks only (a few kB), or the frames of
+the trials that did not complete only (a completed trial's frames are dropped as it completes)."""
+
 STOP_THE_RUN = {
     "emergency_stop": "release it",
     "paper_out": "refill the paper tray",
@@ -65,6 +70,7 @@ class SkillContext:
     ask_pending: list[int] = field(default_factory=list)  # other cells' trials in progress when the ask began
     ask_observations: int = 0  # the trials the optimizer had been told when the ask began
     artifacts_dir: Path | None = None  # where skills save what a trial made (RUN_DIR/trials)
+    images: str = "all"  # the camera images a trial keeps: all, masks (no frames), failed (IMAGE_MODES)
     last_fault: DeviceFault | None = None
     abort_reason: str | None = None
     stop_request: str | None = None  # a fault that stops the run now (see record_fault)
@@ -96,6 +102,14 @@ class SkillContext:
     def file_job(self, job: Callable[..., T], *args: Any) -> Future[T]:
         """Write a trial's file(s) with ``job(*args)`` on the files' thread."""
         return self._held(_run_on(self.files, job, *args))
+
+    def trial_completed_files(self, trial: int) -> Future[list[Path]] | None:
+        """With ``images`` ``failed``, drop a completed trial's landing frames on the files' thread (after its saves)."""
+        if self.images != "failed" or self.artifacts_dir is None:
+            return None
+        from cell.vision.landing import drop_frames
+
+        return self.file_job(drop_frames, self.artifacts_dir / f"{trial:04d}")
 
     def check_job(self, job: Callable[..., T], *args: Any) -> Future[T]:
         """Run a motion script's safety check ``job(*args)`` on the checks' thread."""
@@ -183,6 +197,7 @@ class SkillContext:
             return None
         self.store.complete(caught.trial, sim_time=self.sim_time)
         self.tell(caught.trial, caught.design, float(caught.reward))
+        self.trial_completed_files(caught.trial)
         return caught.trial
 
     @property

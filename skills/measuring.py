@@ -53,7 +53,7 @@ class MeasureLanding(DeviceSkill):
             handles = [future_handle("commit the measurement", commit)]
             seen = getattr(cameras, "last_measurement", None)  # frames and masks, if it has them
             if seen is not None and ctx.artifacts_dir is not None:
-                saving = ctx.file_job(seen.save, ctx.artifacts_dir / f"{trial:04d}")
+                saving = ctx.file_job(seen.save, ctx.artifacts_dir / f"{trial:04d}", ctx.images != "masks")
                 handles.append(future_handle("save the landing images", saving))
             return handles
 

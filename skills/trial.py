@@ -323,6 +323,7 @@ class RecordTrial(_StoreStep):
             return Status.FAILURE
         ctx.tell(record.trial, record.design, float(record.reward))
         ctx.trials_recorded += 1
+        ctx.trial_completed_files(record.trial)
         self._set_output("reward", float(record.reward))
         reward = format_reward(task_of_space(ctx.space_name), float(record.reward))
         self.feedback_message = f"trial {record.trial}: reward {reward}"

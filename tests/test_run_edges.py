@@ -16,7 +16,7 @@ import pytest
 from cell.runtime.cli import main as cli_main
 from cell.runtime.rundir import LOCK_FILE, RunDirectory
 from cell.runtime.runner import Runner, RunOutcome
-from cell.runtime.session import plan_run
+from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
 
@@ -158,3 +158,50 @@ def test_a_number_that_is_not_one_is_one_line_with_argparse_exit_code(tmp_path):
         == "paperbot: --sim-speed: 'fast' is not a number"
     )
     assert not (tmp_path / "run").exists()
+
+
+def trial_files(run: RunDirectory) -> dict[int, set[str]]:
+    return {
+        int(folder.name): {f.name for f in folder.iterdir()} for folder in (run.path / "trials").iterdir()
+    }
+
+
+MASKS = {"landing_near_mask.png", "landing_far_mask.png"}
+FRAMES = {"landing_near.jpg", "landing_far.jpg"}
+
+
+def test_images_masks_keeps_no_frame_and_a_resume_keeps_the_setting(tmp_path):
+    result = cli("run", "airplane", "--trials", "1", "--optimizer", "random", "--images", "masks", "--quiet",
+                 "--run-dir", str(tmp_path / "run"))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    run = RunDirectory.open(tmp_path / "run")
+    assert run.read()["images"] == "masks"
+    run.update(trials_planned=2)  # and paused, as a stop leaves it: the resume runs trial 2
+    store = TrialStore(run.store_file)
+    store.set_run_state("paused", "stopped")
+    store.close()
+    assert cli("resume", str(run.path), "--quiet").returncode == 0
+    assert trial_files(run) == {1: MASKS, 2: MASKS}
+
+
+def test_images_failed_drops_a_trials_frames_as_it_completes_and_all_keeps_them(tmp_path):
+    kept = plan_run("airplane", trials=2, seed=5, optimizer="random", run_dir=tmp_path / "all")
+    assert execute(kept).state == "completed"
+    assert trial_files(kept) == {1: MASKS | FRAMES, 2: MASKS | FRAMES}
+    run = plan_run(
+        "airplane", trials=1, seed=5, optimizer="random", run_dir=tmp_path / "run", images="failed"
+    )
+    assert execute(run).state == "completed"
+    assert trial_files(run) == {1: MASKS}
+    # a trial a stop caught measured, its frames saved: not completed yet, so they are still there;
+    # the resume completes it from its measurement and drops them
+    store = TrialStore(run.store_file)
+    trial = store.propose(store.trials("completed")[0].design)
+    store.begin_attempt(trial)
+    store.mark_measured(trial, 4.25, {"x_m": 4.25})
+    store.close()
+    folder = run.path / "trials" / f"{trial:04d}"
+    shutil.copytree(kept.path / "trials" / "0001", folder)
+    run.update(trials_planned=2)
+    assert execute(run).state == "completed"
+    assert trial_files(run) == {1: MASKS, 2: MASKS}

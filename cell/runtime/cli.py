@@ -119,6 +119,7 @@ def _plan(args: argparse.Namespace, run_dir: Path | None) -> RunDirectory:
         confirm=args.confirm,
         study=args.study,
         cell_name=args.cell_name,
+        images=args.images,
     )
 
 

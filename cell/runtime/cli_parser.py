@@ -120,6 +120,14 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
         "--max-failures", type=int, default=5, help="failed trials in a row that abort the run (default 5)"
     )
     run.add_argument(
+        "--images",
+        choices=("all", "masks", "failed"),
+        default="all",
+        help="camera images each trial keeps in RUN_DIR/trials: all (frames and masks, about 150 kB a "
+        "trial), masks (change masks only, a few kB), failed (frames only for trials that did not "
+        "complete); kept by a resume (default all)",
+    )
+    run.add_argument(
         "--sim-speed",
         type=float,
         default=None,

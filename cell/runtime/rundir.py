@@ -291,7 +291,9 @@ def not_started(path: Path, what: str, exc: Exception) -> RunDirError:
     """
     free = shutil.disk_usage(path.parent).free
     why = f"no space left on device ({free} bytes free)" if free < LOW_SPACE_BYTES else str(exc)
-    return RunDirError(f"{path}: {what}: {why}; free space or fix the disk, then resume (nothing was started)")
+    return RunDirError(
+        f"{path}: {what}: {why}; free space or fix the disk, then resume (nothing was started)"
+    )
 
 
 def store_problem(path: Path) -> str | None:

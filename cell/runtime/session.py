@@ -52,7 +52,7 @@ from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
 from optimizer.store import TrialStore
 from optimizer.store_rules import StoreError, TrialRecord, TrialStoreBase
-from skills.context import SkillContext
+from skills.context import IMAGE_MODES, SkillContext
 from skills.plugins import SkillPluginError
 from trees.loader import TreeError, ValidatedTree, validate_tree
 from trees.registry import resolve_tree_file, skill_nodes
@@ -158,6 +158,7 @@ def plan_run(
     confirm: int | None = None,
     study: str | None = None,
     cell_name: str | None = None,
+    images: str = "all",
 ) -> RunDirectory:
     """Validate a run's inputs and create its directory; nothing moves yet.
 
@@ -167,6 +168,9 @@ def plan_run(
 
     ``confirm`` K spends the last K of the ``trials`` re-measuring the best candidates
     (:mod:`optimizer.confirmation`); the run then answers with the best mean.
+
+    ``images`` is what camera images each trial keeps (:data:`skills.context.IMAGE_MODES`: ``all``,
+    ``masks``, ``failed``), kept in run.json so that a resume keeps it too.
 
     ``study`` (a PostgreSQL URL) keeps the trials in a study that several cells share
     (:mod:`cell.runtime.run_store`) instead of the run directory's own SQLite file; the run
@@ -184,6 +188,8 @@ def plan_run(
         raise PlanError(f"--sim-speed must be a positive number, got {sim_speed}")
     if seed < 0:
         raise PlanError(f"--seed must be 0 or more, got {seed}")
+    if images not in IMAGE_MODES:
+        raise PlanError(f"--images must be one of {', '.join(IMAGE_MODES)}, got {images!r}")
     if max_consecutive_failures < 1:
         raise PlanError(f"--max-failures must be at least 1, got {max_consecutive_failures}")
     tree_file = resolve_tree_file(task).resolve()
@@ -266,6 +272,7 @@ def plan_run(
         "optimizer_options": options,
         "confirm": int(confirm) if confirm is not None else None,
         "adapt_from": str(Path(adapt_from).resolve()) if adapt_from is not None else None,
+        "images": images,
     }
     if study_record is not None:
         config["study"] = study_record
@@ -420,6 +427,11 @@ def _execute_session(
     tree = validate_tree_file(tree_file)
     # everything run.json names is read and checked before the session is recorded: a refusal changes nothing
     cell_config = cell_config_from_record(config["cell"])
+    images = config.get("images", "all")  # runs made before --images kept every image
+    if images not in IMAGE_MODES:
+        raise RunDirError(
+            f"{run.run_file}: field 'images' must be one of {', '.join(IMAGE_MODES)}, got {images!r}"
+        )
     space = get_space(config["space"])
     seed = int(config["seed"])
     store = _open_store(run)
@@ -450,6 +462,7 @@ def _execute_session(
         trials_planned=int(config["trials_planned"]),
         max_consecutive_failures=int(config.get("max_consecutive_failures", 5)),
         artifacts_dir=run.path / "trials",
+        images=images,
         told=told,
     )
     kept = context.store_job(lambda _store: context.keep_measured_trial()).result()  # before any tick

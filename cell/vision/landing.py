@@ -85,11 +85,12 @@ class LandingMeasurement:
     masks: dict[str, np.ndarray]  # the thresholded change of each view (for the operator's report)
     frames: dict[str, np.ndarray]  # the frames it was measured on
 
-    def save(self, folder: Path) -> list[Path]:
+    def save(self, folder: Path, frames: bool = True) -> list[Path]:
         """Write each view's frame (JPEG) and change mask (PNG) into ``folder``; returns what was written.
 
-        A file that cannot be written (a full disk) is left out: the images are for the
-        operator's report, the measurement itself is in the trial store.
+        ``frames=False`` writes the masks only (``paperbot run --images masks``: a few kB a trial
+        where the frames take about 150 kB). A file that cannot be written (a full disk) is left
+        out: the images are for the operator's report, the measurement itself is in the trial store.
         """
         folder.mkdir(parents=True, exist_ok=True)
         written = []
@@ -98,9 +99,22 @@ class LandingMeasurement:
                 (folder / f"landing_{name}.jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 85]),
                 (folder / f"landing_{name}_mask.png", self.masks[name], []),
             ):
-                if cv2.imwrite(str(path), image, options):
+                if (frames or path.suffix != ".jpg") and cv2.imwrite(str(path), image, options):
                     written.append(path)
         return written
+
+
+def drop_frames(folder: Path) -> list[Path]:
+    """Remove the landing frames (JPEG) from a trial's ``folder``, keeping its masks; returns what was removed.
+
+    ``paperbot run --images failed`` calls it when a trial completes: only the trials that did
+    not complete keep the frames they were measured on.
+    """
+    removed = []
+    for path in sorted(folder.glob("landing_*.jpg")):
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
 
 
 def grey(frame: np.ndarray) -> np.ndarray:
