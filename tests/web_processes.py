@@ -26,10 +26,15 @@ from tests.helpers import wait_until
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
-def start_run(run_dir: Path, trials: int, seed: int = 2, sim_speed: float = 20.0) -> subprocess.Popen:
-    """``paperbot run airplane`` on the simulated cell at ``sim_speed`` times real time (the random strategy: it asks at once)."""
+def start_run(run_dir: Path, trials: int, seed: int = 2, sim_speed: float | None = 20.0) -> subprocess.Popen:
+    """``paperbot run airplane`` on the simulated cell at ``sim_speed`` times real time (None: flat out).
+
+    The random strategy: it asks at once.
+    """
     args = ["run", "airplane", "--trials", str(trials), "--seed", str(seed), "--optimizer", "random"]
-    args += ["--run-dir", str(run_dir), "--sim-speed", str(sim_speed), "--quiet"]
+    args += ["--run-dir", str(run_dir), "--quiet"]
+    if sim_speed is not None:
+        args += ["--sim-speed", str(sim_speed)]
     return subprocess.Popen(
         CLI + args, cwd=run_dir.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
