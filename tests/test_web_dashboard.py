@@ -348,3 +348,37 @@ def test_paperbot_stop_finishes_the_running_skill_parks_and_pauses(tmp_path):
     status = status_of(run_dir)
     assert status["state"] == "paused" and "SIGINT" in status["reason"] and "arms parked" in status["reason"]
     assert status["trial_in_progress"] is not None, "a plain stop does not wait for the trial"
+
+
+def test_a_study_runs_page_shows_every_cell_side_by_side():
+    from cell.runtime.web import render
+
+    status = {
+        "study": {
+            "name": "lab",
+            "cell": "west",
+            "cells": [
+                {
+                    "cell": "west",
+                    "completed": 4,
+                    "failed": 1,
+                    "trial_in_progress": 9,
+                    "host": "a",
+                    "run_dir": "r",
+                },
+                {
+                    "cell": "east",
+                    "completed": 3,
+                    "failed": 0,
+                    "trial_in_progress": None,
+                    "host": "b",
+                    "run_dir": "r",
+                },
+            ],
+        }
+    }
+    shown = render.study(status)
+    assert "study lab" in shown and "cell west" in shown
+    assert "<td>west</td><td>4</td><td>1</td><td>9</td><td>a</td>" in shown
+    assert "<td>east</td><td>3</td><td>0</td><td>-</td><td>b</td>" in shown
+    assert render.study({"study": None}) == ""
