@@ -123,6 +123,22 @@ def test_the_log_page_applies_the_filters_of_paperbot_log(runs):
     assert client(runs).get("/run/night/log", params={"status": "SLEEPING"}).status_code == 400
 
 
+def test_the_report_figures_and_the_latest_trials_images_are_on_the_page(runs):
+    drawn = subprocess.run(
+        CLI + ["report", str(runs / "night"), "--out", str(runs / "night" / "report")],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+    )
+    assert drawn.returncode == 0, drawn.stderr
+    app = client(runs)
+    page = app.get("/run/night").text
+    assert "<img src='/run/night/files/report/reward.png'" in page
+    assert "<img src='/run/night/files/trials/0003/landing_near.jpg'" in page  # the latest trial's
+    figure = app.get("/run/night/files/report/reward.png")
+    assert figure.status_code == 200 and figure.headers["content-type"] == "image/png"
+
+
 def test_a_run_that_cannot_be_read_is_a_row_with_its_reason_not_an_error(runs, tmp_path):
     broken = tmp_path / "runs"
     (broken / "bad").mkdir(parents=True)

@@ -2,6 +2,7 @@
 
 ======================================  ==================================================
 ``GET /``                               the runs list
+``GET /events``                         the runs list's stream (:mod:`.stream`)
 ``GET /runs.json``                      every run's status object (``paperbot status --json``'s, and more)
 ``GET /run/NAME``                       a run's page, kept live by its event stream
 ``GET /run/NAME/events``                the stream (:mod:`.stream`)
@@ -22,7 +23,7 @@ renaming itself to 127.0.0.1 (DNS rebinding).
 from __future__ import annotations
 
 import ipaddress
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from html import escape
 from pathlib import Path
 from urllib.parse import urlencode, urlsplit
@@ -55,6 +56,15 @@ NOTICES = {
     "after_trial": "Asked the run to stop once the trial in progress is recorded; it then parks and pauses.",
     "now": "Asked the run to stop: it finishes the running skill, parks and pauses.",
 }
+
+
+def event_stream(chunks: AsyncIterator[str]) -> StreamingResponse:
+    """A server-sent event stream of ``chunks``, uncached and unbuffered by proxies."""
+    return StreamingResponse(
+        chunks,
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
 def is_loopback(host: str | None) -> bool:
@@ -96,10 +106,25 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
 
         return route
 
+    def all_summaries() -> dict[str, dict]:
+        return {n: summary(p) for n, p in find_runs(roots).items()}
+
     async def index(request: Request) -> Response:
-        runs = await anyio.to_thread.run_sync(lambda: {n: summary(p) for n, p in find_runs(roots).items()})
-        body = "<h1>paperbot runs</h1>" + render.runs_table(runs, query_of(request))
-        return HTMLResponse(render.page("paperbot runs", body))
+        runs = await anyio.to_thread.run_sync(all_summaries)
+        query = query_of(request)
+        body = f"<h1>paperbot runs</h1><div id='runs'>{render.runs_table(runs, query)}</div>"
+        return HTMLResponse(render.page("paperbot runs", body, events_url=f"/events{query}"))
+
+    async def index_events(request: Request) -> Response:
+        query = query_of(request)
+
+        def read(_mark: tuple) -> dict:
+            return {"html": {"runs": render.runs_table(all_summaries(), query)}}
+
+        marks = stream.changes(
+            lambda: stream.list_fingerprint(lambda: find_runs(roots)), read, request.is_disconnected
+        )
+        return event_stream(marks)
 
     async def runs_json(request: Request) -> Response:
         runs = await anyio.to_thread.run_sync(lambda: {n: summary(p) for n, p in find_runs(roots).items()})
@@ -118,11 +143,7 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         return JSONResponse(await anyio.to_thread.run_sync(summary, path))
 
     async def run_events(request: Request, name: str, path: Path) -> Response:
-        return StreamingResponse(
-            stream.events(name, path, query_of(request), request.is_disconnected),
-            media_type="text/event-stream",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-        )
+        return event_stream(stream.events(name, path, query_of(request), request.is_disconnected))
 
     async def run_tree(request: Request, name: str, path: Path) -> Response:
         try:
@@ -178,6 +199,7 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
     routes = [
         Route("/", index),
         Route("/runs.json", runs_json),
+        Route("/events", index_events),
         Route("/run/{name}", of_a_run(run_page)),
         Route("/run/{name}/status.json", of_a_run(run_status)),
         Route("/run/{name}/events", of_a_run(run_events)),

@@ -213,18 +213,43 @@ def failures(view: RunView) -> str:
     )
 
 
+IMAGES = (".png", ".jpg", ".jpeg", ".svg")
+
+
+def _file_url(name: str, path: str, query: str) -> str:
+    return f"/run/{quote(name)}/files/{quote(path)}{escape(query)}"
+
+
 def files(name: str, saved: dict[int, list[str]], query: str = "") -> str:
-    """Links to each trial's saved files (landing frames and masks, cut pattern, force traces...)."""
+    """Each trial's saved files as links (landing frames and masks, cut pattern, force traces...), the latest trial's images shown."""
     if not saved:
         return "<p>No saved files yet.</p>"
     rows = []
     for trial, paths in sorted(saved.items(), reverse=True):
         links = " ".join(
-            f"<a href='/run/{quote(name)}/files/{quote(p)}{escape(query)}'>{escape(p.rsplit('/', 1)[-1])}</a>"
-            for p in paths
+            f"<a href='{_file_url(name, p, query)}'>{escape(p.rsplit('/', 1)[-1])}</a>" for p in paths
         )
         rows.append(f"<li>trial {trial}: {links}</li>")
-    return f"<ul>{''.join(rows)}</ul>"
+    latest_trial = max(saved)
+    thumbnails = "".join(
+        f"<a href='{_file_url(name, p, query)}'><img src='{_file_url(name, p, query)}' alt='{escape(p)}' "
+        "style='max-width:160px;max-height:120px;margin:2px'></a>"
+        for p in saved[latest_trial]
+        if p.lower().endswith(IMAGES)
+    )
+    shown = f"<p>trial {latest_trial}:</p><p>{thumbnails}</p>" if thumbnails else ""
+    return f"{shown}<ul>{''.join(rows)}</ul>"
+
+
+def figures(name: str, paths: list[str], query: str = "") -> str:
+    """The report's figures, where ``paperbot report RUN_DIR --out RUN_DIR/report`` wrote them."""
+    if not paths:
+        return "<p>None yet: <code>paperbot report RUN_DIR --out RUN_DIR/report</code> draws them.</p>"
+    return "".join(
+        f"<a href='{_file_url(name, p, query)}'><img src='{_file_url(name, p, query)}' alt='{escape(p)}' "
+        "style='max-width:48%;margin:2px'></a>"
+        for p in paths
+    )
 
 
 def study(status: dict[str, Any]) -> str:
@@ -253,6 +278,7 @@ def fragments(name: str, view: RunView, query: str = "") -> dict[str, str]:
         "latest": latest(view.latest),
         "failures": failures(view),
         "files": files(name, view.files, query),
+        "figures": figures(name, view.figures, query),
         "study": study(view.status),
     }
 
@@ -285,6 +311,7 @@ def run_page(name: str, view: RunView, token: str | None, query: str, notice: st
         + f"<h2>faults and failures</h2><div id='failures'>{parts['failures']}</div>"
         + f"<h2>saved files</h2><div id='files'>{parts['files']}</div>"
         + f"<div id='study'>{parts['study']}</div>"
+        + f"<h2>the report's figures</h2><div id='figures'>{parts['figures']}</div>"
         + f"</div><div><h2>tree</h2><div id='tree'>{parts['tree']}</div></div></div>"
         + f"<h2>latest tick-log lines</h2><div id='latest'>{parts['latest']}</div>"
         + f"<h2>looking back</h2>{look_back(name, query)}"

@@ -120,6 +120,7 @@ class RunView:
     faults: dict[str, int]
     failures: dict[str, int]
     files: dict[int, list[str]]
+    figures: list[str]
     problem: str | None = None
 
 
@@ -173,10 +174,22 @@ def _saved_files(run: RunDirectory) -> dict[int, list[str]]:
     return files
 
 
+REPORT_FOLDER = "report"
+"""Where ``paperbot report RUN_DIR --out RUN_DIR/report`` puts the report's figures, which the page shows."""
+
+
+def _figures(run: RunDirectory) -> list[str]:
+    """The report's figures in ``RUN_DIR/report`` (paths relative to the run directory), if it was written there."""
+    folder = run.path / REPORT_FOLDER
+    if not folder.is_dir():
+        return []
+    return sorted(str(p.relative_to(run.path)) for p in folder.glob("*.png") if p.is_file())
+
+
 def view(path: Path) -> RunView:
     """Read everything a run's page shows, once (read-only)."""
     status = summary(path)
-    empty = RunView(status, [], None, None, [], [], {}, {}, {})
+    empty = RunView(status, [], None, None, [], [], {}, {}, {}, [])
     if status["state"] in ("unreadable", "starting"):
         return empty
     try:
@@ -199,6 +212,7 @@ def view(path: Path) -> RunView:
         faults=status.get("faults_seen") or {},
         failures=dict(failures),
         files=_saved_files(run),
+        figures=_figures(run),
         problem=problem,
     )
 

@@ -4,7 +4,7 @@ The stream looks at the run's files (run.json, the store and its journal, the ti
 :data:`POLL_S`; when one changed it reads the run again (on a worker thread: the reads never hold
 up the server's loop) and sends one ``update`` event: ``{"status": {...}, "html": {id: fragment}}``.
 The readings are shared (:class:`SharedViews`): however many pages follow a run, it is read once
-per change of its files.
+per change of its files. The runs list follows every served run the same way (:func:`changes`).
 A comment line every :data:`KEEPALIVE_S` keeps proxies from closing a quiet stream. The stream
 ends when the client goes away.
 """
@@ -89,16 +89,35 @@ def sse(event: str, data: dict[str, Any]) -> str:
 async def events(
     name: str, path: Path, query: str, disconnected: Callable[[], Any], poll_s: float = POLL_S
 ) -> AsyncIterator[str]:
-    """The run's updates, one per change of its files, until ``await disconnected()`` says the client left."""
+    """A run's updates, one per change of its files, until ``await disconnected()`` says the client left."""
+
+    def read(mark: tuple[Any, ...]) -> dict[str, Any]:
+        return update(name, VIEWS.get(path, mark), query)
+
+    async for chunk in changes(lambda: fingerprint(path), read, disconnected, poll_s):
+        yield chunk
+
+
+def list_fingerprint(runs: Callable[[], dict[str, Path]]) -> tuple[Any, ...]:
+    """The runs list's: the runs served and each one's files."""
+    return tuple((name, fingerprint(path)) for name, path in sorted(runs().items()))
+
+
+async def changes(
+    mark: Callable[[], tuple[Any, ...]],
+    read: Callable[[tuple[Any, ...]], dict[str, Any]],
+    disconnected: Callable[[], Any],
+    poll_s: float = POLL_S,
+) -> AsyncIterator[str]:
+    """One ``update`` event of ``read(mark)`` each time ``mark()`` changes (a keep-alive comment meanwhile)."""
     last: tuple[Any, ...] | None = None
     quiet_since = time.monotonic()
     yield "retry: 2000\n\n"
     while not await disconnected():
-        mark = fingerprint(path)
-        if mark != last:
-            last = mark
-            run_view = await anyio.to_thread.run_sync(VIEWS.get, path, mark)
-            yield sse("update", update(name, run_view, query))
+        now = await anyio.to_thread.run_sync(mark)
+        if now != last:
+            last = now
+            yield sse("update", await anyio.to_thread.run_sync(read, now))
             quiet_since = time.monotonic()
         elif time.monotonic() - quiet_since > KEEPALIVE_S:
             yield ": keep-alive\n\n"
