@@ -12,6 +12,7 @@ import html
 import json
 import os
 import re
+import shutil
 import stat
 import subprocess
 from pathlib import Path
@@ -145,6 +146,18 @@ def test_a_run_that_cannot_be_read_is_a_row_with_its_reason_not_an_error(runs, t
     (broken / "bad" / "run.json").write_text("{not json")
     page = client(broken).get("/")
     assert page.status_code == 200 and "unreadable" in page.text and "run.json" in page.text
+
+
+def test_a_run_whose_files_cannot_be_read_is_a_page_with_the_reason(runs, tmp_path):
+    broken = tmp_path / "runs"
+    shutil.copytree(runs / "night", broken / "torn")
+    (broken / "torn" / "tree.xml").write_text("<root><BehaviorTree ID='x'><Sequence")
+    (broken / "torn" / "ticks.jsonl").write_bytes(b'{"event": "status", "tick": 5, "no')  # torn by a kill
+    page = client(broken).get("/run/torn")
+    assert page.status_code == 200 and "3 of 3</b>" in page.text and "No tree to show" in page.text
+    (broken / "torn" / "run.json").write_text('{"task": "airplane"}')
+    page = client(broken).get("/run/torn")
+    assert page.status_code == 200 and "unreadable" in page.text and "field" in page.text
 
 
 def test_the_dashboard_reads_a_read_only_run_directory(runs, tmp_path):

@@ -177,7 +177,7 @@ def chart(trials: list[dict[str, Any]], unit: str | None, width: int = 560, heig
 def tree(root: NodeState | None, running: list[str], tick: int | None) -> str:
     """The tree as nested lists: each node's name, kind and status; the running branch highlighted."""
     if root is None:
-        return "<p>No tree file in the run directory.</p>"
+        return "<p>No tree to show: the run directory's tree.xml is missing or cannot be read.</p>"
     on_branch = set(running)
 
     def draw(node: NodeState) -> str:

@@ -9,6 +9,7 @@ rules (a torn last line is skipped), the tree at the last tick is :func:`cell.ru
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import time
 from collections import Counter
@@ -23,7 +24,9 @@ from cell.runtime.rundir import RUN_FILE, STARTING_FILE, RunDirectory, RunDirErr
 from cell.runtime.status import run_status, starting_status
 from cell.runtime.tree_at_tick import NodeState, TickNotInLog, tree_at, tree_shape
 from optimizer.store_rules import StoreError
+from trees.errors import TreeError
 
+LOG = logging.getLogger(__name__)
 TAIL_BYTES = 64 * 1024
 """How much of the tick log's end is read for its latest lines."""
 LATEST_EVENTS = 40
@@ -149,11 +152,11 @@ def _tree(run: RunDirectory, last_tick: int | None) -> tuple[NodeState | None, i
         try:
             snapshot = tree_at(run.tree_copy, run.tick_log_file, tick=last_tick)
             return snapshot.root, snapshot.tick, [n.path for n in snapshot.running_path()]
-        except (TickNotInLog, OSError, ValueError, KeyError):
-            pass
+        except (TickNotInLog, OSError, ValueError, KeyError, SyntaxError, TreeError):
+            pass  # a tree that does not read (XML's ParseError is a SyntaxError), or a log it does not match
     try:
         return tree_shape(run.tree_copy), None, []
-    except (OSError, ValueError):
+    except (OSError, ValueError, SyntaxError, TreeError):
         return None, None, []
 
 
@@ -187,7 +190,22 @@ def _figures(run: RunDirectory) -> list[str]:
 
 
 def view(path: Path) -> RunView:
-    """Read everything a run's page shows, once (read-only)."""
+    """Read everything a run's page shows, once (read-only); what cannot be read is said on the page, never raised.
+
+    A reading that fails in a way :func:`_view` does not expect (a file half-written in a way no
+    reader here knows) is logged with its traceback and shown as the run's problem: the page,
+    and its stream, go on.
+    """
+    try:
+        return _view(path)
+    except Exception as exc:
+        LOG.exception("reading %s", path)
+        reason = f"the dashboard could not read it: {type(exc).__name__}: {exc}"
+        status = {"state": "unreadable", "reason": reason, "run_dir": str(path)}
+        return RunView(status, [], None, None, [], [], {}, {}, {}, [], problem=reason)
+
+
+def _view(path: Path) -> RunView:
     status = summary(path)
     empty = RunView(status, [], None, None, [], [], {}, {}, {}, [])
     if status["state"] in ("unreadable", "starting"):
