@@ -4,11 +4,14 @@ run shown running, a closed terminal, a signal during start-up, an inverted cell
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
+import select
 import shutil
 import subprocess
 import sys
+import termios
 from pathlib import Path
 
 import pytest
@@ -19,6 +22,7 @@ from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.store import TrialStore
+from tests.helpers import WAIT_S, wait_until
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -205,3 +209,81 @@ def test_images_failed_drops_a_trials_frames_as_it_completes_and_all_keeps_them(
     run.update(trials_planned=2)
     assert execute(run).state == "completed"
     assert trial_files(run) == {1: MASKS, 2: MASKS}
+
+
+def run_on_a_terminal(run_dir: Path, trials: int, controlling: bool, stderr_file: Path | None = None):
+    """``paperbot run`` with a pseudo-terminal as its stdout (and stderr, unless ``stderr_file``).
+
+    ``controlling``: the terminal is the process's controlling terminal (it is a session of its
+    own), so closing the terminal's master side hangs it up: the kernel sends it SIGHUP, as when
+    a terminal window or an SSH session is closed. Returns (process, master side).
+    """
+    master, slave = os.openpty()
+
+    def take_terminal() -> None:  # in the child, after its setsid: the terminal becomes its own
+        fcntl.ioctl(1, termios.TIOCSCTTY, 0)
+
+    err = stderr_file.open("w") if stderr_file is not None else slave
+    args = ["run", "airplane", "--trials", str(trials), "--optimizer", "random", "--sim-speed", "30"]
+    process = subprocess.Popen(
+        [*CLI, *args, "--run-dir", str(run_dir)],
+        stdin=subprocess.DEVNULL,
+        stdout=slave,
+        stderr=err,
+        start_new_session=True,
+        preexec_fn=take_terminal if controlling else None,
+    )
+    os.close(slave)
+    if stderr_file is not None:
+        err.close()
+    return process, master
+
+
+def read_until(master: int, shown: bytes) -> None:
+    """Read the terminal until ``shown`` is on it (a live display redraws: any part of the output)."""
+    seen = b""
+
+    def more() -> bool:
+        nonlocal seen
+        if select.select([master], [], [], 1.0)[0]:
+            seen += os.read(master, 65536)
+        return shown in seen
+
+    wait_until(more, f"{shown!r} on the terminal")
+
+
+def test_a_hang_up_of_the_terminal_pauses_the_run_with_exit_130_although_the_terminal_is_gone(tmp_path):
+    process, master = run_on_a_terminal(tmp_path / "run", trials=40, controlling=True)
+    try:
+        read_until(master, b"1/40")  # the live display: a trial done
+    finally:
+        os.close(master)  # the terminal goes away mid-run: SIGHUP, and every write to it fails
+    assert process.wait(timeout=WAIT_S) == 130
+    status = run_status(RunDirectory.open(tmp_path / "run"))
+    assert status["state"] == "paused" and status["reason"] == "stopped by SIGHUP; arms parked"
+
+
+def test_a_hang_up_says_paused_on_stderr_without_a_traceback_when_stdout_was_the_terminal(tmp_path):
+    log = tmp_path / "stderr.txt"
+    process, master = run_on_a_terminal(tmp_path / "run", trials=40, controlling=True, stderr_file=log)
+    try:
+        wait_until(lambda: "trial 1: " in log.read_text(), "trial 1's line")
+    finally:
+        os.close(master)
+    assert process.wait(timeout=WAIT_S) == 130
+    said = log.read_text()
+    assert "Traceback" not in said and said.splitlines()[-1].startswith(
+        "paused (stopped by SIGHUP; arms parked): continue with"
+    ), said
+    assert run_status(RunDirectory.open(tmp_path / "run"))["state"] == "paused"
+
+
+def test_a_terminal_gone_without_a_hang_up_leaves_the_run_to_complete(tmp_path):
+    process, master = run_on_a_terminal(tmp_path / "run", trials=4, controlling=False)
+    try:
+        read_until(master, b"1/4")
+    finally:
+        os.close(master)  # not the controlling terminal: no SIGHUP, only writes that fail
+    assert process.wait(timeout=WAIT_S) == 0
+    status = run_status(RunDirectory.open(tmp_path / "run"))
+    assert status["state"] == "completed" and status["trials_completed"] == 4

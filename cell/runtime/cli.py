@@ -25,6 +25,7 @@ from cell.runtime.rundir import (
     mark_starting,
 )
 from cell.runtime.status import format_status, run_status, starting_status
+from cell.runtime.terminal import output_may_go
 from optimizer.store_rules import StoreError, TrialStoreBase
 from trees.errors import TreeError
 
@@ -82,6 +83,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     before the tree, the cell and the optimizer are checked, so that ``paperbot status`` and
     ``paperbot log`` on it answer "starting" from the first moment, not "not a run directory".
     """
+    with output_may_go():  # a closed terminal changes neither the exit nor the run's state
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     run_dir = _early_run_dir(args)
     marker, made = None, None
     if run_dir is not None:
@@ -131,7 +137,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
         print(format_status(status))
         print(f"{run.path}: run already completed; nothing to resume", file=sys.stderr)
         return EXIT_OK
-    return _execute(run, args.quiet, args.skill_lines, heading=resume_line(status))
+    with output_may_go():  # as for run
+        return _execute(run, args.quiet, args.skill_lines, heading=resume_line(status))
 
 
 def resume_line(status: dict[str, Any]) -> str:
