@@ -20,7 +20,7 @@ import pytest
 from tests.helpers import WAIT_S, unavailable
 from tests.web_processes import CLI, dashboard, killed_if_left, start_run, status_of, tick_log_line
 
-pytestmark = pytest.mark.slow(seconds=60)
+pytestmark = pytest.mark.slow(seconds=70)
 
 HOST = "127.0.0.231"  # this file's own loopback address (tests/test_web_dashboard.py has .230)
 CHROMIUM = shutil.which("chromium")

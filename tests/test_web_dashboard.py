@@ -30,7 +30,7 @@ from cell.runtime.web.token import TOKEN_FILE, load_or_make  # noqa: E402
 from tests.helpers import WAIT_S, finished_run, unavailable  # noqa: E402
 from tests.web_processes import CLI, dashboard, killed_if_left, start_run, status_of, tick_log_line  # noqa: E402
 
-pytestmark = pytest.mark.slow(seconds=90)
+pytestmark = pytest.mark.slow(seconds=60)
 
 HOST = "127.0.0.230"  # this file's own loopback address (tests/test_web_browser.py has .231)
 OUTSIDER = ("192.0.2.7", 40000)  # a client on the lab network (TEST-NET-1), not on loopback
