@@ -9,6 +9,7 @@ import json
 import os
 import select
 import shutil
+import signal
 import subprocess
 import sys
 import termios
@@ -287,3 +288,29 @@ def test_a_terminal_gone_without_a_hang_up_leaves_the_run_to_complete(tmp_path):
     assert process.wait(timeout=WAIT_S) == 0
     status = run_status(RunDirectory.open(tmp_path / "run"))
     assert status["state"] == "completed" and status["trials_completed"] == 4
+
+
+def loaded(pid: int, library: str) -> bool:
+    """Whether process ``pid`` has mapped ``library`` (its imports have come that far)."""
+    try:
+        return library in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("moment", ["imports", "checks"])
+def test_a_signal_before_the_run_starts_is_one_line_and_leaves_nothing(tmp_path, signum, moment):
+    run_dir = tmp_path / "runs" / "one"
+    args = ["run", "airplane", "--trials", "2", "--optimizer", "random", "--run-dir", str(run_dir)]
+    process = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if moment == "imports":  # numpy's core is loaded: the command's modules are still loading
+        wait_until(lambda: loaded(process.pid, "_multiarray_umath"), "numpy loaded in the child")
+    else:  # the starting marker: the tree, the cell and the optimizer are being checked
+        wait_until(lambda: (run_dir / "starting").exists(), "the starting marker")
+    process.send_signal(signum)
+    _out, err = process.communicate(timeout=WAIT_S)
+    result = subprocess.CompletedProcess(process.args, process.returncode, _out, err)
+    line = one_line(result, 128 + signum)
+    assert line.startswith(f"paperbot: interrupted by {signal.Signals(signum).name}"), line
+    assert not (tmp_path / "runs").exists()

@@ -6,6 +6,10 @@ optimizer...). ``paperbot --help`` and ``paperbot COMMAND --help`` document each
 
 from __future__ import annotations
 
+# first, before the slow imports: a stop signal while they load is one line (the command only)
+from cell.runtime import startup_signals
+
+# isort: split
 import argparse
 import json
 import sys
@@ -52,7 +56,7 @@ def _execute(
         int(config["trials_planned"]), quiet, skill_lines=skill_lines, task=config["task"], heading=heading
     )
     try:
-        outcome = execute(run, on_tick=progress, on_tree=progress.watch)
+        outcome = execute(run, on_tick=progress, on_tree=lambda root: _started(progress, root))
     except CellOpenError as exc:
         print(f"paperbot: {exc}; nothing moved: fix it, then 'paperbot resume {run.path}'", file=sys.stderr)
         return EXIT_CELL
@@ -65,6 +69,12 @@ def _execute(
     elif outcome.state != "completed":
         print(f"{outcome.state}: {outcome.reason}", file=sys.stderr)
     return EXIT_BY_STATE.get(outcome.state, EXIT_FAILED)
+
+
+def _started(progress: Any, root: Any) -> None:
+    """The tree is built and the first tick comes: the runner's stop signals take over from start-up's."""
+    startup_signals.release()
+    progress.watch(root)
 
 
 def _early_run_dir(args: argparse.Namespace) -> Path | None:
@@ -584,6 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``paperbot`` console script."""
     args = build_parser().parse_args(argv)
+    if args.func in (cmd_run, cmd_resume):  # a signal before the run starts: one line, nothing left
+        startup_signals.raise_until_the_run_starts()
+    else:
+        startup_signals.release()
     try:
         return int(args.func(args))
     except (  # a bad cell file (CellConfigError) or design (DesignError) is a ValueError too
@@ -596,6 +610,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ) as exc:
         print(f"paperbot: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except startup_signals.StartUpInterrupted as exc:
+        print(f"paperbot: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("paperbot: interrupted", file=sys.stderr)
         return EXIT_PAUSED
