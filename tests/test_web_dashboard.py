@@ -284,6 +284,26 @@ def test_a_loopback_dashboard_answers_only_to_loopback_host_names(runs):
     assert local.get("/", headers={"host": "attacker.example:8765"}).status_code == 400
 
 
+def test_pages_share_one_reading_per_change_and_reading_takes_at_most_its_share_of_the_time(tmp_path):
+    from cell.runtime.web.stream import READ_SHARE, SharedViews
+
+    now, reads = [100.0], []
+
+    def read(path):
+        reads.append(path)
+        now[0] += 2.0  # a reading that takes 2 s
+        return f"view {len(reads)}"
+
+    views = SharedViews(read=read, clock=lambda: now[0])
+    first = views.get(tmp_path, ("a",))
+    assert views.get(tmp_path, ("a",)) is first and len(reads) == 1  # a second page of the same change
+    now[0] += 2.0 / READ_SHARE - 1.0
+    assert views.get(tmp_path, ("b",)) is first, "read again too soon after a 2 s reading"
+    now[0] += 1.0
+    fresh = views.get(tmp_path, ("b",))
+    assert fresh.mark == ("b",) and fresh.view == "view 2" and len(reads) == 2
+
+
 # -- live: a real run, a real server ------------------------------------------------------------------
 
 

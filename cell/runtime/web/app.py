@@ -118,8 +118,8 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
     async def index_events(request: Request) -> Response:
         query = query_of(request)
 
-        def read(_mark: tuple) -> dict:
-            return {"html": {"runs": render.runs_table(all_summaries(), query)}}
+        def read(mark: tuple) -> tuple[tuple, dict]:
+            return mark, {"html": {"runs": render.runs_table(all_summaries(), query)}}
 
         marks = stream.changes(
             lambda: stream.list_fingerprint(lambda: find_runs(roots)), read, request.is_disconnected

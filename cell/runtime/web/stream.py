@@ -4,7 +4,8 @@ The stream looks at the run's files (run.json, the store and its journal, the ti
 :data:`POLL_S`; when one changed it reads the run again (on a worker thread: the reads never hold
 up the server's loop) and sends one ``update`` event: ``{"status": {...}, "html": {id: fragment}}``.
 The readings are shared (:class:`SharedViews`): however many pages follow a run, it is read once
-per change of its files. The runs list follows every served run the same way (:func:`changes`).
+per change of its files, and at most :data:`READ_SHARE` of the time. The runs list follows
+every served run the same way (:func:`changes`).
 A comment line every :data:`KEEPALIVE_S` keeps proxies from closing a quiet stream. The stream
 ends when the client goes away.
 """
@@ -15,6 +16,7 @@ import json
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,26 +43,50 @@ def fingerprint(path: Path) -> tuple[Any, ...]:
     return tuple(marks)
 
 
-class SharedViews:
-    """The latest reading of each run by its files' fingerprint: every stream of a run shares one read per change."""
+READ_SHARE = 0.1
+"""At most this share of the time goes to reading a run: after a read that took S seconds, the
+run is read again no sooner than S / READ_SHARE later (its pages show the previous reading until
+then). A reading rebuilds the tree from the session's part of the tick log, so it grows with the
+session; this keeps a long night's run from costing the machine more as it goes."""
 
-    def __init__(self) -> None:
-        """No reading yet."""
+
+@dataclass(frozen=True)
+class Reading:
+    """One reading of a run: the files' fingerprint it was made for, what it read, when it ended and what it cost."""
+
+    mark: tuple[Any, ...]
+    view: RunView
+    ended: float
+    cost_s: float
+
+
+class SharedViews:
+    """The latest reading of each run: every stream of a run shares it, one read per change, at most :data:`READ_SHARE` of the time."""
+
+    def __init__(
+        self, read: Callable[[Path], RunView] = view, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        """Read runs with ``read`` (:func:`cell.runtime.web.runs.view`), timed on ``clock``."""
+        self._read, self._clock = read, clock
         self._lock = threading.Lock()
-        self._latest: dict[Path, tuple[tuple[Any, ...], RunView]] = {}
+        self._latest: dict[Path, Reading] = {}
         self._reading: dict[Path, threading.Lock] = {}
 
-    def get(self, path: Path, mark: tuple[Any, ...]) -> RunView:
-        """The reading of ``path`` for files in state ``mark`` (read now unless another stream just did)."""
+    def get(self, path: Path, mark: tuple[Any, ...]) -> Reading:
+        """The reading of ``path`` for files in state ``mark``: read now, or the latest one if it is that, or too recent."""
         with self._lock:
             reading = self._reading.setdefault(path, threading.Lock())
         with reading:  # a second stream of the run waits for the first one's read and takes it
             latest = self._latest.get(path)
-            if latest is not None and latest[0] == mark:
-                return latest[1]
-            run_view = view(path)
-            self._latest[path] = (mark, run_view)
-            return run_view
+            if latest is not None and (
+                latest.mark == mark or self._clock() - latest.ended < latest.cost_s / READ_SHARE
+            ):
+                return latest
+            started = self._clock()
+            run_view = self._read(path)
+            ended = self._clock()
+            self._latest[path] = Reading(mark, run_view, ended, ended - started)
+            return self._latest[path]
 
 
 VIEWS = SharedViews()
@@ -91,8 +117,9 @@ async def events(
 ) -> AsyncIterator[str]:
     """A run's updates, one per change of its files, until ``await disconnected()`` says the client left."""
 
-    def read(mark: tuple[Any, ...]) -> dict[str, Any]:
-        return update(name, VIEWS.get(path, mark), query)
+    def read(mark: tuple[Any, ...]) -> tuple[tuple[Any, ...], dict[str, Any]]:
+        reading = VIEWS.get(path, mark)
+        return reading.mark, update(name, reading.view, query)
 
     async for chunk in changes(lambda: fingerprint(path), read, disconnected, poll_s):
         yield chunk
@@ -105,21 +132,28 @@ def list_fingerprint(runs: Callable[[], dict[str, Path]]) -> tuple[Any, ...]:
 
 async def changes(
     mark: Callable[[], tuple[Any, ...]],
-    read: Callable[[tuple[Any, ...]], dict[str, Any]],
+    read: Callable[[tuple[Any, ...]], tuple[tuple[Any, ...], dict[str, Any]]],
     disconnected: Callable[[], Any],
     poll_s: float = POLL_S,
 ) -> AsyncIterator[str]:
-    """One ``update`` event of ``read(mark)`` each time ``mark()`` changes (a keep-alive comment meanwhile)."""
-    last: tuple[Any, ...] | None = None
+    """An ``update`` event each time ``mark()`` changes (a keep-alive comment meanwhile).
+
+    ``read(mark)`` answers (the mark its data is for, the data): a reading made for an earlier
+    mark (one too recent to be made again) is not sent twice; the mark is asked for again at the
+    next poll.
+    """
+    sent: tuple[Any, ...] | None = None
     quiet_since = time.monotonic()
     yield "retry: 2000\n\n"
     while not await disconnected():
         now = await anyio.to_thread.run_sync(mark)
-        if now != last:
-            last = now
-            yield sse("update", await anyio.to_thread.run_sync(read, now))
-            quiet_since = time.monotonic()
-        elif time.monotonic() - quiet_since > KEEPALIVE_S:
+        if now != sent:
+            made_for, data = await anyio.to_thread.run_sync(read, now)
+            if made_for != sent:
+                sent = made_for
+                yield sse("update", data)
+                quiet_since = time.monotonic()
+        if time.monotonic() - quiet_since > KEEPALIVE_S:
             yield ": keep-alive\n\n"
             quiet_since = time.monotonic()
         await anyio.sleep(poll_s)
