@@ -230,8 +230,10 @@ def test_the_token_is_made_once_kept_0600_and_read_again(tmp_path):
     made = load_or_make(tmp_path)
     assert made.made and made.path == tmp_path / TOKEN_FILE and len(made.value) >= 32
     assert stat.S_IMODE(os.stat(made.path).st_mode) == 0o600
+    made.path.chmod(0o644)  # restored from a backup that lost its mode
     again = load_or_make(tmp_path)
     assert not again.made and again.value == made.value
+    assert stat.S_IMODE(os.stat(made.path).st_mode) == 0o600
     assert again.matches(made.value) and not again.matches(made.value[:-1] + "x") and not again.matches(None)
 
 

@@ -127,8 +127,7 @@ def create_app(roots: list[Path], token: Token, bind_host: str = "127.0.0.1") ->
         return event_stream(marks)
 
     async def runs_json(request: Request) -> Response:
-        runs = await anyio.to_thread.run_sync(lambda: {n: summary(p) for n, p in find_runs(roots).items()})
-        return JSONResponse(runs)
+        return JSONResponse(await anyio.to_thread.run_sync(all_summaries))
 
     async def run_page(request: Request, name: str, path: Path) -> Response:
         run_view = await anyio.to_thread.run_sync(view, path)

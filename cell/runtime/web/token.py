@@ -11,6 +11,7 @@ it, so the controls are safe from cross-site request forgery.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 from dataclasses import dataclass
@@ -39,6 +40,8 @@ def load_or_make(folder: Path) -> Token:
     try:
         value = path.read_text().strip()
         if value:
+            with contextlib.suppress(OSError):  # a copy that lost its mode (a backup restored) gets it back
+                os.chmod(path, 0o600)
             return Token(value, path, made=False)
     except OSError:
         pass
