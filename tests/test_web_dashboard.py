@@ -237,6 +237,14 @@ def test_the_token_is_made_once_kept_0600_and_read_again(tmp_path):
     assert again.matches(made.value) and not again.matches(made.value[:-1] + "x") and not again.matches(None)
 
 
+def test_serve_refuses_a_folder_that_is_not_there(tmp_path):
+    done = subprocess.run(
+        CLI + ["serve", str(tmp_path / "nowhere")], capture_output=True, text=True, timeout=WAIT_S
+    )
+    assert done.returncode == 2 and "nowhere: no such directory" in done.stderr
+    assert not (tmp_path / "nowhere").exists()
+
+
 def test_the_token_is_kept_in_the_runs_folder_also_when_serve_is_given_a_run(tmp_path):
     from cell.runtime.web.serve import token_folder
 

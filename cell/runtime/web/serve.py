@@ -20,9 +20,12 @@ def token_folder(roots: list[Path]) -> Path:
 
 def serve(roots: list[Path], host: str = "127.0.0.1", port: int = 8765) -> None:
     """Serve the dashboard of ``roots`` on ``host:port`` until Ctrl-C."""
+    missing = [str(root) for root in roots if not root.is_dir()]
+    if missing:
+        raise FileNotFoundError(
+            f"{', '.join(missing)}: no such directory (give run directories or folders of them)"
+        )
     folder = token_folder(roots)
-    if not folder.exists():
-        folder.mkdir(parents=True, exist_ok=True)
     token = load_or_make(folder)
     where = (
         f"kept in {token.path} (mode 0600)"
