@@ -140,15 +140,18 @@ async def changes(
 
     ``read(mark)`` answers (the mark its data is for, the data): a reading made for an earlier
     mark (one too recent to be made again) is not sent twice; the mark is asked for again at the
-    next poll.
+    next poll. After a read that took S seconds the next poll waits S / :data:`READ_SHARE`.
     """
     sent: tuple[Any, ...] | None = None
     quiet_since = time.monotonic()
     yield "retry: 2000\n\n"
     while not await disconnected():
         now = await anyio.to_thread.run_sync(mark)
+        pause = poll_s
         if now != sent:
+            started = time.monotonic()
             made_for, data = await anyio.to_thread.run_sync(read, now)
+            pause = max(poll_s, (time.monotonic() - started) / READ_SHARE)  # the runs list's bound too
             if made_for != sent:
                 sent = made_for
                 yield sse("update", data)
@@ -156,4 +159,4 @@ async def changes(
         if time.monotonic() - quiet_since > KEEPALIVE_S:
             yield ": keep-alive\n\n"
             quiet_since = time.monotonic()
-        await anyio.sleep(poll_s)
+        await anyio.sleep(pause)
