@@ -193,6 +193,9 @@ def main() -> None:
     """Parse the options, run every (strategy, seed, configuration), print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1"
+    )
     parser.add_argument("--trials", type=int, default=100)
     parser.add_argument("--optimizer", default="gp", help="a strategy, or a comma list of them")
     parser.add_argument("--space", default="airplane5")
@@ -233,7 +236,7 @@ def main() -> None:
     records: list[dict[str, Any]] = []
     try:
         for strategy in strategies:
-            for seed in range(args.seeds):
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 for cells, on_study, gated in configs:
                     mode = ("gated" if gated else "free") if on_study else "own"
                     work = work_root / f"{strategy}-s{seed}-{cells}-{mode}"
