@@ -93,6 +93,10 @@ def test_the_run_page_follows_the_run_live_and_stops_it_after_the_trial(browser,
                 lambda d: d.find_elements("css selector", "#reward-chart circle")
             )  # the trial, charted
             assert browser.find_elements("css selector", "#tree li.on-branch"), "the running branch is marked"
+            loaded = "return [...document.querySelectorAll('#files img')].map(i => i.complete && i.naturalWidth > 0)"
+            wait.until(
+                lambda d: (shown := d.execute_script(loaded)) and all(shown)
+            )  # the trial's images, served
             if SCREENSHOTS:
                 browser.save_screenshot(str(Path(SCREENSHOTS) / "dashboard-run.png"))
             before = status_of(run_dir)

@@ -29,11 +29,15 @@ pre{background:#f6f6f6;padding:.5em;overflow-x:auto;font-size:85%}
 
 PAGE_SCRIPT = """
 const source = new EventSource(document.body.dataset.events);
+const shown = {};  // each fragment as last put in place: one that did not change is left alone (its images too)
 source.addEventListener("update", (event) => {
   const data = JSON.parse(event.data);
   for (const [id, html] of Object.entries(data.html)) {
     const element = document.getElementById(id);
-    if (element) element.innerHTML = html;
+    if (element && shown[id] !== html) {
+      element.innerHTML = html;
+      shown[id] = html;
+    }
   }
 });
 """
