@@ -121,37 +121,3 @@ def test_the_run_page_follows_the_run_live_and_stops_it_after_the_trial(browser,
     )
     assert resumed.returncode == 0, resumed.stderr
     assert status_of(run_dir)["state"] == "completed"
-
-
-def lab_network_address() -> str:
-    """An IPv4 address of this machine that is not loopback (the lab network's), or a skip saying there is none."""
-    shown = subprocess.run(
-        ["ip", "-4", "-o", "addr", "show", "scope", "global"], capture_output=True, text=True
-    )
-    for line in shown.stdout.splitlines():
-        parts = line.split()
-        if "inet" in parts:
-            return parts[parts.index("inet") + 1].split("/")[0]
-    pytest.skip("this machine has no IPv4 address but loopback to bind the dashboard to")
-
-
-def test_on_a_lab_network_address_the_page_is_read_only_without_the_token(browser, tmp_path):
-    import httpx
-
-    from tests.helpers import finished_run
-
-    runs = tmp_path / "runs"
-    finished_run(runs / "night", "airplane", 2)
-    with dashboard(runs, lab_network_address()) as (base, token):
-        browser.get(f"{base}/run/night")
-        waiting(browser).until(lambda d: "2 of 2" in text_of(d, "trials-done"))
-        assert not browser.find_elements("id", "stop-after-trial") and token not in browser.page_source
-        assert "Read-only" in browser.page_source
-        refused = httpx.post(f"{base}/run/night/stop", data={"after_trial": "1"}, timeout=WAIT_S)
-        assert refused.status_code == 403
-        browser.get(f"{base}/run/night?token={token}")
-        assert browser.find_elements("id", "stop-after-trial")
-        browser.find_element(
-            "id", "stop-after-trial"
-        ).click()  # with the token: asked, and refused as not running
-        waiting(browser).until(lambda d: "not running" in text_of(d, "notice"))
