@@ -299,15 +299,17 @@ def loaded(pid: int, library: str) -> bool:
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("moment", ["imports", "checks"])
+@pytest.mark.parametrize("moment", ["imports", "checks", "planned"])
 def test_a_signal_before_the_run_starts_is_one_line_and_leaves_nothing(tmp_path, signum, moment):
     run_dir = tmp_path / "runs" / "one"
     args = ["run", "airplane", "--trials", "2", "--optimizer", "random", "--run-dir", str(run_dir)]
     process = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if moment == "imports":  # numpy's core is loaded: the command's modules are still loading
         wait_until(lambda: loaded(process.pid, "_multiarray_umath"), "numpy loaded in the child")
-    else:  # the starting marker: the tree, the cell and the optimizer are being checked
+    elif moment == "checks":  # the starting marker: the tree, the cell and the optimizer are being checked
         wait_until(lambda: (run_dir / "starting").exists(), "the starting marker")
+    else:  # run.json written, the session not begun: the store, the cell, the tree being made
+        wait_until(lambda: (run_dir / "run.json").exists(), "run.json")
     process.send_signal(signum)
     _out, err = process.communicate(timeout=WAIT_S)
     result = subprocess.CompletedProcess(process.args, process.returncode, _out, err)

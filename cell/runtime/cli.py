@@ -12,6 +12,7 @@ from cell.runtime import startup_signals
 # isort: split
 import argparse
 import json
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -99,17 +100,24 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     run_dir = _early_run_dir(args)
-    marker, made = None, None
+    marker, made, run = None, None, None
     if run_dir is not None:
         made = first_missing(run_dir)
         marker = mark_starting(run_dir, "run")
     try:
-        run = _plan(args, run_dir)
-    finally:
-        if marker is not None:
-            clear_starting(marker, None if (marker.parent / RUN_FILE).exists() else made)
-    print(f"run directory: {run.path}", file=sys.stderr)
-    return _execute(run, args.quiet, args.skill_lines)
+        try:
+            run = _plan(args, run_dir)
+        finally:
+            if marker is not None:
+                clear_starting(marker, None if (marker.parent / RUN_FILE).exists() else made)
+        print(f"run directory: {run.path}", file=sys.stderr)
+        return _execute(run, args.quiet, args.skill_lines)
+    except startup_signals.StartUpInterrupted:
+        # no tick ran, so no trial began: what this command made goes, as if it never started
+        gone = made if made is not None else (run.path if run is not None else None)
+        if gone is not None:
+            shutil.rmtree(gone, ignore_errors=True)
+        raise
 
 
 def _plan(args: argparse.Namespace, run_dir: Path | None) -> RunDirectory:
