@@ -200,3 +200,48 @@ def test_every_file_the_pages_name_exists():
                 f"{page.relative_to(REPO)} names {path}, which is not there"
             )
     assert named >= 50
+
+
+def _bench_tables_hook():
+    spec = importlib.util.spec_from_file_location("bench_tables", REPO / "docs" / "hooks" / "bench_tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_bench_table_marker_is_the_table_the_bench_wrote_made_again_from_its_records(tmp_path, monkeypatch):
+    from cell.runtime.bench import bench
+
+    out = tmp_path / "results" / "tiny"
+    bench(
+        ["random", "grid"],
+        ["airplane5"],
+        [0, 1],
+        trials=4,
+        workers=1,
+        out_dir=out,
+        command="paperbot bench (tiny)",
+    )
+    hook = _bench_tables_hook()
+    monkeypatch.setattr(hook, "DOCS", tmp_path)
+    page = "Before.\n\n<!-- bench-table: cell results/tiny/curves.json -->\n\nAfter.\n"
+    rendered = hook.on_page_markdown(page, None, None, None)
+    assert rendered == f"Before.\n\n{(out / 'table.md').read_text().strip()}\n\nAfter.\n"
+    assert "| airplane5 | grid | 2 |" in rendered
+
+
+def test_every_table_marker_in_the_docs_names_committed_records_and_renders():
+    hook = _bench_tables_hook()
+    markers = 0
+    for page in sorted((REPO / "docs").rglob("*.md")):
+        text = page.read_text()
+        for found in [*hook.STUDY_TABLE.finditer(text), *hook.BENCH_TABLE.finditer(text)]:
+            markers += 1
+            paths = found.group(1).split() if found.re is hook.STUDY_TABLE else [found.group(2)]
+            for path in paths:
+                assert (REPO / "docs" / path).is_file(), f"{page.name}: {path} is not committed"
+        rendered = hook.on_page_markdown(text, None, None, None)
+        assert "<!-- study-cells-table" not in rendered and "<!-- bench-table" not in rendered
+        for table_line in (line for line in rendered.splitlines() if line.startswith("| ")):
+            assert "nan" not in table_line.split(" | "), f"{page.name}: {table_line}"
+    assert markers >= 1  # the study page's table at least

@@ -298,7 +298,8 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     lines = [f"`{command}`" for command in commands] + [
         "",
         "Medians over the seeds; nearest in progress the least over them; duplicates, re-asks and"
-        " asks held together summed; ratios against one cell with its own store, where it ran.",
+        " asks held together summed; ratios against one cell with its own store run by the same"
+        " command (the same seeds), where it ran.",
         "",
         "| strategy | configuration | seeds | trials | wall s | ratio | simulated h | ratio | best reward"
         " | resolution | nearest in progress (same-design distance) | duplicates | re-asks"
@@ -307,11 +308,12 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     ]
     for strategy in dict.fromkeys(r["strategy"] for r in records):
         rows = [r for r in records if r["strategy"] == strategy]
-        base = [r for r in rows if not r["study"]]
-        base_wall = statistics.median(r["wall_s"] for r in base) if base else None
-        base_sim = statistics.median(r["sim_h"] for r in base) if base else None
         for cells, study, overlap in dict.fromkeys((r["cells"], r["study"], r["overlap"]) for r in rows):
             group = [r for r in rows if (r["cells"], r["study"], r["overlap"]) == (cells, study, overlap)]
+            # the baseline of the same command: the same seeds, measured beside them
+            base = [r for r in rows if not r["study"] and r.get("command") == group[0].get("command")]
+            base_wall = statistics.median(r["wall_s"] for r in base) if base else None
+            base_sim = statistics.median(r["sim_h"] for r in base) if base else None
             wall = statistics.median(r["wall_s"] for r in group)
             sim = statistics.median(r["sim_h"] for r in group)
             nearest = [r["nearest_concurrent"] for r in group if r["nearest_concurrent"] is not None]
