@@ -11,6 +11,7 @@ URL without a password.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -157,7 +158,8 @@ def connect(
     """
     psycopg = import_psycopg()
     params = conninfo_of(study)
-    params.setdefault("connect_timeout", "10")
+    if "PGCONNECT_TIMEOUT" not in os.environ:  # libpq's own variable, where a user set it, wins
+        params.setdefault("connect_timeout", "10")
     # a link that goes silent (no reset: a pulled cable) is noticed in about 30 s, not TCP's hours
     for key, value in (("keepalives", "1"), ("keepalives_idle", "10"), ("keepalives_interval", "5")):
         params.setdefault(key, value)

@@ -16,7 +16,7 @@ import torch
 
 import cell.emulators.xarm.pytest_plugin as xarm_plugin
 from cell.drivers.xarm_sdk_import import prepare_sdk_import
-from tests.helpers import make_context, unavailable
+from tests.helpers import WAIT_S, make_context, unavailable
 
 pytest_plugins = ["cell.emulators.xarm.pytest_plugin"]  # the xarm_emulator fixture
 
@@ -32,6 +32,12 @@ prepare_sdk_import()
 for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 torch.set_num_threads(1)
+
+# A study's connection gives up after 10 s by default (optimizer.study_connection); the test servers
+# answer on loopback, and only a machine loaded many times over makes them slower than that, so the
+# tests and the cells they start wait for a connection up to the suite's ceiling instead (libpq's own
+# variable, which the product leaves to the user when it is set).
+os.environ.setdefault("PGCONNECT_TIMEOUT", str(int(WAIT_S)))
 
 # Under pytest-xdist (``-n 2`` in pyproject's addopts) each worker is a test session of its own, and
 # the xarm_emulator fixture's addresses (127.0.1.1, 127.0.1.2, ...) are new only within a session:

@@ -364,7 +364,7 @@ def test_status_report_and_log_read_a_study_run_and_bad_study_inputs_are_one_lin
         CLI + ["run", "airplane", "--study", nowhere, "--run-dir", str(tmp_path / "y")],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=WAIT_S,
     )
     assert refused.returncode != 0 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
     assert "cannot connect" in refused.stderr

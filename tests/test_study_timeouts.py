@@ -191,3 +191,24 @@ def test_a_change_that_runs_past_statement_timeout_ends_and_applies_nothing(stud
         goes_on(store, trial)
     finally:
         store.close()
+
+
+def test_libpqs_own_connect_timeout_variable_wins_over_the_default_and_the_url_over_both(monkeypatch):
+    psycopg = pytest.importorskip("psycopg", reason="the study extra: pip install -e '.[study]'")
+    used: dict[str, Any] = {}
+
+    def recording_connect(**params: Any) -> object:  # psycopg's connect, recording its libpq keywords
+        used.clear()
+        used.update(params)
+        return object()
+
+    monkeypatch.setattr(psycopg, "connect", recording_connect)
+    url = f"postgresql://paperbot@{HOST}:5432/db"
+    monkeypatch.delenv("PGCONNECT_TIMEOUT", raising=False)
+    connect(url, "db", "test")
+    assert used["connect_timeout"] == "10"
+    monkeypatch.setenv("PGCONNECT_TIMEOUT", "120")  # libpq reads it when the keyword is not given
+    connect(url, "db", "test")
+    assert "connect_timeout" not in used
+    connect(url + "?connect_timeout=3", "db", "test")
+    assert used["connect_timeout"] == "3"
