@@ -695,13 +695,14 @@ def test_serve_runs_until_sigint_and_prints_connections_and_faults():
         assert f"xArm 7 emulator (firmware v2.6.0, SN {sn}) on {host}" in banner and "collision@1" in banner
         arm = connect(host)  # the emulator runs in the child process
         make_ready(arm)
-        # Slow enough (4 s on the real arm, 0.8 s scaled; the collision at half of it) that
-        # the collision comes after the frame the SDK sends right after the move's reply: with
-        # wait=True it restores the feedback type, and the SDK reads "ready" from that frame's
-        # status byte, not the move's, so a collision before its reply makes set_position return
-        # 9 (not ready) instead of 1 (error), as it would on the real arm.
-        assert arm.set_position(300, 100, 200, 180, 0, 0, speed=40, mvacc=400, wait=True) == 1
-        assert arm.error_code == 31
+        # The collision comes half way through the move (0.8 s scaled). With wait=True the SDK
+        # restores the feedback type right after the move's reply and reads "ready" from that
+        # frame's status byte: a collision after that frame returns 1 (error), one that a loaded
+        # machine let come before it 9 (not ready), as it would on the real arm. Both are the
+        # SDK seeing the fault; which one comes first is pinned, on the emulator's own clock, by
+        # test_collision_fault_from_the_plan. This test is about serve's process and its output.
+        assert arm.set_position(300, 100, 200, 180, 0, 0, speed=40, mvacc=400, wait=True) in (1, 9)
+        wait_until(lambda: arm.error_code == 31, "the collision's error code in the SDK's reports")
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=WAIT_S)
     finally:
