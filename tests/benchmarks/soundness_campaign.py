@@ -1,9 +1,9 @@
 """The run directory's soundness, tried as a careless night would try it, with figures.
 
-One script on purpose (over 600 lines): the six parts share the run-making and checking helpers,
+One script on purpose (over 600 lines): the seven parts share the run-making and checking helpers,
 and the campaign is run and read as one report.
 
-Six parts, each counting what it tried and what held:
+Seven parts, each counting what it tried and what held:
 
 1. kill -9 at random moments: simulated runs with faults, killed after random gaps and resumed
    until they end; each must hold every planned trial exactly once (proposed once, completed
@@ -24,6 +24,9 @@ Six parts, each counting what it tried and what held:
    lines dropped or repeated, tags and attribute values replaced, the file cut short, nesting,
    entities, junk values, duplicate keys...); ``tree check``/``cell check`` and ``run`` must
    agree, a refusal is one line (exit 2) with nothing created, and no input gives a traceback.
+7. signals at start-up: SIGINT or SIGTERM at a random moment of a run's first seconds; before
+   the run starts, one line, exit 130 or 143 and nothing left; after, a paused run that resume
+   completes with every trial exactly once.
 
     python tests/benchmarks/soundness_campaign.py [--kill-runs 8] [--fuzz 300] [--seed 0]
 
@@ -66,6 +69,17 @@ devices:
   presser: {type: sim_arm}
   feeder: {type: sim_feeder}
   holders: {type: sim_holder_rack, count: 200}
+  cameras: {type: sim_cameras}
+"""
+
+GOOD_CELL_YAML = """\
+name: lab
+task: airplane
+devices:
+  folder: {type: sim_arm, tool: gripper, park: [200, 250, 300]FOLDER}
+  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
+  feeder: {type: sim_feeder}
+  holders: {type: sim_holder_rack}
   cameras: {type: sim_cameras}
 """
 
@@ -433,11 +447,23 @@ def bad_input_campaign(part: Part, root: Path) -> None:
     (cells / "binary.yaml").write_bytes(os.urandom(300))
     (cells / "dup.yaml").write_text(SIM_CELL_YAML + "tick_hz: 20\n")
     (cells / "empty.yaml").write_text("")
+    for name, extra in (  # one thing wrong in a cell file that is otherwise good
+        ("inverted_workspace", ", workspace: {x: [700, -700]}"),
+        ("nan_speed", ", speed_mm_s: .nan"),
+        ("nan_in_workspace", ", workspace: {z: [-5, .nan]}"),
+    ):
+        (cells / f"{name}.yaml").write_text(GOOD_CELL_YAML.replace("FOLDER", extra))
+    alias_bomb = "".join(  # seven levels of nine aliases each: millions of values from 7 lines
+        f"{name}: &{name} [{', '.join([f'*{before}' if before else '0'] * 9)}]\n"
+        for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
+    )
+    (cells / "alias_bomb.yaml").write_text(alias_bomb + GOOD_CELL_YAML.replace("FOLDER", ""))
     a_file = root / "notes.txt"
     a_file.write_text("notes")
     cases: list[list[str]] = [
         ["--seed", "-1"],
         ["--seed", "abc"],
+        ["--trials", "abc"],
         ["--trials", "0"],
         ["--trials", "-5"],
         ["--max-failures", "0"],
@@ -463,6 +489,10 @@ def bad_input_campaign(part: Part, root: Path) -> None:
         ["--cell", str(cells / "dup.yaml")],
         ["--cell", str(cells / "empty.yaml")],
         ["--cell", str(root / "no_such_cell.yaml")],
+        ["--cell", str(cells / "inverted_workspace.yaml")],
+        ["--cell", str(cells / "nan_speed.yaml")],
+        ["--cell", str(cells / "nan_in_workspace.yaml")],
+        ["--cell", str(cells / "alias_bomb.yaml")],
     ]
     nothing_created = 0
     for number, options in enumerate(cases):
@@ -497,6 +527,71 @@ def bad_input_campaign(part: Part, root: Path) -> None:
         else:
             nothing_created += 1
     part.figures.update(inputs=part.tried, one_line_and_nothing_created=nothing_created)
+
+
+# -- 7. signals at start-up ---------------------------------------------------------------------------
+
+
+def startup_signal_campaign(part: Part, root: Path, rounds: int, rng: random.Random) -> None:
+    """SIGINT or SIGTERM at a random moment of a run's first seconds (imports, checks, first ticks).
+
+    Before the run has started: one line, exit 128 + the signal, nothing left behind. After it
+    started: a paused run (exit 130) that ``paperbot resume`` completes, every trial exactly once.
+    Never a traceback. A signal in the interpreter's own start-up, before any of paperbot's code
+    has run, or in its shutdown, after the run ended, has Python's default effect (the process
+    ends by the signal): counted apart; the first must leave nothing behind, the second a
+    completed run with every trial exactly once. (The "run directory:" line that ``run`` prints
+    once the run is planned is not counted as a second line.)
+    """
+    before = started = too_early = after_the_end = 0
+    for number in range(rounds):
+        signum = rng.choice([signal.SIGINT, signal.SIGTERM])
+        delay = rng.uniform(0.0, 8.0)
+        run_dir = root / f"r{number}" / "run"
+        args = ["run", "airplane", "--trials", "2", "--optimizer", "random", "--seed", str(number)]
+        proc = start([*args, "--run-dir", str(run_dir), "--quiet"], cwd=root)
+        time.sleep(delay)  # the moment is the campaign's random draw, not a wait for an event
+        proc.send_signal(signum)
+        _out, err = proc.communicate(timeout=300)
+        part.tried += 1
+        what = f"{signal.Signals(signum).name} after {delay:.2f} s"
+        if "Traceback" in err:
+            part.fail(f"{what}: a traceback: {err.strip()[-200:]}")
+            continue
+        if proc.returncode in (0, -signum) and (run_dir / "run.json").exists():  # done before it came
+            wrong = exactly_once(run_dir / "trials.sqlite", 2)
+            if wrong:
+                part.fail(f"{what}: exit {proc.returncode}: {wrong}")
+            elif proc.returncode == -signum:
+                after_the_end += 1
+            continue
+        if not (run_dir / "run.json").exists():
+            lines = [line for line in err.strip().splitlines() if not line.startswith("run directory: ")]
+            if proc.returncode == -signum and not err.strip() and not (root / f"r{number}").exists():
+                too_early += 1  # no paperbot code had run yet: nothing could be said or made
+            elif proc.returncode == 128 + signum and len(lines) == 1 and not (root / f"r{number}").exists():
+                before += 1
+            else:
+                part.fail(
+                    f"{what}: exit {proc.returncode}, left {sorted(p.name for p in root.glob(f'r{number}/*'))}: {err.strip()[-200:]}"
+                )
+            continue
+        resumed = subprocess.run(
+            CLI + ["resume", str(run_dir), "--quiet"], capture_output=True, text=True, timeout=300
+        )
+        wrong = exactly_once(run_dir / "trials.sqlite", 2)
+        if proc.returncode != 130 or resumed.returncode != 0 or wrong:
+            part.fail(
+                f"{what}: exit {proc.returncode}, resume {resumed.returncode}: {wrong or resumed.stderr.strip()[-200:]}"
+            )
+        else:
+            started += 1
+    part.figures.update(
+        before_the_run_one_line_nothing_left=before,
+        started_then_paused_and_resumed=started,
+        in_the_interpreters_start_up_nothing_left=too_early,
+        in_the_interpreters_shutdown_run_completed=after_the_end,
+    )
 
 
 # -- 6. fuzzed tree and cell files ---------------------------------------------------------------------
@@ -715,6 +810,7 @@ def run_campaign(kill_runs: int, fuzz: int, seed: int, quick: bool, only: str | 
             ("damaged stores and run files", damage_campaign),
             ("bad inputs", bad_input_campaign),
             ("fuzzed tree and cell files", lambda p, r: fuzz_campaign(p, r, fuzz, rng, 2 if quick else 25)),
+            ("signals at start-up", lambda p, r: startup_signal_campaign(p, r, 2 if quick else 20, rng)),
         ):
             if only is not None and only not in name:
                 continue
