@@ -436,8 +436,16 @@ def test_a_study_runs_page_shows_every_cell_side_by_side():
             ],
         }
     }
-    shown = render.study(status)
+    trials = [
+        {"trial": 8, "state": "completed", "cell": "east", "design": {"release_deg": 20.0}},
+        {"trial": 9, "state": "building", "cell": "west", "design": {"left_fold_mm": 95.5, "release_deg": 30.0}},
+    ]
+    shown = render.study(status, trials)
     assert "study lab" in shown and "cell west" in shown
-    assert "<td>west</td><td>4</td><td>1</td><td>9</td><td>a</td>" in shown
-    assert "<td>east</td><td>3</td><td>0</td><td>-</td><td>b</td>" in shown
+    # each cell's share of the 7 completed trials, and the design the cell is building
+    assert (
+        "<td>west</td><td>4</td><td>1</td><td>57%</td><td>9 (building)</td>"
+        "<td>left_fold_mm 95.5, release_deg 30</td><td>a</td>"
+    ) in shown
+    assert "<td>east</td><td>3</td><td>0</td><td>43%</td><td>-</td><td>-</td><td>b</td>" in shown
     assert render.study({"study": None}) == ""

@@ -256,20 +256,47 @@ def figures(name: str, paths: list[str], query: str = "") -> str:
     )
 
 
-def study(status: dict[str, Any]) -> str:
-    """A study run's cells side by side (empty for a run with its own store)."""
+IN_PROGRESS = ("proposed", "building", "measured")
+
+
+def _design_text(design: dict[str, Any] | None) -> str:
+    """A design as ``name value`` pairs, short enough for a table cell."""
+    if not design:
+        return "-"
+    return ", ".join(
+        f"{name} {value:g}" if isinstance(value, int | float) else f"{name} {value}"
+        for name, value in design.items()
+    )
+
+
+def study(status: dict[str, Any], trials: list[dict[str, Any]] | None = None) -> str:
+    """A study run's cells side by side: counts, share of the completed trials, the design building.
+
+    Each cell's trial in progress is shown with its design (empty for a run with its own store).
+    ``trials`` are the study's (every cell's, as the run's store reads them); the designs in progress
+    are what the cells' next proposals are kept apart from.
+    """
     entry = status.get("study")
     if not entry:
         return ""
-    rows = "".join(
-        f"<tr><td>{escape(str(c.get('cell')))}</td><td>{c.get('completed')}</td><td>{c.get('failed')}</td>"
-        f"<td>{escape(str(c.get('trial_in_progress') or '-'))}</td><td>{escape(str(c.get('host')))}</td></tr>"
-        for c in entry.get("cells") or []
-    )
+    cells = entry.get("cells") or []
+    done = sum(int(c.get("completed") or 0) for c in cells)
+    building = {t["trial"]: t for t in trials or [] if t.get("state") in IN_PROGRESS}
+    rows = []
+    for c in cells:
+        share = f"{100.0 * int(c.get('completed') or 0) / done:.0f}%" if done else "-"
+        current = building.get(c.get("trial_in_progress"))
+        state = f" ({escape(current['state'])})" if current else ""
+        rows.append(
+            f"<tr><td>{escape(str(c.get('cell')))}</td><td>{c.get('completed')}</td><td>{c.get('failed')}</td>"
+            f"<td>{share}</td><td>{escape(str(c.get('trial_in_progress') or '-'))}{state}</td>"
+            f"<td>{escape(_design_text(current.get('design') if current else None))}</td>"
+            f"<td>{escape(str(c.get('host')))}</td></tr>"
+        )
     return (
         f"<h2>study {escape(str(entry['name']))} (this run is cell {escape(str(entry['cell']))})</h2>"
-        "<table><tr><th>cell</th><th>completed</th><th>failed</th><th>in progress</th><th>host</th></tr>"
-        f"{rows}</table>"
+        "<table><tr><th>cell</th><th>completed</th><th>failed</th><th>share</th><th>in progress</th>"
+        f"<th>its design</th><th>host</th></tr>{''.join(rows)}</table>"
     )
 
 
@@ -283,7 +310,7 @@ def fragments(name: str, view: RunView, query: str = "") -> dict[str, str]:
         "failures": failures(view),
         "files": files(name, view.files, query),
         "figures": figures(name, view.figures, query),
-        "study": study(view.status),
+        "study": study(view.status, view.trials),
     }
 
 

@@ -139,7 +139,15 @@ def _trials(run: RunDirectory) -> tuple[list[dict[str, Any]], str | None]:
     except (StoreError, sqlite3.Error, OSError) as exc:
         return [], f"the trial store cannot be read: {exc}"
     return [
-        {"trial": t.trial, "state": t.state, "reward": t.reward, "reason": t.reason, "attempts": t.attempts}
+        {
+            "trial": t.trial,
+            "state": t.state,
+            "reward": t.reward,
+            "reason": t.reason,
+            "attempts": t.attempts,
+            "cell": t.cell,
+            "design": t.design,
+        }
         for t in records
     ], None
 
