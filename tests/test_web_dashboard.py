@@ -449,3 +449,30 @@ def test_a_study_runs_page_shows_every_cell_side_by_side():
     ) in shown
     assert "<td>east</td><td>3</td><td>0</td><td>43%</td><td>-</td><td>-</td><td>b</td>" in shown
     assert render.study({"study": None}) == ""
+
+
+def test_the_tree_picture_draws_every_node_coloured_by_status_and_the_running_branch_in_bold():
+    from cell.runtime.tree_at_tick import NodeState
+    from cell.runtime.web import render
+
+    leaf_done = NodeState("root.steps.fold", "fold", "Fold", status="SUCCESS")
+    leaf_now = NodeState("root.steps.throw", "throw", "Throw", status="RUNNING")
+    leaf_later = NodeState("root.steps.measure", "measure", "MeasureLanding")
+    steps = NodeState("root.steps", "steps", "Sequence", [leaf_done, leaf_now, leaf_later], status="RUNNING")
+    failed = NodeState("root.recover", "recover", "Sequence", status="FAILURE")
+    root = NodeState("root", "root", "Fallback", [steps, failed], status="RUNNING")
+    svg = render.tree_picture(root, ["root", "root.steps", "root.steps.throw"])
+    boxes = re.findall(r"<g data-path='([^']+)' data-status='([A-Z]+)'>.*?<rect [^>]*fill='([^']+)' ([^/]*)/>", svg)
+    assert [(path, status) for path, status, _, _ in boxes] == [
+        ("root", "RUNNING"),
+        ("root.steps", "RUNNING"),
+        ("root.steps.fold", "SUCCESS"),
+        ("root.steps.throw", "RUNNING"),
+        ("root.steps.measure", "INVALID"),
+        ("root.recover", "FAILURE"),
+    ]  # depth first, one row each
+    assert all(fill == render.STATUS_FILL[status] for _, status, fill, _ in boxes)
+    bold = {path for path, _, _, outline in boxes if "stroke-width='2'" in outline}
+    assert bold == {"root", "root.steps", "root.steps.throw"}
+    assert svg.count("<path ") == 5  # every node but the root joined to its parent
+    assert "throw (Throw)" in svg and "<title>root.recover: FAILURE</title>" in svg

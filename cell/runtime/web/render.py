@@ -178,8 +178,64 @@ def chart(trials: list[dict[str, Any]], unit: str | None, width: int = 560, heig
     )
 
 
+STATUS_FILL = {"RUNNING": "#cfe3ff", "SUCCESS": "#d4f0d4", "FAILURE": "#f8d0d0", "INVALID": "#eeeeee"}
+"""A node's box colour in the tree picture by its status (py_trees' statuses; INVALID: not ticked)."""
+
+ROW_PX, INDENT_PX, BOX_H_PX, CHAR_PX = 26, 22, 20, 7.2
+
+
+def tree_picture(root: NodeState, running: list[str]) -> str:
+    """The tree as an SVG picture: one box per node, a row each in depth-first order, joined to its parent.
+
+    A box is filled by the node's status (:data:`STATUS_FILL`) and outlined in bold on the running
+    branch, so where the tree is now reads at a glance however deep it is; the picture is as wide
+    as its deepest, longest-named row and scrolls with the page.
+    """
+    on_branch = set(running)
+    rows: list[tuple[NodeState, int, int | None]] = []  # (node, depth, parent's row)
+
+    def walk(node: NodeState, depth: int, parent: int | None) -> None:
+        rows.append((node, depth, parent))
+        here = len(rows) - 1
+        for child in node.children:
+            walk(child, depth + 1, here)
+
+    walk(root, 0, None)
+    width = max(
+        8 + depth * INDENT_PX + (len(node.name) + len(node.kind) + 3) * CHAR_PX for node, depth, _ in rows
+    )
+    height = len(rows) * ROW_PX + 8
+    parts = [
+        f"<svg id='tree-picture' xmlns='http://www.w3.org/2000/svg' width='{width + 16:.0f}' height='{height}'"
+        " font-family='monospace' font-size='12'>"
+    ]
+    for index, (node, depth, parent) in enumerate(rows):
+        x, y = 4 + depth * INDENT_PX, 4 + index * ROW_PX
+        if parent is not None:  # an elbow from the parent's box down and across to this one
+            px, py = 4 + (depth - 1) * INDENT_PX + 8, 4 + parent * ROW_PX + BOX_H_PX
+            bold = node.path in on_branch
+            parts.append(
+                f"<path d='M{px},{py} V{y + BOX_H_PX / 2} H{x}' fill='none'"
+                f" stroke='{'#036' if bold else '#aaa'}' stroke-width='{2 if bold else 1}'/>"
+            )
+        label = f"{node.name} ({node.kind})"
+        box_w = len(label) * CHAR_PX + 10
+        fill = STATUS_FILL.get(node.status, "#ffffff")
+        outline = (
+            "stroke='#036' stroke-width='2'" if node.path in on_branch else "stroke='#888' stroke-width='1'"
+        )
+        parts.append(
+            f"<g data-path='{escape(node.path)}' data-status='{escape(node.status)}'>"
+            f"<title>{escape(node.path)}: {escape(node.status)}</title>"
+            f"<rect x='{x}' y='{y}' width='{box_w:.0f}' height='{BOX_H_PX}' rx='4' fill='{fill}' {outline}/>"
+            f"<text x='{x + 5}' y='{y + 14}'>{escape(label)}</text></g>"
+        )
+    parts.append("</svg>")
+    return "".join(parts)
+
+
 def tree(root: NodeState | None, running: list[str], tick: int | None) -> str:
-    """The tree as nested lists: each node's name, kind and status; the running branch highlighted."""
+    """The tree as a picture (:func:`tree_picture`) and as nested lists with each node's feedback."""
     if root is None:
         return "<p>No tree to show: the run directory's tree.xml is missing or cannot be read.</p>"
     on_branch = set(running)
@@ -196,9 +252,14 @@ def tree(root: NodeState | None, running: list[str], tick: int | None) -> str:
 
     when = f"at tick {tick}" if tick is not None else "not ticked yet"
     deepest = running[-1].rsplit(".", 1)[-1] if running else "nothing"
+    legend = " ".join(
+        f"<span style='background:{fill};padding:0 4px'>{status.lower()}</span>"
+        for status, fill in STATUS_FILL.items()
+    )
     return (
-        f"<p>{when}; running: <b id='running-node'>{escape(deepest)}</b></p>"
-        f"<div class='tree'><ul>{draw(root)}</ul></div>"
+        f"<p>{when}; running: <b id='running-node'>{escape(deepest)}</b>; {legend}, the running branch in bold</p>"
+        f"<div class='tree-picture' style='overflow-x:auto'>{tree_picture(root, running)}</div>"
+        f"<details><summary>each node's feedback</summary><div class='tree'><ul>{draw(root)}</ul></div></details>"
     )
 
 
