@@ -11,6 +11,6 @@ This layer knows nothing of cells, skills or trees (numpy, torch and sqlite only
 
 from optimizer.base import Optimizer
 from optimizer.registry import available_strategies, make_optimizer
-from optimizer.space import Constraint, DesignError, DesignSpace
+from optimizer.spaces.design_space import Constraint, DesignError, DesignSpace
 
 __all__ = ["Constraint", "DesignError", "DesignSpace", "Optimizer", "available_strategies", "make_optimizer"]

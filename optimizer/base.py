@@ -3,7 +3,7 @@
 Maximisation; designs are numpy arrays in the space's own units. The rules that keep a run
 sound live here, once, for every strategy:
 
-- ``ask`` returns a design that :meth:`~optimizer.space.DesignSpace.validate` accepts (a
+- ``ask`` returns a design that :meth:`~optimizer.spaces.design_space.DesignSpace.validate` accepts (a
   strategy's raw proposal is projected onto the feasible set first);
 - ``tell`` refuses a non-finite reward, a design of the wrong shape or outside the space, with a
   clear error, and leaves the optimizer's state unchanged when it refuses;
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from optimizer.space import DesignError, DesignSpace
+from optimizer.spaces.design_space import DesignError, DesignSpace
 
 SAME_DESIGN_DISTANCE = 0.02
 """Designs nearer than this in the unit cube are one design to the model-based strategies: about

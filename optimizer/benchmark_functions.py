@@ -64,7 +64,7 @@ from typing import Any
 import numpy as np
 
 from optimizer.registry import INSTALL_HINT, MissingDependencyError
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 SHIFT = 0.2  #: the box is BoTorch's default box moved by -SHIFT of its range in every dimension
 NOISE_RELATIVE = (

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.quasirandom import SobolEngine
 
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 if TYPE_CHECKING:
     from optimizer.base import Optimizer

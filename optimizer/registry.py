@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 from optimizer.strategies.fixed import FixedDesign
 from optimizer.strategies.grid import GridSearch
 from optimizer.strategies.random_search import RandomSearch

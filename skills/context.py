@@ -27,8 +27,8 @@ from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import AirplaneCell
 from cell.devices.worker_thread import WorkerThread, run_now
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
-from optimizer.store_rules import TrialStoreBase
+from optimizer.spaces.design_space import DesignSpace
+from optimizer.stores.rules import TrialStoreBase
 from skills.store_worker import StoreWorker
 
 T = TypeVar("T")

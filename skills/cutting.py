@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cell.devices.cut_pattern import cut_paths, render_png, to_svg
 from cell.devices.handles import future_handle
+from cell.sheet.cut_pattern import cut_paths, render_png, to_svg
 from skills.base import DeviceSkill, Step, expect_held
 from skills.design_ports import DESIGN_PORT
 

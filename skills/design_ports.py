@@ -6,7 +6,7 @@ from enum import StrEnum
 
 from py_trees.ports import PortInformation
 
-from optimizer.airplane_spaces import airplane_fold_parameters
+from optimizer.spaces.airplane import airplane_fold_parameters
 from skills.context import SkillContext
 
 

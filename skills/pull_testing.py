@@ -2,7 +2,7 @@
 
 As in the paper: two arms grasp opposite corners of the sheet on the fixture and pull apart at
 10 mm/s for 30 mm (5 mm/s and 15 mm each) while the two load cells record 240 samples at 80 Hz;
-the force is the peak of the paper's filtered traces (:func:`cell.devices.force.grip_force`).
+the force is the peak of the paper's filtered traces (:func:`cell.signals.grip_force.grip_force`).
 
 The traces a force was measured on are saved with the trial, ``RUN_DIR/trials/NNNN/force_traces.csv``
 (columns ``t_s,left_n,right_n``, full float precision), so a run records what its rewards came
@@ -20,11 +20,11 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from cell.devices.force import grip_force
 from cell.devices.handles import DeviceFault
 from cell.devices.interfaces import GripperCell, Pose
 from cell.devices.safety import MoveTo
 from cell.devices.worker_thread import run_now
+from cell.signals.grip_force import grip_force
 from skills.base import DeviceSkill, Skill, Step, expect_held
 from skills.cell_steps import above, moves
 

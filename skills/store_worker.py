@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from cell.devices.worker_thread import WorkerThread, run_now
-from optimizer.store_rules import StoreError, TrialRecord, TrialStoreBase
+from optimizer.stores.rules import StoreError, TrialRecord, TrialStoreBase
 
 T = TypeVar("T")
 

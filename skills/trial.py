@@ -20,7 +20,7 @@ from py_trees.ports import PortInformation
 
 from cell.tasks import format_reward, task_of_space
 from optimizer.base import MAX_PROPOSAL_ASKS
-from optimizer.store_rules import (
+from optimizer.stores.rules import (
     AllTrialsStartedError,
     DesignTakenError,
     NearCheck,

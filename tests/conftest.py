@@ -33,7 +33,7 @@ for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 torch.set_num_threads(1)
 
-# A study's connection gives up after 10 s by default (optimizer.study_connection); the test servers
+# A study's connection gives up after 10 s by default (optimizer.stores.postgres_connection); the test servers
 # answer on loopback, and only a machine loaded many times over makes them slower than that, so the
 # tests and the cells they start wait for a connection up to the suite's ceiling instead (libpq's own
 # variable, which the product leaves to the user when it is set).

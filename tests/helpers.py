@@ -37,7 +37,7 @@ from cell.factory import build_airplane_cell
 from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from skills.context import SkillContext
 
 if TYPE_CHECKING:

@@ -24,7 +24,7 @@ from typing import Any
 
 import pytest
 
-from optimizer.study_connection import INSTALL_HINT
+from optimizer.stores.postgres_connection import INSTALL_HINT
 from tests.helpers import unavailable
 
 START_TIMEOUT_S = 30

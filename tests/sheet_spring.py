@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from cell.emulators.xarm import XArmEmulator
-from optimizer.gripper_space import HALF_DIAGONAL_MM
+from optimizer.spaces.gripper import HALF_DIAGONAL_MM
 from skills.pull_testing import PULL_PER_ARM_MM
 
 #: 0.05 N for every mm the grippers are farther apart than the grasp: a 30 mm pull reads 1.5 N.

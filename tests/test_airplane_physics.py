@@ -156,7 +156,7 @@ def test_launch_kinematics():
 
 
 def test_random_designs_mostly_land_near_the_start():
-    from optimizer.airplane_spaces import airplane5  # the space the cell is driven by
+    from optimizer.spaces.airplane import airplane5  # the space the cell is driven by
 
     rng = np.random.default_rng(5)
     z = airplane5().sample(rng, 300)

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import optimizer.airplane_spaces as airplane_spaces_module
 import optimizer.spaces as spaces_module
+import optimizer.spaces.airplane as airplane_spaces_module
 from cell.sheet.airplane_folds import corner_target
-from optimizer.airplane_spaces import (
+from optimizer.spaces import available_spaces, get_space
+from optimizer.spaces.airplane import (
     AIRPLANE3_NAMES,
     AIRPLANE5_NAMES,
     airplane3,
@@ -19,8 +20,7 @@ from optimizer.airplane_spaces import (
     airplane_fold_parameters,
     corner_reach_mm,
 )
-from optimizer.space import DesignError
-from optimizer.spaces import available_spaces, get_space
+from optimizer.spaces.design_space import DesignError
 
 
 def normalised_distance(space, a, b):

@@ -43,7 +43,7 @@ from cell.sheet.airplane_folds import HOLDER_GRIP_MM
 from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, plane_outline
 from cell.vision.runway import standard_layout
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests import ipp_printer
 from tests.ipp_printer import Printer, print_command
 from tests.sheet_spring import PULLED_N, SheetSpring

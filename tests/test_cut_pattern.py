@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from cell.devices.cut_pattern import cut_paths, pixel_of, render_png, to_gcode, to_sheet_frame, to_svg
+from cell.sheet.cut_pattern import cut_paths, pixel_of, render_png, to_gcode, to_sheet_frame, to_svg
 from cell.sheet.gripper_cuts import HALF_DIAGONAL_MM, SHEET_SIDE_MM
-from optimizer.space import DesignError
+from optimizer.spaces.design_space import DesignError
 
 DESIGN = {
     "side_cut_offset_mm": 12.0,

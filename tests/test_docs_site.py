@@ -147,7 +147,7 @@ def test_the_cli_reference_names_every_command_and_option():
 def test_the_api_page_shows_sphinx_roles_as_code():
     hook = _hook()
     rendered = hook.on_page_content(
-        "the :meth:<code>~optimizer.space.DesignSpace.validate</code> of :class:<code>DesignSpace</code>",
+        "the :meth:<code>~optimizer.spaces.design_space.DesignSpace.validate</code> of :class:<code>DesignSpace</code>",
         None,
         None,
         None,

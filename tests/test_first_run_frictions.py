@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 
 from cell.config import CellConfigError
-from cell.devices.cut_pattern import cut_paths
 from cell.devices.fault_rates import FAULT_KINDS
 from cell.devices.handles import DeviceFault
 from cell.drivers import xarm_arm
@@ -35,6 +34,7 @@ from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import STATUS_KEYS, run_status
 from cell.runtime.ticklog_reader import read_tick_log
 from cell.runtime.tree_at_tick import render_tree, tree_at
+from cell.sheet.cut_pattern import cut_paths
 from cell.tasks import load_cell_config
 from cell.vision.runway import standard_layout
 from optimizer.spaces import get_space

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cell.devices.force import (
+from cell.signals.grip_force import (
     channel_peak,
     filtered_peaks,
     grip_force,

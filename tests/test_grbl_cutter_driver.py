@@ -16,7 +16,7 @@ from tests.helpers import wait_for, wait_until
 
 pytestmark = pytest.mark.device_emulators
 
-# a job shaped like cell.devices.cut_pattern.to_gcode's: a long lower-case comment first, then moves
+# a job shaped like cell.sheet.cut_pattern.to_gcode's: a long lower-case comment first, then moves
 JOB = [
     "(PaperBot kirigami gripper: cut_length_mm 30.00, cut_spacing_mm 4.00, rows 5.00, margin_mm 6.00)",
     "G21",

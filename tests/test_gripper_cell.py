@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from py_trees.common import Status
 
-from cell.devices.force import grip_force
 from cell.factory import build_gripper_cell
 from cell.runtime.session import PlanError, execute, plan_run
+from cell.signals.grip_force import grip_force
 from cell.sim.faults import FaultRates
 from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from skills import Cut, DiscardCutSheet, GraspCorners, MeasureForce, PickSheet, PlaceOnFixture, PullTest, Tare
 from skills.context import SkillContext
 from tests.helpers import bind, read_output, tick_until_done

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cell.devices.force import grip_force
+from cell.signals.grip_force import grip_force
 from cell.sim.gripper import (
     D_MM,
     MEMBER_NAMES,
@@ -21,7 +21,7 @@ from cell.sim.gripper import (
     pull_test,
     pull_tests,
 )
-from optimizer.gripper_space import GRIPPER4_NAMES, gripper4
+from optimizer.spaces.gripper import GRIPPER4_NAMES, gripper4
 
 #: Best designs per object size found by tests/benchmarks/gripper_calibration.py (noise off).
 BEST = {

@@ -9,16 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import optimizer.gripper_space as gripper_space_module
+import optimizer.spaces.gripper as gripper_space_module
 from cell.sheet.gripper_cuts import cut_segments
-from optimizer.gripper_space import (
+from optimizer.spaces.design_space import DesignError
+from optimizer.spaces.gripper import (
     CUT_REACH_MM,
     EDGE_MARGIN_MM,
     GRIPPER4_NAMES,
     HALF_DIAGONAL_MM,
     gripper4,
 )
-from optimizer.space import DesignError
 
 
 def normalised_distance(space, a, b):

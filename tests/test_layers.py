@@ -15,8 +15,11 @@ PROJECT = ("cell", "optimizer", "skills", "trees")
 
 #: Each package's layer, bottom (0) to top. A package may import only packages of a lower layer.
 LAYERS = {
-    "optimizer": 0,  # numpy, torch, sqlite: it knows nothing of cells
+    "optimizer.stores": 0,  # the trial stores: sqlite, psycopg; they know nothing of designs' meaning
+    "optimizer.spaces": 0,  # the design spaces: numpy only
+    "optimizer": 0.5,  # strategies behind ask/tell over the spaces: numpy, torch; nothing of cells
     "cell.sheet": 1,  # the sheet's geometry, over the design spaces
+    "cell.signals": 1,  # the load cells' traces to a grip force (pure signal processing)
     "cell.devices": 2,  # interfaces, handles, clocks, safety
     "cell.vision": 2,  # the runway seen from the ceiling (pure image processing)
     "cell.sim": 3,  # simulated devices and physics
@@ -33,9 +36,17 @@ LAYERS = {
 }
 
 
+#: Subpackages of ``optimizer`` that are layers of their own; the rest of it is one layer.
+OPTIMIZER_LAYERS = ("stores", "spaces")
+
+
 def package_of(module: str) -> str:
     parts = module.split(".")
-    return f"cell.{parts[1]}" if parts[0] == "cell" and len(parts) > 1 else parts[0]
+    if parts[0] == "cell" and len(parts) > 1:
+        return f"cell.{parts[1]}"
+    if parts[0] == "optimizer" and len(parts) > 1 and parts[1] in OPTIMIZER_LAYERS:
+        return f"optimizer.{parts[1]}"
+    return parts[0]
 
 
 def imports_by_package(root: Path = ROOT) -> dict[str, dict[str, list[str]]]:

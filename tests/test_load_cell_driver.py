@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import cell.drivers.load_cells as load_cells_module
-from cell.devices.force import grip_force
 from cell.devices.handles import DeviceFault, HandleState
 from cell.drivers.load_cells import (
     LoadCellCalibration,
@@ -19,6 +18,7 @@ from cell.drivers.load_cells import (
 )
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.hx711 import HX711Firmware
+from cell.signals.grip_force import grip_force
 from tests.helpers import WAIT_S, ManualClock, wait_for, wait_until
 
 pytestmark = pytest.mark.device_emulators

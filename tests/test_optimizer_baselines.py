@@ -390,7 +390,7 @@ def test_the_default_answer_is_the_best_observed_design():
 
 def test_fixed_asks_for_its_design_every_time_and_refuses_a_bad_one():
     from optimizer import DesignSpace, make_optimizer
-    from optimizer.space import DesignError
+    from optimizer.spaces.design_space import DesignError
 
     space = DesignSpace.box(["a", "b"], [0.0, 0.0], [1.0, 2.0])
     opt = make_optimizer("fixed", space, seed=0, design={"a": 0.25, "b": 1.5})

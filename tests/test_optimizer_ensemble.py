@@ -14,7 +14,7 @@ from cell.runtime.session import execute, plan_run, rebuild_optimizer
 from optimizer import DesignSpace, make_optimizer
 from optimizer.acquisition import log_expected_improvement, log_h, upper_confidence_bound
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from optimizer.strategies.ensemble import EnsembleBO, _unwarp, warp_rewards
 from optimizer.trust_region import TrustRegion
 

@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("botorch", reason="the portfolio's GP needs the 'baselines' extra (botorch)")
 
 from optimizer import make_optimizer  # noqa: E402
-from optimizer.space import DesignSpace  # noqa: E402
+from optimizer.spaces.design_space import DesignSpace  # noqa: E402
 from optimizer.strategies.portfolio import PortfolioBO  # noqa: E402
 
 SMALL = {
@@ -301,7 +301,7 @@ def test_a_told_design_other_than_the_one_asked_scores_no_prediction():
 def test_a_resumed_portfolio_run_rebuilds_its_prediction_errors_from_the_trial_store(tmp_path):
     from cell.runtime.session import execute, plan_run, rebuild_optimizer
     from optimizer.spaces import get_space
-    from optimizer.store import TrialStore
+    from optimizer.stores.sqlite import TrialStore
 
     options = {"window": 4, **SMALL}
     run_ = plan_run(

@@ -21,7 +21,7 @@ import yaml
 import cell.runtime.session as session
 from cell.config import DEVICE_TYPES, CellConfigError, parse_cell
 from cell.runtime.session import PlanError, execute, plan_run
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests.helpers import unavailable
 from trees.nodes_model import model_xml
 from trees.registry import TASK_TREES

@@ -24,9 +24,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from optimizer.store import StoreError
-from optimizer.store_postgres import PostgresTrialStore
-from optimizer.study_connection import INSTALL_HINT, StudyConnectionError, study_name
+from optimizer.stores.postgres import PostgresTrialStore
+from optimizer.stores.postgres_connection import INSTALL_HINT, StudyConnectionError, study_name
+from optimizer.stores.sqlite import StoreError
 from tests.postgres_server import admin, free_port, server_fixtures
 from tests.test_store_contract import finish
 
@@ -83,7 +83,7 @@ def test_run_states_are_appended_per_cell(study, server):
 
 CELL_PROPOSING = r"""
 import json, sys
-from optimizer.store_postgres import PostgresTrialStore
+from optimizer.stores.postgres import PostgresTrialStore
 
 store = PostgresTrialStore(sys.argv[1], cell=sys.argv[2])
 print("ready", flush=True)
@@ -316,7 +316,7 @@ def test_a_cell_needs_a_name(study):
 def test_without_psycopg_the_product_runs_and_opening_a_study_says_what_to_install():
     script = (
         "import sys; sys.modules['psycopg'] = None\n"
-        "import optimizer.store_postgres as s\n"
+        "import optimizer.stores.postgres as s\n"
         "try:\n"
         "    s.PostgresTrialStore('postgresql://paperbot@127.0.0.210:1/none')\n"
         "except s.StoreError as exc:\n"

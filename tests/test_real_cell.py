@@ -31,7 +31,7 @@ from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import CellOpenError, execute, plan_run
 from cell.runtime.status import run_status
 from cell.tasks import load_cell_config
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from skills import Fold, HomeArms, LoadPaper
 from skills.design_ports import Side
 from tests.helpers import GOOD_DESIGN, bind, context_for, wait_for, wait_until

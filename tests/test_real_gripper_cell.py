@@ -28,7 +28,6 @@ import pytest
 import yaml
 
 from cell.config import parse_cell
-from cell.devices.cut_pattern import cut_paths, to_gcode
 from cell.devices.handles import HandleState
 from cell.drivers.grbl_gcode import prepare_gcode
 from cell.drivers.load_cells import LoadCellCalibration
@@ -36,8 +35,9 @@ from cell.emulators.grbl import GrblFirmware
 from cell.emulators.hx711 import HX711Firmware
 from cell.factory import build_gripper_cell
 from cell.runtime.session import CellOpenError, execute, plan_run
-from optimizer.gripper_space import gripper4
-from optimizer.store import TrialStore
+from cell.sheet.cut_pattern import cut_paths, to_gcode
+from optimizer.spaces.gripper import gripper4
+from optimizer.stores.sqlite import TrialStore
 from tests.helpers import wait_for
 from tests.sheet_spring import PULLED_N, SheetSpring
 

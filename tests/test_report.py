@@ -14,12 +14,12 @@ import cv2
 import numpy as np
 import pytest
 
-from cell.devices.force import grip_force
 from cell.runtime.report import MARKDOWN_FILE, PLOT_FILES, write_report
 from cell.runtime.report_data import landing_outlines, runway_layout, tick_log_faults
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
-from optimizer.store import IN_PROGRESS, TrialStore
+from cell.signals.grip_force import grip_force
+from optimizer.stores.sqlite import IN_PROGRESS, TrialStore
 from skills.pull_testing import TRACES_FILE
 from tests.helpers import finished_run
 

@@ -16,7 +16,7 @@ import pytest
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import StoreError, TrialRecord, TrialStore, connect_readonly
+from optimizer.stores.sqlite import StoreError, TrialRecord, TrialStore, connect_readonly
 
 pytestmark = pytest.mark.slow(seconds=120)
 

@@ -15,7 +15,7 @@ import pytest
 from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests.helpers import wait_until
 from trees.registry import TASK_TREES
 

@@ -22,7 +22,7 @@ from cell.runtime.rundir import LOCK_FILE, RunDirectory
 from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests.helpers import WAIT_S, wait_until
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
@@ -312,6 +312,11 @@ def test_a_signal_before_the_run_starts_is_one_line_and_leaves_nothing(tmp_path,
         wait_until(lambda: (run_dir / "run.json").exists(), "run.json")
     process.send_signal(signum)
     _out, err = process.communicate(timeout=WAIT_S)
+    # Once planned, the run announces its directory; a signal may come just before or just after
+    # that line, so it may precede the one line of the interruption (nothing else may).
+    announced = f"run directory: {run_dir}\n"
+    if moment == "planned" and err.startswith(announced):
+        err = err.removeprefix(announced)
     result = subprocess.CompletedProcess(process.args, process.returncode, _out, err)
     line = one_line(result, 128 + signum)
     assert line.startswith(f"paperbot: interrupted by {signal.Signals(signum).name}"), line

@@ -11,7 +11,7 @@ import pytest
 from cell.runtime.cli import main
 from cell.runtime.session import TreeCheckError, execute, plan_run
 from cell.runtime.status import run_status
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from optimizer.strategies.paperbot import MIN_OBSERVATIONS
 from trees.registry import TASK_TREES
 

@@ -12,7 +12,7 @@ import pytest
 
 from cell.runtime.rundir import RunDirError
 from cell.runtime.stop_request import STOP_REQUEST_FILE, StopRequestWatcher, request_stop
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests.helpers import finished_run, wait_until
 
 

@@ -1,8 +1,8 @@
 """The trial store's contract, written once and run against both stores: SQLite and PostgreSQL.
 
 Every test taking ``store_factory`` (or ``store``) runs twice, ``[sqlite]`` with
-:class:`~optimizer.store.TrialStore` on a new file of the test's own and ``[postgres]`` with
-:class:`~optimizer.store_postgres.PostgresTrialStore` (cell ``a``) on a new database of the test's
+:class:`~optimizer.stores.sqlite.TrialStore` on a new file of the test's own and ``[postgres]`` with
+:class:`~optimizer.stores.postgres.PostgresTrialStore` (cell ``a``) on a new database of the test's
 own: a trial's states and their events, the refused transitions, counts, best and consecutive
 failures, run states, what a kill leaves, two stores proposing at once, create, read-only, reconnect
 and the trial limit. ``test_both_stores_record_and_refuse_exactly_the_same`` makes the same calls
@@ -38,10 +38,10 @@ from typing import Any
 
 import pytest
 
-from optimizer.store import StoreError, TrialStore
-from optimizer.store_postgres import PostgresTrialStore
-from optimizer.store_rules import AllTrialsStartedError, TrialStoreBase
-from optimizer.study_connection import StudyExistsError
+from optimizer.stores.postgres import PostgresTrialStore
+from optimizer.stores.postgres_connection import StudyExistsError
+from optimizer.stores.rules import AllTrialsStartedError, TrialStoreBase
+from optimizer.stores.sqlite import StoreError, TrialStore
 from tests.postgres_server import Server, admin, new_database, running_server
 
 pytestmark = pytest.mark.slow(seconds=10)
@@ -88,7 +88,7 @@ class StoreFactory:
 
 class SQLiteStores(StoreFactory):
     cell = None
-    opening_lines = "from optimizer.store import TrialStore\n\nstore = TrialStore(sys.argv[1])"
+    opening_lines = "from optimizer.stores.sqlite import TrialStore\n\nstore = TrialStore(sys.argv[1])"
     exists_refusal = (FileExistsError, "a trial store is there already")
     # The SQLite store does not check ``readonly`` itself: the read-only connection refuses the
     # change, so what the caller gets is sqlite3's error, not a StoreError (PostgreSQL's is one).
@@ -115,7 +115,7 @@ class SQLiteStores(StoreFactory):
 class PostgresStores(StoreFactory):
     cell = "a"
     opening_lines = (
-        "from optimizer.store_postgres import PostgresTrialStore\n\n"
+        "from optimizer.stores.postgres import PostgresTrialStore\n\n"
         'store = PostgresTrialStore(sys.argv[1], cell="a")'
     )
     exists_refusal = (StudyExistsError, "a study is there already")

@@ -21,8 +21,8 @@ import pytest
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import run_status
-from optimizer.store_postgres import PostgresTrialStore
-from optimizer.store_rules import StoreError
+from optimizer.stores.postgres import PostgresTrialStore
+from optimizer.stores.rules import StoreError
 from tests.helpers import WAIT_S, wait_until
 from tests.link_proxy import LinkProxy
 from tests.postgres_server import admin, free_port, server_fixtures
@@ -234,7 +234,7 @@ def test_the_proxys_cut_ends_a_query_in_flight_on_both_ends(server, study):
     A query in flight when the link is cut ends with a lost connection on the client (it must not
     wait for an answer that can never come through), and the server's end of it is gone too.
     """
-    from optimizer.study_connection import connect
+    from optimizer.stores.postgres_connection import connect
 
     proxy = LinkProxy(HOST, (server.host, server.port))
     via_proxy = proxy.route(study)

@@ -2,7 +2,7 @@
 
 Two cells that ask together know nothing of each other's answer: both asks began before either
 proposal was committed. The proposal's own transaction therefore checks the design against every
-design the other cells are building (:meth:`optimizer.store_postgres.PostgresTrialStore.propose`,
+design the other cells are building (:meth:`optimizer.stores.postgres.PostgresTrialStore.propose`,
 ``refuse_near``), and a cell whose design repeats one asks again with it pending
 (:class:`skills.trial.ProposeDesign`).
 
@@ -28,8 +28,8 @@ from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.base import MAX_PROPOSAL_ASKS
 from optimizer.spaces import get_space
-from optimizer.store_postgres import PostgresTrialStore
-from optimizer.store_rules import DesignTakenError, TrialRecord
+from optimizer.stores.postgres import PostgresTrialStore
+from optimizer.stores.rules import DesignTakenError, TrialRecord
 from skills.context import SkillContext
 from skills.trial import ProposeDesign
 from tests.helpers import WAIT_S, bind

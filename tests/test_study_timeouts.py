@@ -2,7 +2,7 @@
 
 A PostgreSQL server of this file's own (127.0.0.216; tests/postgres_server.py), each test a new
 database; without the server's binaries or psycopg the tests skip naming what is missing, and fail
-instead where CI is set. Every session :func:`~optimizer.study_connection.connect` opens carries both
+instead where CI is set. Every session :func:`~optimizer.stores.postgres_connection.connect` opens carries both
 timeouts; a store call held up by another session's lock, or by a statement that does not end (a
 trigger the test installs that sleeps, so the store's own transaction is what waits), ends with a
 one-line StudyConnectionError naming the timeout and its length, as a lost server does (the cell
@@ -18,9 +18,9 @@ from typing import Any
 
 import pytest
 
-from optimizer.store_postgres import PostgresTrialStore
-from optimizer.study_connection import StudyConnectionError, StudyTimeouts, connect, study_name
-from optimizer.study_schema import SCHEMA_LOCK
+from optimizer.stores.postgres import PostgresTrialStore
+from optimizer.stores.postgres_connection import StudyConnectionError, StudyTimeouts, connect, study_name
+from optimizer.stores.postgres_schema import SCHEMA_LOCK
 from tests.postgres_server import Server, admin, server_fixtures
 
 HOST = "127.0.0.216"  # this file's own loopback address

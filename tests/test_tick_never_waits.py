@@ -20,7 +20,7 @@ from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from cell.runtime.stop_signals import StopSignals
 from cell.vision.landing import LandingMeasurement
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from tests.test_real_cell import quick_cell
 
 GATE_S = 30.0

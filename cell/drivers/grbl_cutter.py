@@ -1,7 +1,7 @@
 r"""A GRBL drag-knife cutter over serial: the real driver that cuts the kirigami gripper sheets.
 
 Use :class:`GrblCutter` on the real cell: ``open()`` it in setup, then ``cut(lines)`` with the
-G-code of a cut pattern (what :func:`cell.devices.cut_pattern.to_gcode` writes); it returns a
+G-code of a cut pattern (what :func:`cell.sheet.cut_pattern.to_gcode` writes); it returns a
 :class:`~cell.devices.handles.CommandHandle` at once and a worker thread streams the job, so a
 behaviour only polls. ``cancel()`` on the handle stops the knife. The paper's Cricut has no open
 programming interface (cloud-only software, a closed USB protocol), so the unattended cell uses

@@ -3,7 +3,7 @@ r"""The gripper fixture's two load cells, read over USB serial: the real driver 
 Use :class:`SerialLoadCells` on the real cell: ``open()`` it in setup, then ``tare()`` before
 each pull test and ``record(240)`` during it; both return a
 :class:`~cell.devices.handles.CommandHandle` at once, and a reader thread resolves them, so a
-behaviour only polls. The recorded traces go to :func:`cell.devices.force.grip_force`.
+behaviour only polls. The recorded traces go to :func:`cell.signals.grip_force.grip_force`.
 
 The wire format
 ---------------
@@ -44,9 +44,9 @@ from typing import Literal, NamedTuple
 import numpy as np
 import serial
 
-from cell.devices.force import SAMPLE_RATE_HZ
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState, failed_handle
 from cell.drivers.serial_lines import LineAssembler
+from cell.signals.grip_force import SAMPLE_RATE_HZ
 
 log = logging.getLogger(__name__)
 

@@ -2,9 +2,9 @@
 
 The cell's :class:`~cell.devices.interfaces.Cutter` takes a design; the GRBL driver
 (:class:`~cell.drivers.grbl_cutter.GrblCutter`) takes G-code lines. :class:`PatternCutter` is
-the step between them: the design's cut pattern (:func:`cell.devices.cut_pattern.cut_paths`)
+the step between them: the design's cut pattern (:func:`cell.sheet.cut_pattern.cut_paths`)
 becomes G-code with the cell file's knife, feed and sheet origin
-(:func:`cell.devices.cut_pattern.to_gcode`), which the driver checks line by line the way GRBL
+(:func:`cell.sheet.cut_pattern.to_gcode`), which the driver checks line by line the way GRBL
 would and streams. Nothing else is added: the G-code a trial's cut sends is exactly the one
 those two functions write for its design, so a run's record (``cut.svg``, ``cut.png``) and the
 cut agree.
@@ -25,11 +25,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from cell.devices.cut_pattern import cut_paths, to_gcode
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState, failed_handle
 from cell.devices.lifecycle import DeviceOpenError
 from cell.drivers.grbl_cutter import GrblCutter
-from optimizer.space import DesignError
+from cell.sheet.cut_pattern import cut_paths, to_gcode
+from optimizer.spaces.design_space import DesignError
 
 
 @dataclass(frozen=True)

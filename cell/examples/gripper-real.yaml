@@ -9,7 +9,7 @@
 #   paperbot run gripper --cell cell/examples/gripper-real.yaml --trials 1
 #
 # with a hand on the emergency stop for the first run. The cutter's G-code for a design is what
-# `cell/devices/cut_pattern.py` writes with the knife below; each trial keeps its cut.svg and
+# `cell/sheet/cut_pattern.py` writes with the knife below; each trial keeps its cut.svg and
 # cut.png in RUN_DIR/trials/NNNN/. A cutter that boots in alarm lock refuses the first cut and
 # the tree's recover_cutter step unlocks it ($X, or $H with `homing: true`).
 name: gripper-real

@@ -104,7 +104,7 @@ def make_run_strategy(run: BenchRun, space: Any) -> Any:
 
 def _airplane_objective(space_name: str) -> Callable[[np.ndarray, np.random.Generator | None], float]:
     from cell.sim.airplane_throw import fly_design
-    from optimizer.airplane_spaces import airplane_fold_parameters
+    from optimizer.spaces.airplane import airplane_fold_parameters
 
     def reward(z: np.ndarray, rng: np.random.Generator | None) -> float:
         return float(fly_design(airplane_fold_parameters(space_name, z), rng).distance_m)

@@ -31,7 +31,7 @@ from cell.runtime.rundir import (
 )
 from cell.runtime.status import format_status, run_status, starting_status
 from cell.runtime.terminal import output_may_go
-from optimizer.store_rules import StoreError, TrialStoreBase
+from optimizer.stores.rules import StoreError, TrialStoreBase
 from trees.errors import TreeError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED, EXIT_CELL, EXIT_PAUSED = 0, 1, 2, 3, 4, 130

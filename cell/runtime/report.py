@@ -28,8 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from cell.devices.cut_pattern import cut_paths
-from cell.devices.force import grip_force
 from cell.runtime import report_plots as plots
 from cell.runtime.report_data import (
     TIMEOUT_KIND,
@@ -45,10 +43,12 @@ from cell.runtime.report_data import (
 )
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.status import format_status
+from cell.sheet.cut_pattern import cut_paths
+from cell.signals.grip_force import grip_force
 from cell.tasks import TASKS, format_reward
-from optimizer.airplane_spaces import airplane_fold_parameters
 from optimizer.spaces import get_space
-from optimizer.store import IN_PROGRESS
+from optimizer.spaces.airplane import airplane_fold_parameters
+from optimizer.stores.sqlite import IN_PROGRESS
 from skills.pull_testing import TRACES_FILE
 
 MARKDOWN_FILE = "report.md"

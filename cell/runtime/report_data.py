@@ -25,7 +25,7 @@ from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.status import run_status
 from cell.vision.landing import PLANE_AREA_M2, CameraMiss, build_view_model, find_blobs
 from cell.vision.runway import RunwayLayout, standard_layout
-from optimizer.store_rules import StoreError, TrialRecord
+from optimizer.stores.rules import StoreError, TrialRecord
 
 FAULT_FEEDBACK = re.compile(r"^([a-z][a-z0-9_]*): [^:]+: ")
 """A skill's FAILURE feedback that names its fault: ``kind: device: message`` (``Skill.fail_with``)."""

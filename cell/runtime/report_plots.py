@@ -23,8 +23,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle
 from matplotlib.ticker import MaxNLocator
 
-from cell.devices.cut_pattern import CutPattern
-from cell.devices.force import (
+from cell.sheet import airplane_folds as sheet
+from cell.sheet.cut_pattern import CutPattern
+from cell.signals.grip_force import (
     AVERAGE_WINDOW,
     MEDIAN_WINDOW,
     SAMPLE_RATE_HZ,
@@ -32,7 +33,6 @@ from cell.devices.force import (
     median_filter,
     moving_average,
 )
-from cell.sheet import airplane_folds as sheet
 from cell.vision.runway import RunwayLayout
 
 DPI = 120
@@ -267,7 +267,7 @@ def plot_landings(
 
 
 def grip_signal(left_n: np.ndarray, right_n: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(times, force)`` of what :func:`cell.devices.force.grip_force` takes the peak of.
+    """``(times, force)`` of what :func:`cell.signals.grip_force.grip_force` takes the peak of.
 
     The mean of the two sides' median-5 filtered traces, averaged over 10 samples; each value is
     placed at the centre of the input samples behind it (as ``grip_force`` times its peak).

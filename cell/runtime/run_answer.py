@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # status and report read answers without numpy or the optimiz
 
     from optimizer.base import Optimizer
     from optimizer.confirmation import ConfirmationPhase
-    from optimizer.space import DesignSpace
+    from optimizer.spaces.design_space import DesignSpace
 
 ANSWER_FILE = "answer.json"
 

@@ -20,8 +20,8 @@ import socket
 from typing import Any
 
 from cell.runtime.rundir import RunDirectory, RunDirError
-from optimizer.store import TrialStore
-from optimizer.store_rules import StoreError, TrialStoreBase
+from optimizer.stores.rules import StoreError, TrialStoreBase
+from optimizer.stores.sqlite import TrialStore
 
 #: A study's cell N asks with seed ``seed + N * STUDY_SEED_STRIDE``: cells given the same --seed do
 #: not draw the same random designs; cell 0 draws what a run on its own would.
@@ -50,8 +50,8 @@ def open_study(url: str, cell: str, readonly: bool = False) -> TrialStoreBase:
 
     Raises StoreError (one line: StudyConnectionError when the server cannot be reached).
     """
-    from optimizer.store_postgres import PostgresTrialStore
-    from optimizer.study_connection import StudyConnectionError, StudyExistsError
+    from optimizer.stores.postgres import PostgresTrialStore
+    from optimizer.stores.postgres_connection import StudyConnectionError, StudyExistsError
 
     try:
         return PostgresTrialStore(url, cell=cell, readonly=readonly)

@@ -5,7 +5,7 @@
     RUN_DIR/
       run.json        configuration: task, tree file and its sha256, cell, optimizer, seed,
                       trials planned, package version; one entry per session (run, resumes)
-      trials.sqlite   the trial store (source of truth, see optimizer.store)
+      trials.sqlite   the trial store (source of truth, see optimizer.stores.sqlite)
       ticks.jsonl     the tick log: one JSON line per behaviour status change
       tree.xml        the tree the run started with (a resume runs this copy)
       lock            the session lock: which process holds the run (see RunLock)
@@ -36,7 +36,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from optimizer.store import connect_readonly
+from optimizer.stores.sqlite import connect_readonly
 
 RUN_FILE = "run.json"
 STORE_FILE = "trials.sqlite"

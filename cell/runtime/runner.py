@@ -40,7 +40,7 @@ from cell.devices.handles import HandleState
 from cell.runtime.stop_request import StopRequestWatcher
 from cell.runtime.stop_signals import STOP_SIGNALS, StopSignals
 from cell.runtime.ticklog import TickLog
-from optimizer.study_connection import StudyConnectionError
+from optimizer.stores.postgres_connection import StudyConnectionError
 from skills.base import Skill
 from skills.context import SkillContext
 

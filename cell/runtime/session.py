@@ -48,10 +48,10 @@ from cell.tasks import DEFAULT_TASK, TASKS, load_cell_config, task_named, task_o
 from optimizer import make_optimizer
 from optimizer.base import Optimizer
 from optimizer.confirmation import ConfirmationPhase
-from optimizer.space import DesignSpace
 from optimizer.spaces import get_space
-from optimizer.store import TrialStore
-from optimizer.store_rules import StoreError, TrialRecord, TrialStoreBase
+from optimizer.spaces.design_space import DesignSpace
+from optimizer.stores.rules import StoreError, TrialRecord, TrialStoreBase
+from optimizer.stores.sqlite import TrialStore
 from skills.context import IMAGE_MODES, SkillContext
 from skills.plugins import SkillPluginError
 from trees.loader import TreeError, ValidatedTree, validate_tree

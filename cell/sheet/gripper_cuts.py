@@ -2,9 +2,9 @@
 
 The sheet, its diamond frame (``x`` the pulling diagonal, ``y`` the cross diagonal, origin at the
 centre, ``D`` = 53.88 mm the half-diagonal) and the meaning of the four parameters are those of the
-design space, :mod:`optimizer.gripper_space`, whose feasible set is stated on the same sheet; the
+design space, :mod:`optimizer.spaces.gripper`, whose feasible set is stated on the same sheet; the
 sheet's size is therefore defined there and read here. This module turns a design into the cuts'
-positions, which the cutter (:mod:`cell.devices.cut_pattern`), the simulated pull test
+positions, which the cutter (:mod:`cell.sheet.cut_pattern`), the simulated pull test
 (:mod:`cell.sim.gripper`) and the report draw on.
 """
 
@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from optimizer.gripper_space import EDGE_MARGIN_MM, GRIPPER4_NAMES, HALF_DIAGONAL_MM, SHEET_SIDE_MM
+from optimizer.spaces.gripper import EDGE_MARGIN_MM, GRIPPER4_NAMES, HALF_DIAGONAL_MM, SHEET_SIDE_MM
 
 __all__ = ["EDGE_MARGIN_MM", "GRIPPER4_NAMES", "HALF_DIAGONAL_MM", "SHEET_SIDE_MM", "cut_segments"]
 

@@ -4,7 +4,7 @@ Use :func:`pull_test` for one trial as the real fixture records it (two traces o
 80 Hz for 3 s, in newtons), :func:`pull_tests` for many trials at once (the same noise draws,
 trial after trial), and :func:`peak_forces` for the noiseless force of many designs (benchmarks
 and searches). The force measurement itself (median filter, moving average, peak, how the two
-cells combine) is :mod:`cell.devices.force`, shared with the real load-cell driver. Geometry of
+cells combine) is :mod:`cell.signals.grip_force`, shared with the real load-cell driver. Geometry of
 the sheet and the cuts: :mod:`cell.sheet.gripper_cuts` (``x`` the pulling diagonal, ``y`` the
 cross diagonal, ``D`` = 53.88 mm the half-diagonal).
 
@@ -149,8 +149,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell.devices.force import filtered_peaks, grip_force
-from optimizer.gripper_space import GRIPPER4_NAMES, HALF_DIAGONAL_MM, SHEET_SIDE_MM
+from cell.signals.grip_force import filtered_peaks, grip_force
+from optimizer.spaces.gripper import GRIPPER4_NAMES, HALF_DIAGONAL_MM, SHEET_SIDE_MM
 
 # -- the sheet and the fixture -------------------------------------------------------------------
 
@@ -504,7 +504,7 @@ class PullTestResult:
     true_peak_left_n: float  #: the noiseless force's peak on the left side
     true_peak_right_n: float
     true_grip_force_n: float  #: peak of the noiseless two sides' mean (unfiltered)
-    measured_grip_force_n: float  #: the recorded traces through :func:`cell.devices.force.grip_force`
+    measured_grip_force_n: float  #: the recorded traces through :func:`cell.signals.grip_force.grip_force`
     buckling_member: str  #: which strip of the chain buckled (:data:`MEMBER_NAMES`)
     object_size_cm: float
     built_design: dict[str, float]  #: the cuts as made (with the build scatter)
@@ -629,7 +629,7 @@ def peak_forces(
 ) -> np.ndarray:
     """Noiseless grip force (N) of each design, ``(n,)``, centred on the object (both sides alike).
 
-    ``filtered=True`` reads it as the fixture does (:func:`cell.devices.force.filtered_peaks`:
+    ``filtered=True`` reads it as the fixture does (:func:`cell.signals.grip_force.filtered_peaks`:
     median 5, mean 10, peak), so a grip that forms only in the last samples counts for less;
     ``filtered=False`` is the true peak. Fast (no noise, no per-trial objects): for searches and
     benchmarks.

@@ -6,11 +6,11 @@ table of its arguments (names, default, help text). The page therefore says what
 on every build. ``render()`` is what the hook inserts; the tests call it.
 
 ``docs/architecture/interfaces.md`` holds ``<!-- sqlite-schema -->`` and ``<!-- study-schema -->``,
-replaced with the SQL the trial stores create their tables with (:mod:`optimizer.store`,
-:mod:`optimizer.study_schema`).
+replaced with the SQL the trial stores create their tables with (:mod:`optimizer.stores.sqlite`,
+:mod:`optimizer.stores.postgres_schema`).
 
 The docstrings that mkdocstrings renders on the Python API page use Sphinx's cross-reference roles
-(``:meth:`~optimizer.space.DesignSpace.validate```); :func:`on_page_content` shows each as the
+(``:meth:`~optimizer.spaces.design_space.DesignSpace.validate```); :func:`on_page_content` shows each as the
 code it names (``validate``, the last part only after ``~``, as Sphinx does) instead of the raw role.
 """
 
@@ -119,12 +119,12 @@ def render() -> str:
 def render_schemas() -> dict[str, str]:
     """The stores' ``CREATE`` statements as SQL code blocks, by marker."""
     _importable()
-    from optimizer import store, study_schema
+    from optimizer.stores import postgres_schema, sqlite
 
     def block(sql: str) -> str:
         return "```sql\n" + sql.strip() + "\n```"
 
-    return {SQLITE_MARKER: block(store._SCHEMA), STUDY_MARKER: block(study_schema.SCHEMA_SQL)}
+    return {SQLITE_MARKER: block(sqlite._SCHEMA), STUDY_MARKER: block(postgres_schema.SCHEMA_SQL)}
 
 
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ANN001 - MkDocs' hook signature

@@ -89,7 +89,7 @@ from optimizer.acquisition import log_expected_improvement, upper_confidence_bou
 from optimizer.base import Optimizer
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble
 from optimizer.initial_design import sobol_design, strategy_initial_ask
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 from optimizer.surrogate import fast_cpu_math
 from optimizer.trust_region import TrustRegion
 

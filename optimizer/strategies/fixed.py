@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 
 class FixedDesign(Optimizer):

@@ -65,7 +65,7 @@ from scipy.stats import qmc
 
 from optimizer.base import SAME_DESIGN_DISTANCE, Optimizer
 from optimizer.initial_design import sobol_design, strategy_initial_ask
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512

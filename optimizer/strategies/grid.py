@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 PAPER_COUNTS: dict[int, tuple[int, ...]] = {3: (5, 5, 4), 4: (3, 3, 3, 4), 5: (3, 3, 3, 2, 2)}
 BUDGET = 100

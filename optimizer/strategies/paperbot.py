@@ -67,7 +67,7 @@ import numpy as np
 import torch
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 from optimizer.surrogate import (
     BATCH_SIZE,
     FIT_ITERATIONS,

@@ -94,7 +94,7 @@ from typing import Any
 import numpy as np
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 from optimizer.strategies.ensemble import EnsembleBO
 from optimizer.strategies.gp import GaussianProcessBO
 

@@ -41,7 +41,7 @@ import torch
 from evotorch.distributions import ExpSeparableGaussian
 
 from optimizer.base import Optimizer
-from optimizer.space import DesignSpace
+from optimizer.spaces.design_space import DesignSpace
 
 POPSIZE = 5
 GENERATIONS = 20  # the paper's budget: 5 x 20 = 100 trials

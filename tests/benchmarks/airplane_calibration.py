@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from cell.sim.airplane_batch import fly_designs  # noqa: E402
 from cell.sim.airplane_folding import fold_plane  # noqa: E402
 from cell.sim.airplane_throw import AirplaneCellConditions  # noqa: E402
-from optimizer.airplane_spaces import airplane3, airplane5, airplane_fold_parameters  # noqa: E402
-from optimizer.space import DesignSpace  # noqa: E402
+from optimizer.spaces.airplane import airplane3, airplane5, airplane_fold_parameters  # noqa: E402
+from optimizer.spaces.design_space import DesignSpace  # noqa: E402
 
 
 def as_airplane5(space_name: str, z: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ from typing import Any
 import py_trees
 
 from cell.runtime.session import execute, plan_run
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from trees.errors import TreeError
 from trees.loader import check_tree, load_tree
 from trees.registry import TASK_TREES, skill_nodes

@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from optimizer.spaces import get_space  # noqa: E402
-from optimizer.store import TrialStore  # noqa: E402
+from optimizer.stores.sqlite import TrialStore  # noqa: E402
 
 
 def fill(store: TrialStore, trials: int, seed: int = 0) -> None:

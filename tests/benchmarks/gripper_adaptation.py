@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from cell.runtime.session import execute, plan_run
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 
 
 def run(label: str, commands: list[str], **kwargs: object) -> Path:

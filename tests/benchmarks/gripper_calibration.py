@@ -26,8 +26,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from cell.sim.gripper import MEMBER_NAMES, GripperCellConditions, peak_forces, pull_tests  # noqa: E402
-from optimizer.gripper_space import gripper4  # noqa: E402
-from optimizer.space import DesignSpace  # noqa: E402
+from optimizer.spaces.design_space import DesignSpace  # noqa: E402
+from optimizer.spaces.gripper import gripper4  # noqa: E402
 
 SIZES_CM = (1.5, 5.0, 8.0)
 

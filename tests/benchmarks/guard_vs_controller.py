@@ -67,7 +67,7 @@ from cell.factory import build_cell  # noqa: E402
 from cell.tasks import load_cell_config  # noqa: E402
 from optimizer import make_optimizer  # noqa: E402
 from optimizer.spaces import get_space  # noqa: E402
-from optimizer.store import TrialStore  # noqa: E402
+from optimizer.stores.sqlite import TrialStore  # noqa: E402
 from skills import (  # noqa: E402
     AttachHolder,
     DiscardCutSheet,

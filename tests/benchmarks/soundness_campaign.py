@@ -56,7 +56,7 @@ from pathlib import Path
 
 from cell.runtime.cli import main as paperbot
 from cell.runtime.session import execute, plan_run
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from trees.registry import TASK_TREES
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]

@@ -33,8 +33,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from optimizer.store import TrialStore  # noqa: E402
-from optimizer.store_postgres import PostgresTrialStore, study_name  # noqa: E402
+from optimizer.stores.postgres import PostgresTrialStore, study_name  # noqa: E402
+from optimizer.stores.sqlite import TrialStore  # noqa: E402
 
 HOST = "127.0.0.211"  # tests/test_postgres_store.py has 127.0.0.210
 KINDS = ("propose", "begin_attempt", "mark_measured", "complete")

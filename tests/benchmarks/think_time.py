@@ -45,7 +45,7 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import optimizer.surrogate as surrogate_module  # noqa: E402
-from optimizer.space import DesignSpace  # noqa: E402
+from optimizer.spaces.design_space import DesignSpace  # noqa: E402
 from optimizer.strategies.paperbot import DESIGN_STEP_SIZE, DESIGN_STEPS, N_STARTS, PaperBot  # noqa: E402
 from optimizer.surrogate import MLPSurrogate, fast_cpu_math  # noqa: E402
 

@@ -30,7 +30,7 @@ from cell.runtime.ticklog import TickLog
 from cell.tasks import load_cell_config
 from optimizer import make_optimizer
 from optimizer.spaces import get_space
-from optimizer.store import TrialStore
+from optimizer.stores.sqlite import TrialStore
 from skills.context import SkillContext
 from trees.loader import load_tree
 from trees.registry import TASK_TREES, skill_nodes

@@ -42,7 +42,7 @@ from cell.runtime.ticklog import TickLog  # noqa: E402
 from cell.tasks import load_cell_config  # noqa: E402
 from optimizer import make_optimizer  # noqa: E402
 from optimizer.spaces import get_space  # noqa: E402
-from optimizer.store import TrialStore  # noqa: E402
+from optimizer.stores.sqlite import TrialStore  # noqa: E402
 from skills.context import SkillContext  # noqa: E402
 from tests.benchmarks.tick_cost import quick_xarm_cell  # noqa: E402
 from trees.loader import load_tree  # noqa: E402
@@ -148,7 +148,7 @@ def postgres_stores(work: Path, stall_s: float) -> Iterator[Callable[[str], Any]
     """Fresh studies on a throw-away PostgreSQL server, behind a stalled link when ``stall_s``."""
     import psycopg
 
-    from optimizer.store_postgres import PostgresTrialStore
+    from optimizer.stores.postgres import PostgresTrialStore
     from tests.postgres_server import start_server
 
     server = start_server(PG_HOST)

@@ -23,7 +23,7 @@ from cell.runtime.run_store import open_run_store
 from cell.runtime.rundir import RUN_FILE, STARTING_FILE, RunDirectory, RunDirError, RunStartingError
 from cell.runtime.status import run_status, starting_status
 from cell.runtime.tree_at_tick import NodeState, TickNotInLog, tree_at, tree_shape
-from optimizer.store_rules import StoreError
+from optimizer.stores.rules import StoreError
 from trees.errors import TreeError
 
 LOG = logging.getLogger(__name__)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from optimizer.airplane_spaces import airplane3, airplane5
-from optimizer.gripper_space import gripper4
-from optimizer.space import DesignSpace
+from optimizer.spaces.airplane import airplane3, airplane5
+from optimizer.spaces.design_space import DesignSpace
+from optimizer.spaces.gripper import gripper4
 
 SPACES: dict[str, Callable[[], DesignSpace]] = {
     "airplane5": airplane5,
