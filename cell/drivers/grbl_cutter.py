@@ -71,7 +71,7 @@ from cell.drivers.grbl_codes import (
     POSITION_LOST_ALARMS,
 )
 from cell.drivers.grbl_gcode import GcodeError, prepare_gcode_with_dwells
-from cell.drivers.serial_lines import LineAssembler
+from cell.drivers.serial_lines import LineAssembler, SerialLineDevice
 
 log = logging.getLogger(__name__)
 
@@ -147,13 +147,15 @@ def _describe_alarm(code: int) -> str:
     return f"{ALARM_NAMES[code]} ({ALARM_MEANINGS[code]})"
 
 
-class GrblCutter:
+class GrblCutter(SerialLineDevice):
     """A GRBL drag-knife cutter on one serial port.
 
     Constructing it touches nothing; :meth:`open` connects (blocking for ``wake_delay_s`` and a
     status reply); :meth:`cut`, :meth:`status` and :meth:`recover` return handles at once. One
     job (or recovery) at a time.
     """
+
+    DISCONNECTED = "cutter_disconnected"
 
     def __init__(
         self,
@@ -233,17 +235,14 @@ class GrblCutter:
         """
         if self._serial is not None:
             return
-        try:
-            port = serial.serial_for_url(self.port, baudrate=self.baud, timeout=self.read_timeout_s)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceFault("cutter_disconnected", self.name, f"cannot open {self.port}: {exc}") from exc
+        port = self._open_port()
         try:
             port.write(b"\r\n\r\n")
             port.flush()
             time.sleep(self.wake_delay_s)
             woken = port.read(port.in_waiting)
         except (serial.SerialException, OSError) as exc:
-            port.close()
+            self._close_port(port)
             raise DeviceFault("cutter_disconnected", self.name, f"waking {self.port} failed: {exc}") from exc
         self._serial = port
         self._fault = None
@@ -306,25 +305,7 @@ class GrblCutter:
             waiters, self._status_waiters = self._status_waiters, []
         for handle, _ in waiters:
             handle.fail(DeviceFault("cutter_closed", self.name, "port closed before the status report"))
-        if port is not None:
-            try:
-                port.close()
-            except (serial.SerialException, OSError):
-                pass
-
-    def __enter__(self) -> GrblCutter:
-        """Open on entering a ``with`` block."""
-        self.open()
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        """Close on leaving it."""
-        self.close()
-
-    @property
-    def is_open(self) -> bool:
-        """True between :meth:`open` and :meth:`close`."""
-        return self._serial is not None
+        self._close_port(port)
 
     @property
     def busy(self) -> bool:

@@ -45,7 +45,7 @@ import numpy as np
 import serial
 
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState, failed_handle
-from cell.drivers.serial_lines import LineAssembler
+from cell.drivers.serial_lines import LineAssembler, SerialLineDevice
 from cell.signals.grip_force import SAMPLE_RATE_HZ
 
 log = logging.getLogger(__name__)
@@ -175,13 +175,15 @@ class _Command:
         self.rate_checked = False
 
 
-class SerialLoadCells:
+class SerialLoadCells(SerialLineDevice):
     """The two HX711 load cells of the gripper fixture, on one serial port.
 
     Constructing it touches nothing; :meth:`open` connects (blocking, up to ``open_timeout_s``,
     as a behaviour's ``setup()`` may); :meth:`tare` and :meth:`record` return handles at once.
     One command at a time: a second one while another is pending fails with ``busy``.
     """
+
+    DISCONNECTED = "loadcell_disconnected"
 
     def __init__(
         self,
@@ -257,10 +259,7 @@ class SerialLoadCells:
         """
         if self._serial is not None:
             return
-        try:
-            port = serial.serial_for_url(self.port, baudrate=self.baud, timeout=self.read_timeout_s)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceFault("loadcell_disconnected", self.name, f"cannot open {self.port}: {exc}") from exc
+        port = self._open_port()
         port.reset_input_buffer()  # opening resets many boards (DTR): drop what came before
         with self._lock:
             self._serial = port
@@ -302,20 +301,7 @@ class SerialLoadCells:
             command.handle.fail(
                 DeviceFault("loadcell_closed", self.name, f"port closed during {command.kind}")
             )
-        if port is not None:
-            try:
-                port.close()
-            except (serial.SerialException, OSError):
-                pass
-
-    def __enter__(self) -> SerialLoadCells:
-        """Open on entering a ``with`` block."""
-        self.open()
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        """Close on leaving it."""
-        self.close()
+        self._close_port(port)
 
     # -- commands -----------------------------------------------------------------------------
 
@@ -392,11 +378,6 @@ class SerialLoadCells:
         """True while a tare or a recording is pending."""
         with self._lock:
             return self._command is not None and self._command.handle.state is HandleState.PENDING
-
-    @property
-    def is_open(self) -> bool:
-        """True between :meth:`open` and :meth:`close`."""
-        return self._serial is not None
 
     # -- reader thread ------------------------------------------------------------------------
 

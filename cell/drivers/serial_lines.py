@@ -1,4 +1,10 @@
-r"""Serial bytes to whole text lines, for drivers (and firmware emulators) that speak line protocols.
+r"""Devices on a serial port that speak text lines: the port's opening and closing, and whole lines.
+
+:class:`SerialLineDevice` is the base of the drivers of such devices (the GRBL cutter, the HX711
+load cells): it opens the port through pyserial (a device path or a URL such as ``socket://h:p``)
+with the fault a driver names for a port that cannot be opened, closes it without raising, and
+gives the ``with`` block and :attr:`~SerialLineDevice.is_open`. What a driver does once the port
+is open (waking the board, its reader thread) stays the driver's.
 
 Use :class:`LineAssembler` wherever a serial peripheral sends text lines: feed it whatever
 ``read()`` returned and it hands back only the lines that are complete. Why not pyserial's
@@ -15,6 +21,69 @@ counts it.
 """
 
 from __future__ import annotations
+
+from typing import ClassVar, Self
+
+import serial
+
+from cell.devices.handles import DeviceFault
+
+
+class SerialLineDevice:
+    """The port's lifecycle, once for every serial line driver: open, close, ``with``, :attr:`is_open`.
+
+    A subclass sets :attr:`DISCONNECTED` (the fault kind of a port that cannot be opened), keeps
+    ``port``, ``baud``, ``name`` and ``read_timeout_s`` as attributes and the open port in
+    ``_serial`` (``None`` while closed), and implements :meth:`open` and :meth:`close` with
+    :meth:`_open_port` and :meth:`_close_port`.
+    """
+
+    #: ``DeviceFault.kind`` raised when the port cannot be opened, e.g. ``"cutter_disconnected"``.
+    DISCONNECTED: ClassVar[str]
+
+    port: str
+    baud: int
+    name: str
+    read_timeout_s: float
+    _serial: serial.SerialBase | None
+
+    def open(self) -> None:
+        """Open the port and make the device ready (the subclass's)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the port; never raises (the subclass's)."""
+        raise NotImplementedError
+
+    def _open_port(self) -> serial.SerialBase:
+        """The port opened through pyserial; :class:`DeviceFault` (:attr:`DISCONNECTED`) if it cannot be."""
+        try:
+            return serial.serial_for_url(self.port, baudrate=self.baud, timeout=self.read_timeout_s)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceFault(self.DISCONNECTED, self.name, f"cannot open {self.port}: {exc}") from exc
+
+    @staticmethod
+    def _close_port(port: serial.SerialBase | None) -> None:
+        """Close ``port`` if there is one; a port that fails to close is closed as far as we care."""
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def __enter__(self) -> Self:
+        """Open on entering a ``with`` block."""
+        self.open()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """Close on leaving it."""
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        """True between :meth:`open` and :meth:`close`."""
+        return self._serial is not None
 
 
 class LineAssembler:
