@@ -9,7 +9,8 @@
   loaded several times over, and reaching it is a failure that says what was awaited.
 - A service a test needs that this machine lacks (:func:`unavailable`): skipped with the reason,
   or failed under CI, which installs every one of them (``.ci/run``).
-- A finished run on the simulated cell (:func:`finished_run`), for the tests that read one.
+- A finished run on the simulated cell (:func:`finished_run`), for the tests that read one, and a
+  good cell file to spoil one thing of (:data:`AIRPLANE_SIM_CELL_YAML`).
 - One skill on the simulated cell (:func:`make_context`, :func:`bind`, :func:`tick_until_done`):
   a run context as a session would make it, the node's ports wired as the XML parser wires them,
   ticked on the simulated clock.
@@ -45,6 +46,25 @@ if TYPE_CHECKING:
 
     from cell.runtime.rundir import RunDirectory
     from cell.runtime.runner import RunOutcome
+
+AIRPLANE_SIM_CELL_YAML = """\
+name: lab
+task: airplane
+devices:
+  folder: {type: sim_arm, tool: gripper, park: [200, 250, 300]FOLDER}
+  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
+  feeder: {type: sim_feeder}
+  holders: {type: sim_holder_rack}
+  cameras: {type: sim_cameras}
+"""
+"""A good cell file of the simulated airplane cell; ``FOLDER`` is where a test adds settings of the
+folding arm (``.replace("FOLDER", ", speed_mm_s: .nan")``) to make one thing wrong, on line 4."""
+
+ALIAS_BOMB_YAML = "".join(
+    f"{name}: &{name} [{', '.join([f'*{before}' if before else '0'] * 9)}]\n"
+    for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
+)
+"""Seven lines of YAML whose aliases, nine to a level, expand to millions of values."""
 
 WAIT_S = 120.0
 """The ceiling on any wait for an event in a test: only a guard against hanging for ever (a loaded

@@ -23,7 +23,7 @@ from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import TrialStore
-from tests.helpers import WAIT_S, wait_until
+from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML, WAIT_S, wait_until
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -111,20 +111,8 @@ def test_resume_on_a_full_disk_is_one_line_and_changes_nothing(small_disk):
     assert not list(run.path.glob("run.json*.tmp"))
 
 
-CELL = """\
-name: lab
-task: airplane
-devices:
-  folder: {type: sim_arm, tool: gripper, park: [200, 250, 300]FOLDER}
-  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
-  feeder: {type: sim_feeder}
-  holders: {type: sim_holder_rack}
-  cameras: {type: sim_cameras}
-"""
-ALIAS_BOMB = "".join(
-    f"{name}: &{name} [{', '.join([f'*{before}' if before else '0'] * 9)}]\n"
-    for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
-)
+CELL = AIRPLANE_SIM_CELL_YAML
+ALIAS_BOMB = ALIAS_BOMB_YAML
 
 
 @pytest.mark.parametrize(

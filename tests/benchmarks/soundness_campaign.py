@@ -54,10 +54,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cell.runtime.cli import main as paperbot
-from cell.runtime.session import execute, plan_run
-from optimizer.stores.sqlite import TrialStore
-from trees.registry import TASK_TREES
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository, for tests.helpers
+
+from cell.runtime.cli import main as paperbot  # noqa: E402
+from cell.runtime.session import execute, plan_run  # noqa: E402
+from optimizer.stores.sqlite import TrialStore  # noqa: E402
+from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML  # noqa: E402
+from trees.registry import TASK_TREES  # noqa: E402
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE_CELL = Path(__file__).resolve().parents[2] / "cell" / "examples" / "two-xarms.yaml"
@@ -72,16 +75,7 @@ devices:
   cameras: {type: sim_cameras}
 """
 
-GOOD_CELL_YAML = """\
-name: lab
-task: airplane
-devices:
-  folder: {type: sim_arm, tool: gripper, park: [200, 250, 300]FOLDER}
-  presser: {type: sim_arm, tool: presser, park: [450, 250, 300]}
-  feeder: {type: sim_feeder}
-  holders: {type: sim_holder_rack}
-  cameras: {type: sim_cameras}
-"""
+GOOD_CELL_YAML = AIRPLANE_SIM_CELL_YAML  # FOLDER: where one bad setting of the folding arm goes
 
 
 @dataclass
@@ -453,11 +447,7 @@ def bad_input_campaign(part: Part, root: Path) -> None:
         ("nan_in_workspace", ", workspace: {z: [-5, .nan]}"),
     ):
         (cells / f"{name}.yaml").write_text(GOOD_CELL_YAML.replace("FOLDER", extra))
-    alias_bomb = "".join(  # seven levels of nine aliases each: millions of values from 7 lines
-        f"{name}: &{name} [{', '.join([f'*{before}' if before else '0'] * 9)}]\n"
-        for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
-    )
-    (cells / "alias_bomb.yaml").write_text(alias_bomb + GOOD_CELL_YAML.replace("FOLDER", ""))
+    (cells / "alias_bomb.yaml").write_text(ALIAS_BOMB_YAML + GOOD_CELL_YAML.replace("FOLDER", ""))
     a_file = root / "notes.txt"
     a_file.write_text("notes")
     cases: list[list[str]] = [
