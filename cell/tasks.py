@@ -28,8 +28,8 @@ from types import MappingProxyType
 from typing import Any
 
 from cell.config import (
+    AirplaneCellConfig,
     AnyCellConfig,
-    CellConfig,
     CellConfigError,
     GripperCellConfig,
     load_cell_file,
@@ -69,7 +69,7 @@ class Task:
     """
 
     name: str
-    cell_model: type[CellConfig] | type[GripperCellConfig]
+    cell_model: type[AirplaneCellConfig] | type[GripperCellConfig]
     sim_cell: Mapping[str, Any] = field(hash=False, repr=False)
     spaces: tuple[str, ...]
     default_space: str
@@ -113,7 +113,7 @@ TASKS: dict[str, Task] = {
     for task in (
         Task(
             name="airplane",
-            cell_model=CellConfig,
+            cell_model=AirplaneCellConfig,
             sim_cell={
                 "name": "sim",
                 "task": "airplane",

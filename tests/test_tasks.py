@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 
-from cell.config import CellConfig, CellConfigError, GripperCellConfig
+from cell.config import AirplaneCellConfig, CellConfigError, GripperCellConfig
 from cell.tasks import (
     DEFAULT_TASK,
     TASKS,
@@ -25,7 +25,7 @@ from trees.registry import TASK_TREES, resolve_tree_file
 def test_each_task_says_its_model_sim_cell_spaces_tree_and_reward():
     airplane, gripper = TASKS["airplane"], TASKS["gripper"]
     assert list(TASKS) == ["airplane", "gripper"] and DEFAULT_TASK == "airplane"
-    assert (airplane.cell_model, gripper.cell_model) == (CellConfig, GripperCellConfig)
+    assert (airplane.cell_model, gripper.cell_model) == (AirplaneCellConfig, GripperCellConfig)
     assert (airplane.spaces, airplane.default_space) == (("airplane5", "airplane3"), "airplane5")
     assert (gripper.spaces, gripper.default_space) == (("gripper4",), "gripper4")
     assert (airplane.reward_name, airplane.reward_unit) == ("landing distance", "m")

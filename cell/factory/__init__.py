@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from cell.config import TOOL_TCP_OFFSET_MM, AnyCellConfig, CellConfig, GripperCellConfig
+from cell.config import TOOL_TCP_OFFSET_MM, AirplaneCellConfig, AnyCellConfig, GripperCellConfig
 from cell.devices.clock import Clock, SimClock, WallClock
 from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, Pose
 from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
@@ -119,7 +119,7 @@ def _kind(config: AnyCellConfig) -> str:
 
 
 def build_airplane_cell(
-    config: CellConfig,
+    config: AirplaneCellConfig,
     seed: int,
     conditions: AirplaneCellConditions | None = None,
     run_seed: int | None = None,
