@@ -19,3 +19,19 @@ def test_cell_config_is_the_airplane_cell_config_by_its_old_name_and_warns():
 def test_an_unknown_name_of_cell_config_is_still_an_attribute_error():
     with pytest.raises(AttributeError, match="NoSuchConfig"):
         cell.config.NoSuchConfig  # noqa: B018 - the attribute access is the test
+
+
+def test_the_session_module_still_gives_the_planning_and_catch_up_names_it_gave():
+    """``cell.runtime.session`` is the public run API: the names that moved out of it are the same objects there."""
+    from cell.runtime import optimizer_catch_up, run_plan, session
+
+    for name in (
+        "PlanError",
+        "TreeCheckError",
+        "WEIGHTS_FILE",
+        "default_run_dir",
+        "plan_run",
+        "validate_tree_file",
+    ):
+        assert getattr(session, name) is getattr(run_plan, name), name
+    assert session.rebuild_optimizer is optimizer_catch_up.rebuild_optimizer

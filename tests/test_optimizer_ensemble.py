@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from cell.runtime.session import execute, plan_run, rebuild_optimizer
+from cell.runtime.optimizer_catch_up import rebuild_optimizer
+from cell.runtime.session import execute, plan_run
 from optimizer import DesignSpace, make_optimizer
 from optimizer.acquisition import log_expected_improvement, log_h, upper_confidence_bound
 from optimizer.ensemble_surrogate import EnsembleFitSettings, StackedEnsemble

@@ -299,7 +299,8 @@ def test_a_told_design_other_than_the_one_asked_scores_no_prediction():
 
 
 def test_a_resumed_portfolio_run_rebuilds_its_prediction_errors_from_the_trial_store(tmp_path):
-    from cell.runtime.session import execute, plan_run, rebuild_optimizer
+    from cell.runtime.optimizer_catch_up import rebuild_optimizer
+    from cell.runtime.session import execute, plan_run
     from optimizer.spaces import get_space
     from optimizer.store import TrialStore
 

@@ -244,7 +244,7 @@ def test_the_tick_log_starts_a_fresh_line_after_a_torn_one(tmp_path):
 
 
 def test_a_rebuilt_optimizer_asks_what_the_uninterrupted_one_would_after_failed_trials(tmp_path):
-    from cell.runtime.session import rebuild_optimizer
+    from cell.runtime.optimizer_catch_up import rebuild_optimizer
     from optimizer import make_optimizer
     from optimizer.spaces import get_space
 
@@ -273,7 +273,7 @@ def test_a_rebuilt_optimizer_asks_what_the_uninterrupted_one_would_after_failed_
 
 
 def test_a_rebuilt_optimizer_skips_the_re_asks_of_proposals_that_repeated_another_cells_design(tmp_path):
-    from cell.runtime.session import rebuild_optimizer
+    from cell.runtime.optimizer_catch_up import rebuild_optimizer
     from optimizer import make_optimizer
     from optimizer.spaces import get_space
 

@@ -6,7 +6,7 @@ Use :func:`load_tree` to turn a task tree (``trees/airplane.xml``) into a py_tre
 of :func:`load_tree`, :func:`check_tree` and :func:`validate_tree` read the file once and run
 the same checks; :func:`validate_tree` returns a :class:`ValidatedTree` holding everything later
 steps need (the problems, the cells that can run the tree, and the parsed document to build),
-so that ``paperbot run`` (:mod:`cell.runtime.session`) checks a tree exactly as ``paperbot tree
+so that ``paperbot run`` (:mod:`cell.runtime.run_plan`) checks a tree exactly as ``paperbot tree
 check`` does, and builds the very document it checked.
 
 Why a validator in front of py_trees' own parser (:mod:`trees.validator` says more): that

@@ -121,8 +121,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace, run_dir: Path | None) -> RunDirectory:
-    """:func:`cell.runtime.session.plan_run` with the command's options."""
-    from cell.runtime.session import plan_run
+    """:func:`cell.runtime.run_plan.plan_run` with the command's options."""
+    from cell.runtime.run_plan import plan_run
     from optimizer.registry import parse_options
 
     return plan_run(
@@ -392,7 +392,7 @@ def _print_trials(store: TrialStoreBase, unit: str | None = None) -> None:
 
 def cmd_tree_check(args: argparse.Namespace) -> int:
     """``paperbot tree check``."""
-    from cell.runtime.session import validate_tree_file
+    from cell.runtime.run_plan import validate_tree_file
     from trees.registry import resolve_tree_file
 
     path = resolve_tree_file(args.tree)
@@ -403,7 +403,7 @@ def cmd_tree_check(args: argparse.Namespace) -> int:
 
 def cmd_tree_show(args: argparse.Namespace) -> int:
     """``paperbot tree show``: the tree as a unicode tree of names, kinds and ports; ``--png`` through Graphviz."""
-    from cell.runtime.session import validate_tree_file
+    from cell.runtime.run_plan import validate_tree_file
     from trees.outline import render_outline, tree_outline, write_png
     from trees.registry import resolve_tree_file
 

@@ -98,9 +98,9 @@ class AskGate:
 
 def install(gate: AskGate) -> None:
     """Make every optimizer the session builds hold each computed design at ``gate`` before returning it."""
-    import cell.runtime.session as session
+    import cell.runtime.optimizer_catch_up as catch_up  # where the session makes its optimizer
 
-    make_optimizer = session.make_optimizer
+    make_optimizer = catch_up.make_optimizer
 
     def gated_make_optimizer(*args: Any, **kwargs: Any) -> Any:
         optimizer = make_optimizer(*args, **kwargs)
@@ -114,7 +114,7 @@ def install(gate: AskGate) -> None:
         optimizer.ask = held_ask
         return optimizer
 
-    session.make_optimizer = gated_make_optimizer
+    catch_up.make_optimizer = gated_make_optimizer
     atexit.register(gate.finish)
 
 
