@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.runtime.bench import OBJECTIVES, BenchRun, bench, expected_reward, make_run_strategy
+from cell.runtime.bench import bench
+from cell.runtime.bench_runs import OBJECTIVES, BenchRun, expected_reward, make_run_strategy
 from cell.runtime.cli import main
 from cell.runtime.function_suite import (
     aggregate,

@@ -35,3 +35,25 @@ def test_the_session_module_still_gives_the_planning_and_catch_up_names_it_gave(
     ):
         assert getattr(session, name) is getattr(run_plan, name), name
     assert session.rebuild_optimizer is optimizer_catch_up.rebuild_optimizer
+
+
+def test_the_bench_module_still_gives_the_names_of_the_runs_tables_and_pools_it_gave():
+    """``cell.runtime.bench`` keeps every name it had: those that moved are the same objects there."""
+    from cell.runtime import bench, bench_pools, bench_runs, bench_tables
+
+    homes = {
+        bench_runs: (
+            "GRIPPER_OBJECT_CM",
+            "OBJECTIVES",
+            "REMEASUREMENTS",
+            "BenchRun",
+            "expected_reward",
+            "make_run_strategy",
+            "run_one",
+        ),
+        bench_tables: ("format_table", "plot", "summarise"),
+        bench_pools: ("PARENT_POLL_S", "RAY_LOCAL"),
+    }
+    for home, names in homes.items():
+        for name in names:
+            assert getattr(bench, name) is getattr(home, name), name

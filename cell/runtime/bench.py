@@ -46,375 +46,62 @@ posterior mean) with its noiseless reward (``answer_noiseless``) or regret (``an
 A cell record also holds the *expected* reward of both designs (``best_expected``,
 ``answer_expected``: :func:`expected_reward`, the mean of fresh simulated re-measurements), since
 the noiseless reward ignores that the cell never builds a design exactly.
+
+One concept per module: a run and its record (:mod:`cell.runtime.bench_runs`), the cell suite's
+rows, table and figures (:mod:`cell.runtime.bench_tables`), the processes and Ray tasks the runs
+go to (:mod:`cell.runtime.bench_pools`); this one holds the suites and :func:`bench`, which drives
+them and keeps ``runs.jsonl``. Their public names are importable from here as well.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import sys
-import threading
-import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import Any, TextIO
 
-import numpy as np
-
+from cell.runtime.bench_pools import PARENT_POLL_S, RAY_LOCAL, _execute, _execute_on_ray
+from cell.runtime.bench_runs import (
+    GRIPPER_OBJECT_CM,
+    OBJECTIVES,
+    REMEASUREMENTS,
+    BenchRun,
+    _add_expected_rewards,
+    expected_reward,
+    make_run_strategy,
+    run_one,
+)
+from cell.runtime.bench_tables import format_table, plot, summarise
 from cell.runtime.function_suite import (
     FUNCTION_OPTIMIZERS,
     format_function_table,
     plot_regret,
-    strategy_label,
     summarise_functions,
 )
 from optimizer.benchmark_functions import FUNCTIONS, available_functions, get_function
-from optimizer.confirmation import ConfirmationPhase, check_confirm
+from optimizer.confirmation import check_confirm
 
-if TYPE_CHECKING:  # the cell models (pydantic) are imported where a unit is needed
-    from cell.tasks import Task
-
-
-@dataclass(frozen=True)
-class BenchRun:
-    """One run of the bench: a strategy on a space with a seed; its last ``confirm`` trials re-measure its best candidates."""
-
-    optimizer: str
-    space: str
-    seed: int
-    trials: int
-    confirm: int = 0
-
-    @property
-    def label(self) -> str:
-        """The strategy as the tables and ``runs.jsonl`` name it: ``NAME --confirm K`` with a confirmation phase."""
-        return strategy_label(self.optimizer, self.confirm)
-
-
-def make_run_strategy(run: BenchRun, space: Any) -> Any:
-    """The run's strategy over ``space``, wrapped in its confirmation phase when it has one."""
-    from optimizer.registry import make_strategy
-
-    opt = make_strategy(run.optimizer, space, seed=run.seed)
-    return ConfirmationPhase(opt, run.trials, run.confirm) if run.confirm else opt
-
-
-def _airplane_objective(space_name: str) -> Callable[[np.ndarray, np.random.Generator | None], float]:
-    from cell.sim.airplane_throw import fly_design
-    from optimizer.airplane_spaces import airplane_fold_parameters
-
-    def reward(z: np.ndarray, rng: np.random.Generator | None) -> float:
-        return float(fly_design(airplane_fold_parameters(space_name, z), rng).distance_m)
-
-    return reward
-
-
-def _gripper_objective(space_name: str) -> Callable[[np.ndarray, np.random.Generator | None], float]:
-    from cell.sim.gripper import pull_test
-    from optimizer.spaces import get_space
-
-    space = get_space(space_name)
-
-    def reward(z: np.ndarray, rng: np.random.Generator | None) -> float:
-        result = pull_test(space.as_dict(z), GRIPPER_OBJECT_CM, rng)
-        return float(result.measured_grip_force_n if rng is not None else result.true_grip_force_n)
-
-    return reward
-
-
-GRIPPER_OBJECT_CM = 5.0  #: the paper's object for the comparison of strategies (Fig. 5, bottom)
-
-OBJECTIVES: dict[str, Callable[[str], Callable[[np.ndarray, np.random.Generator | None], float]]] = {
-    "airplane5": _airplane_objective,
-    "airplane3": _airplane_objective,
-    "gripper4": _gripper_objective,
-}
-
-#: How many simulated re-measurements give a chosen design's expected reward (:func:`expected_reward`).
-REMEASUREMENTS = 128
-
-
-def expected_reward(space_name: str, design: Mapping[str, float], seed: int) -> float:
-    """The mean reward of ``design`` over :data:`REMEASUREMENTS` fresh trials of the simulated cell.
-
-    Why: a design's noiseless reward is what it gives exactly as designed, but the cell never
-    builds it exactly (the gripper's cuts and placement scatter, the airplane's throw varies), so
-    a design on the edge of a cliff in the landscape can have a high noiseless reward and a far
-    lower one as built; the mean of many re-measurements is what a lab would get from building
-    the chosen design again, the sense in which one answer is more likely to be good than
-    another. The trials draw their noise from the streams ``[seed, 0xE7BD, k]``, apart from the
-    run's own (``[seed, 0xBE7C, trial]``), so the figure never reuses a throw that chose the
-    design. The standard error of the mean is the reward's scatter over 11: on the portfolio's
-    answers (scatter 0.06-0.08 N on the gripper, 0.2-0.9 m on airplane5) under 0.01 N and 0.08 m.
-    """
-    from optimizer.spaces import get_space
-
-    z = get_space(space_name).from_mapping(design)
-    objective = OBJECTIVES[space_name](space_name)
-    return float(
-        np.mean([objective(z, np.random.default_rng([seed, 0xE7BD, k])) for k in range(REMEASUREMENTS)])
-    )
-
-
-def _add_expected_rewards(record: dict[str, Any]) -> dict[str, Any]:
-    """``record`` with the expected rewards of its best observed design and of its answer.
-
-    Where the answer is the best observed design (the paper's rule, every strategy without a
-    model) its figure is that design's: the same design and seed give the same trials.
-    """
-    space, seed = record["space"], record["seed"]
-    best = expected_reward(space, record["best_design"], seed)
-    same = record["answer_design"] == record["best_design"]
-    answer = best if same else expected_reward(space, record["answer_design"], seed)
-    return {**record, "best_expected": best, "answer_expected": answer}
-
-
-def _ask_and_tell(
-    optimizer: Any, trials: int, reward_of: Callable[[np.ndarray, int], float]
-) -> tuple[list[float], list[list[float]], list[float]]:
-    """``trials`` asks and tells; the rewards, the designs and each ask's think time (s)."""
-    rewards: list[float] = []
-    designs: list[list[float]] = []
-    think: list[float] = []
-    for trial in range(trials):
-        start = time.perf_counter()
-        z = optimizer.ask()
-        think.append(time.perf_counter() - start)
-        reward = reward_of(z, trial)
-        optimizer.tell(z, reward)
-        rewards.append(reward)
-        designs.append([float(v) for v in z])
-    return rewards, designs, think
-
-
-def _record(
-    run: BenchRun, space: Any, rewards: list[float], designs: list[list[float]], think: list[float]
-) -> dict[str, Any]:
-    """The fields every run's record has (the caller adds the best design's noiseless reward)."""
-    best = int(np.argmax(rewards))
-    return {
-        **asdict(run),
-        "optimizer": run.label,
-        "rewards": rewards,
-        "best_so_far": np.maximum.accumulate(rewards).tolist(),
-        "best_trial": best + 1,
-        "best_design": space.as_dict(np.array(designs[best])),
-        "think_s": think,
-    }
-
-
-def run_one(run: BenchRun) -> dict[str, Any]:
-    """Execute one bench run (in a worker process, or in this one) and return its record."""
-    import torch
-
-    torch.set_num_threads(1)
-    if run.space in FUNCTIONS:
-        return _run_function(run)
-    from optimizer.spaces import get_space
-
-    space = get_space(run.space)
-    objective = OBJECTIVES[run.space](run.space)
-    opt = make_run_strategy(run, space)
-    rewards, designs, think = _ask_and_tell(
-        opt, run.trials, lambda z, trial: objective(z, np.random.default_rng([run.seed, 0xBE7C, trial]))
-    )
-    record = _record(run, space, rewards, designs, think)
-    record["best_noiseless"] = objective(np.array(designs[record["best_trial"] - 1]), None)
-    answer = _answer(opt, space)
-    record["answer_design"] = space.as_dict(answer)
-    record["answer_noiseless"] = objective(answer, None)
-    return _add_expected_rewards(record)
-
-
-def _answer(opt: Any, space: Any) -> np.ndarray:
-    """The design the strategy answers with at the end of the run (:meth:`Optimizer.answer`)."""
-    answer = opt.answer()
-    assert answer is not None, "a run of at least one trial has an answer"
-    return np.asarray(answer[0], dtype=float)
-
-
-def _run_function(run: BenchRun) -> dict[str, Any]:
-    """A run on a test function: the cell record's fields, plus each trial's regret and the answer's.
-
-    The reward told is ``-f(z)``, with the problem's noise on a noisy one (drawn from a stream of
-    the seed and the trial, as the cell suite's). ``regrets`` are each design's noiseless regret;
-    ``regret_so_far`` is the regret of the run's answer after each evaluation, its best observed
-    design (the paper's rule), which on a noisy problem need not be the best design it evaluated.
-    """
-    function = get_function(run.space)
-    space = function.space()
-    opt = make_run_strategy(run, space)
-    rewards, designs, think = _ask_and_tell(
-        opt,
-        run.trials,
-        lambda z, trial: function.observe(z, np.random.default_rng([run.seed, 0xF0C7, trial])),
-    )
-    regrets = [function.regret(np.array(z)) for z in designs]
-    answer = np.maximum.accumulate(rewards)
-    chosen = [int(np.flatnonzero(np.asarray(rewards[: k + 1]) == answer[k])[0]) for k in range(len(rewards))]
-    record = _record(run, space, rewards, designs, think)
-    answer = _answer(opt, space)
-    return {
-        **record,
-        "suite": "functions",
-        "best_noiseless": -function.value(np.array(designs[record["best_trial"] - 1])),
-        "f_star": function.f_star,
-        "regrets": regrets,
-        "regret_so_far": [regrets[k] for k in chosen],
-        "answer_design": space.as_dict(answer),
-        "answer_regret": function.regret(answer),
-    }
-
-
-def _quantiles(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    a = np.array(curves)
-    return np.percentile(a, 25, axis=0), np.median(a, axis=0), np.percentile(a, 75, axis=0)
-
-
-def _task_of(space: str) -> Task:
-    """The task whose design space ``space`` is (its reward's name and unit label the tables and plots)."""
-    from cell.tasks import TASKS, task_of_space
-
-    task = task_of_space(space)
-    if task is None:
-        known = ", ".join(name for t in TASKS.values() for name in t.spaces)
-        raise ValueError(f"{space!r} is the design space of no task (known: {known})")
-    return task
-
-
-def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (space, strategy): median and IQR of the best-so-far at the last trial, and more."""
-    rows = []
-    for space in sorted({r["space"] for r in records}, reverse=True):
-        for name in dict.fromkeys(r["optimizer"] for r in records):
-            group = [r for r in records if r["space"] == space and r["optimizer"] == name]
-            if not group:
-                continue
-            final = np.array([r["best_so_far"][-1] for r in group])
-            true = np.array([r["best_noiseless"] for r in group])
-            answered = [r["answer_noiseless"] for r in group if r.get("answer_noiseless") is not None]
-            best_expected = [r["best_expected"] for r in group if r.get("best_expected") is not None]
-            answer_expected = [r["answer_expected"] for r in group if r.get("answer_expected") is not None]
-            think = np.array([t for r in group for t in r["think_s"]])
-            rows.append(
-                {
-                    "space": space,
-                    "optimizer": name,
-                    "seeds": len(group),
-                    "trials": group[0]["trials"],
-                    "median": float(np.median(final)),
-                    "q25": float(np.percentile(final, 25)),
-                    "q75": float(np.percentile(final, 75)),
-                    "noiseless_median": float(np.median(true)),
-                    "answer_noiseless_median": float(np.median(answered)) if answered else None,
-                    "answer_noiseless_mean": float(np.mean(answered)) if answered else None,
-                    # None unless every run has it (records from before the field was added lack it)
-                    "best_expected_median": (
-                        float(np.median(best_expected)) if len(best_expected) == len(group) else None
-                    ),
-                    "answer_expected_median": (
-                        float(np.median(answer_expected)) if len(answer_expected) == len(group) else None
-                    ),
-                    "think_median_s": float(np.median(think)),
-                    "unit": _task_of(space).reward_unit,
-                }
-            )
-    return rows
-
-
-def format_table(rows: list[dict[str, Any]], command: str) -> str:
-    """The markdown table of :func:`summarise`'s rows, with the command that produced it."""
-    lines = [
-        f"`{command}`",
-        "",
-        "| space | strategy | seeds | best at last trial, median [IQR] | noiseless reward of that design, median "
-        "| noiseless reward of the strategy's answer, median (mean) "
-        f"| expected reward (mean of {REMEASUREMENTS} re-measurements) of the best observed design / of the answer, "
-        "medians | think per ask, median (s) |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        answer = (
-            f"{r['answer_noiseless_median']:.2f} ({r['answer_noiseless_mean']:.2f}) {r['unit']}"
-            if r.get("answer_noiseless_median") is not None
-            else "-"
-        )
-        expected = (
-            f"{r['best_expected_median']:.2f} / {r['answer_expected_median']:.2f} {r['unit']}"
-            if r.get("best_expected_median") is not None and r.get("answer_expected_median") is not None
-            else "-"
-        )
-        lines.append(
-            f"| {r['space']} | {r['optimizer']} | {r['seeds']} | {r['median']:.2f} [{r['q25']:.2f}, {r['q75']:.2f}] {r['unit']} "
-            f"| {r['noiseless_median']:.2f} {r['unit']} | {answer} | {expected} | {r['think_median_s']:.3f} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def plot(records: list[dict[str, Any]], out_dir: Path) -> list[Path]:
-    """fig5.png (strategies per space) and fig6.png (3 against 5 parameters per strategy)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    spaces = sorted({r["space"] for r in records}, reverse=True)
-    names = list(dict.fromkeys(r["optimizer"] for r in records))
-    colours = {n: f"C{i}" for i, n in enumerate(names)}
-    written = []
-
-    fig, axes = plt.subplots(1, len(spaces), figsize=(6 * len(spaces), 4.2), squeeze=False)
-    for ax, space in zip(axes[0], spaces, strict=True):
-        for name in names:
-            curves = [r["best_so_far"] for r in records if r["space"] == space and r["optimizer"] == name]
-            if not curves:
-                continue
-            lo, mid, hi = _quantiles(curves)
-            x = np.arange(1, len(mid) + 1)
-            ax.plot(x, mid, color=colours[name], label=f"{name} (n={len(curves)})")
-            ax.fill_between(x, lo, hi, color=colours[name], alpha=0.2)
-        task = _task_of(space)
-        ax.set(title=space, xlabel="trial", ylabel=f"best {task.reward_name} so far ({task.reward_unit})")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
-    fig.suptitle("Best-so-far reward: median and interquartile band across seeds")
-    fig.tight_layout()
-    path = out_dir / "fig5.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    written.append(path)
-
-    if {"airplane3", "airplane5"} <= set(spaces):
-        fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.6), squeeze=False, sharey=True)
-        for ax, name in zip(axes[0], names, strict=True):
-            for space, style in (("airplane3", "--"), ("airplane5", "-")):
-                curves = [r["best_so_far"] for r in records if r["space"] == space and r["optimizer"] == name]
-                if not curves:
-                    continue
-                lo, mid, hi = _quantiles(curves)
-                x = np.arange(1, len(mid) + 1)
-                ax.plot(x, mid, style, color=colours[name], label=f"{space[-1]} parameters")
-                ax.fill_between(x, lo, hi, color=colours[name], alpha=0.15)
-            ax.set(title=name, xlabel="trial")
-            ax.grid(alpha=0.3)
-            ax.legend(loc="lower right")
-        airplane = _task_of("airplane5")
-        axes[0][0].set_ylabel(f"best {airplane.reward_name} so far ({airplane.reward_unit})")
-        fig.suptitle("3 against 5 design parameters")
-        fig.tight_layout()
-        path = out_dir / "fig6.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
-    return written
-
-
-# -- the functions suite ------------------------------------------------------------------------
-
-# -- suites -------------------------------------------------------------------------------------
+__all__ = [
+    "GRIPPER_OBJECT_CM",
+    "OBJECTIVES",
+    "PARENT_POLL_S",
+    "RAY_LOCAL",
+    "REMEASUREMENTS",
+    "SUITES",
+    "BenchRun",
+    "Suite",
+    "bench",
+    "expected_reward",
+    "format_table",
+    "get_suite",
+    "make_run_strategy",
+    "plot",
+    "run_one",
+    "summarise",
+]
 
 
 @dataclass(frozen=True)
@@ -466,95 +153,6 @@ def get_suite(name: str) -> Suite:
         return SUITES[name]
     except KeyError:
         raise ValueError(f"bench: unknown suite {name!r}; available: {', '.join(SUITES)}") from None
-
-
-def _execute(todo: Sequence[BenchRun], workers: int) -> Iterator[dict[str, Any]]:
-    """The records of ``todo`` as runs finish: in spawned processes, or here one by one if ``workers`` is 1.
-
-    In this process a run sets torch to one thread, as a worker does, so the results are the
-    same; the caller's thread count is put back afterwards.
-    """
-    if workers == 1:
-        import torch
-
-        threads = torch.get_num_threads()
-        try:
-            for run in todo:
-                yield run_one(run)
-        finally:
-            torch.set_num_threads(threads)
-        return
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)
-    )
-    try:
-        futures = [pool.submit(run_one, run) for run in todo]
-        for future in as_completed(futures):
-            yield future.result()
-    except BaseException:
-        # Ctrl-C, a failed run, a consumer that stopped reading: the runs not started are dropped
-        # and this process does not wait for the running ones; their workers end with it
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
-PARENT_POLL_S = 0.5
-
-
-def _exit_with_parent(parent: int) -> None:
-    """In a bench worker: end this process as soon as the bench process that started it is gone.
-
-    A bench killed by a signal (SIGTERM, SIGKILL, a closed terminal) cannot stop its workers, and
-    a worker would otherwise finish its run, and take the next, for nobody.
-    """
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(PARENT_POLL_S)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-RAY_LOCAL = "local"  #: ``--ray`` without an address: a Ray instance started here with ``workers`` CPUs
-
-
-def _execute_on_ray(todo: Sequence[BenchRun], address: str, workers: int) -> Iterator[dict[str, Any]]:
-    """The records of ``todo`` as Ray tasks finish, one CPU each, on ``address`` or a local Ray.
-
-    A run is :func:`run_one` as in a pool worker (one torch thread, every draw from its seed), so
-    its record is the same wherever it ran. On a cluster every node needs paperbot installed (the
-    tasks import it); a Ray this call started is shut down afterwards, one already running is kept.
-    """
-    try:
-        import ray
-    except ImportError:
-        raise ValueError(
-            "bench --ray needs Ray, which is not installed: pip install 'paperbot[cluster]'"
-        ) from None
-    started_here = not ray.is_initialized()
-    if started_here:
-        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-        if address == RAY_LOCAL:
-            ray.init(
-                num_cpus=workers, _node_ip_address="127.0.0.1", **options
-            )  # a local Ray stays on loopback
-        else:
-            try:
-                ray.init(address=address, **options)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
-                raise ValueError(f"bench --ray {address}: cannot connect to the Ray cluster: {exc}") from None
-    try:
-        task = ray.remote(num_cpus=1)(run_one)
-        pending = [task.remote(run) for run in todo]
-        while pending:
-            finished, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(finished[0])
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
 def _append_to(done_file: Path) -> TextIO:
