@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from cell.devices.clock import Clock
-from cell.devices.handles import CommandHandle, DeviceFault, failed_handle
+from cell.devices.handles import CommandHandle, DeviceFault, HandleState, failed_handle
 from cell.devices.interfaces import Pose
 from cell.devices.safety import Workspace
 from cell.sim.faults import FaultInjector
@@ -118,7 +118,7 @@ class SimArm:
         if self._error:
             message = f"controller error C{self._error}: home the arm to clear it"
             return failed_handle(description, DeviceFault("arm_error", self.name, message))
-        if self._busy is not None and self._busy.handle.state.value == "pending":
+        if self._busy is not None and self._busy.handle.state is HandleState.PENDING:
             return failed_handle(description, DeviceFault("busy", self.name, "a command is still running"))
         return None
 
@@ -218,7 +218,7 @@ class SimArm:
     def home(self) -> CommandHandle:
         """Clear the controller error and move to the park pose."""
         description = f"{self.name} home"
-        if self._busy is not None and self._busy.handle.state.value == "pending":
+        if self._busy is not None and self._busy.handle.state is HandleState.PENDING:
             self._busy.handle.cancel()
         self._error = 0
         duration = self.pose.distance_to(self.park) / self.speed_mm_s + HOME_EXTRA_S
