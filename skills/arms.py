@@ -9,8 +9,6 @@ from skills.cell_steps import home_all
 class HomeArms(DeviceSkill):
     """Clear any arm error and move both arms to their park poses, together."""
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "homing arms"
 
     def plan(self) -> list[Step]:

@@ -18,14 +18,15 @@ that the tree's Retry and Fallback branches recover. A skill never turns a fault
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import py_trees
 from py_trees.common import Status
-from py_trees.ports import PortsMixin
+from py_trees.ports import PortInformation, PortsMixin
 
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
 from cell.devices.interfaces import Arm, GripperCell
@@ -33,12 +34,23 @@ from cell.devices.safety import Motion, check_motion_script
 from cell.tasks import TASKS as ALL_TASKS
 from skills.context import SkillContext
 
+NO_PORTS: Mapping[str, PortInformation] = MappingProxyType({})
+"""The ports of a skill that declares none: read-only, since every such skill class shares it."""
+
 
 class Skill(PortsMixin, py_trees.behaviour.Behaviour):
-    """A behaviour bound to a run context; subclasses declare ``INPUT_PORTS`` / ``OUTPUT_PORTS``."""
+    """A behaviour bound to a run context, with the ``INPUT_PORTS`` / ``OUTPUT_PORTS`` it declares.
+
+    A skill without inputs or outputs leaves them out: both default to :data:`NO_PORTS`. A class
+    with ports and an ``update`` is a concrete node, which py_trees registers under its class name;
+    a base class of skills that has an ``update`` says ``register=False`` (see :class:`DeviceSkill`).
+    """
 
     BT_KIND = "Action"
     DESCRIPTION = ""
+
+    INPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = NO_PORTS
+    OUTPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = NO_PORTS
 
     TASKS: ClassVar[frozenset[str]] = frozenset(ALL_TASKS)
     """The tasks whose cell this skill can drive (the bookkeeping skills serve every task)."""
@@ -88,7 +100,7 @@ class Step:
     motions: Sequence[tuple[Arm, Motion]] = ()  #: what the step will make which arm do, for the safety check
 
 
-class DeviceSkill(Skill):
+class DeviceSkill(Skill, register=False):
     """A skill that runs a motion script built by :meth:`plan` each time it starts."""
 
     ACTION = "working"

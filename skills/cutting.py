@@ -21,7 +21,6 @@ class Cut(DeviceSkill):
     TASKS = frozenset({"gripper"})
 
     INPUT_PORTS = {"design": DESIGN_PORT}
-    OUTPUT_PORTS: dict = {}
     ACTION = "cutting"
 
     def plan(self) -> list[Step]:
@@ -61,8 +60,6 @@ class RecoverCutter(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "recovering the cutter"
 
     def plan(self) -> list[Step]:

@@ -27,7 +27,6 @@ class Fold(DeviceSkill):
     TASKS = frozenset({"airplane"})
 
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
-    OUTPUT_PORTS: dict = {}
     ACTION = "folding"
 
     def plan(self) -> list[Step]:
@@ -64,7 +63,6 @@ class PressCrease(DeviceSkill):
     TASKS = frozenset({"airplane"})
 
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
-    OUTPUT_PORTS: dict = {}
     ACTION = "pressing"
 
     def plan(self) -> list[Step]:

@@ -20,8 +20,6 @@ class AttachHolder(DeviceSkill):
 
     TASKS = frozenset({"airplane"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "attaching holder"
 
     def plan(self) -> list[Step]:

@@ -75,8 +75,6 @@ class ClearRunway(DeviceSkill):
 
     TASKS = frozenset({"airplane"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "clearing runway"
 
     def plan(self) -> list[Step]:

@@ -12,8 +12,6 @@ class LoadPaper(DeviceSkill):
 
     TASKS = frozenset({"airplane"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "loading paper"
 
     def plan(self) -> list[Step]:
@@ -33,8 +31,6 @@ class DiscardSheet(DeviceSkill):
 
     TASKS = frozenset({"airplane"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "discarding sheet"
 
     def plan(self) -> list[Step]:

@@ -67,8 +67,6 @@ class GraspCorners(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "grasping the corners"
 
     def plan(self) -> list[Step]:
@@ -93,8 +91,6 @@ class Tare(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "taring the load cells"
 
     def plan(self) -> list[Step]:
@@ -107,7 +103,6 @@ class PullTest(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
     OUTPUT_PORTS = {"traces": PortInformation(dict, required=False, description="{t_s, left_n, right_n}")}
     ACTION = "pull test"
 
@@ -211,8 +206,6 @@ class ReleaseCorners(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "releasing the corners"
 
     def plan(self) -> list[Step]:

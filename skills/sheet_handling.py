@@ -12,8 +12,6 @@ class PickSheet(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "picking the cut sheet"
 
     def plan(self) -> list[Step]:
@@ -38,8 +36,6 @@ class PlaceOnFixture(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "placing the sheet on the fixture"
 
     def plan(self) -> list[Step]:
@@ -63,8 +59,6 @@ class DiscardCutSheet(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "discarding the sheet"
 
     def plan(self) -> list[Step]:

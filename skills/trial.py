@@ -56,7 +56,6 @@ class ProposeDesign(Skill):
     the distance). One cell never has another's design to repeat: its asks are as they were.
     """
 
-    INPUT_PORTS: dict = {}
     OUTPUT_PORTS = {
         "design": PortInformation(
             dict, required=False, description="the design to build, {parameter: value}"
@@ -233,9 +232,6 @@ class AskNextDesign(Skill):
     parks its arms, and :class:`ProposeDesign` then picks up the answer. Succeeds at once.
     """
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
-
     def update(self) -> Status:
         """Submit the ask unless one is pending or no trial remains."""
         ctx = self.ctx
@@ -249,7 +245,7 @@ class AskNextDesign(Skill):
         return Status.SUCCESS
 
 
-class _StoreStep(Skill):
+class _StoreStep(Skill, register=False):
     """A bookkeeping node whose change runs on the store's thread: RUNNING until it is committed."""
 
     def initialise(self) -> None:
@@ -281,7 +277,6 @@ class BeginAttempt(_StoreStep):
     """A retry above this node counts attempts and keeps its count across a resume (trees.builtins)."""
 
     INPUT_PORTS = {"trial": TRIAL_PORT}
-    OUTPUT_PORTS: dict = {}
 
     def submit(self, ctx: SkillContext) -> Future[Any]:
         """Commit the attempt."""
@@ -339,7 +334,6 @@ class RecordFailedTrial(_StoreStep):
     """
 
     INPUT_PORTS = {"trial": TRIAL_PORT}
-    OUTPUT_PORTS: dict = {}
 
     def update(self) -> Status:
         """No trial was proposed (the study is full): nothing to record; else commit the failure."""
@@ -382,8 +376,6 @@ class _TrialCount(Skill):
     """A condition on the number of completed trials against the plan."""
 
     BT_KIND = "Condition"
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
 
     def _all_done(self) -> bool:
         done, self.feedback_message = self.ctx.all_trials_started()

@@ -355,7 +355,6 @@ class WaitAWhile(Skill, register=False):
     INPUT_PORTS: ClassVar[dict] = {
         "seconds": PortInformation(float, required=False, description="how long", default_value=1.5)
     }
-    OUTPUT_PORTS: ClassVar[dict] = {}
 
     def update(self) -> Status:
         return Status.SUCCESS

@@ -36,8 +36,6 @@ class Steps(Skill):
     """RUNNING for ``ticks`` ticks, then ``outcome`` with ``message``."""
 
     ACTION = "stepping"
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
 
     def __init__(self, name: str, ticks: int, outcome: Status = Status.SUCCESS, message: str = "") -> None:
         super().__init__(name)
@@ -59,8 +57,6 @@ class Check(Skill):
     """A condition: never a line of its own."""
 
     BT_KIND = "Condition"
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
 
     def update(self) -> Status:
         return Status.SUCCESS

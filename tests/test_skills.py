@@ -374,3 +374,10 @@ def test_catch_up_tells_and_decodes_only_the_trials_the_optimizer_was_not_told(t
     assert len(decoded) == 1  # the one record read: an ask's cost does not grow with the store
     assert 18 in ctx.told and ctx.optimizer.n_observations == 1
     assert ctx.catch_up() == 0
+
+
+def test_a_skill_without_ports_inherits_read_only_empty_ones():
+    assert dict(LoadPaper.input_ports()) == {} and dict(LoadPaper.output_ports()) == {}
+    assert LoadPaper.INPUT_PORTS is HomeArms.INPUT_PORTS  # one shared mapping...
+    with pytest.raises(TypeError):
+        LoadPaper.INPUT_PORTS["sheet"] = None  # type: ignore[index]  # ...that no skill can change for all

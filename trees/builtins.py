@@ -44,6 +44,7 @@ annotations``: py_trees converts XML text by the annotation objects it finds.
 
 import time
 from collections.abc import Iterator, Mapping
+from types import MappingProxyType
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import py_trees
@@ -139,8 +140,8 @@ def _loop_count_problem(name: str, value: Any) -> list[str]:
 class _Builtin(PortsMixin, register=False):
     """Shared declarations of the built-ins: no ports, and an optional parameter check."""
 
-    INPUT_PORTS: ClassVar[dict[str, PortInformation]] = {}
-    OUTPUT_PORTS: ClassVar[dict[str, PortInformation]] = {}
+    INPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = MappingProxyType({})  # shared: read-only
+    OUTPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = MappingProxyType({})
 
     @classmethod
     def validate_parameters(cls, values: Mapping[str, Any]) -> list[str]:

@@ -21,7 +21,6 @@ class LogMessage(Skill):
 
     DESCRIPTION = "write a line to the log and succeed"
     INPUT_PORTS = {"text": PortInformation(str, required=True, description="the line to write")}
-    OUTPUT_PORTS: dict = {}
 
     def update(self) -> Status:
         """Log the text: one tick, never waits."""
