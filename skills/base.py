@@ -103,7 +103,12 @@ class Step:
 class DeviceSkill(Skill, register=False):
     """A skill that runs a motion script built by :meth:`plan` each time it starts."""
 
-    ACTION = "working"
+    ACTION: ClassVar[str] = "working"
+    """What the skill does, the start of its feedback: ``"loading paper: 1/1 feed a blank sheet (40%)"``."""
+
+    def action_label(self) -> str:
+        """The label of this run's feedback, read as it starts: :attr:`ACTION`, or more from the ports (which wing)."""
+        return self.ACTION
 
     def plan(self) -> list[Step]:
         """The steps for this run of the skill, from its ports and the cell (called in initialise)."""
@@ -114,6 +119,7 @@ class DeviceSkill(Skill, register=False):
 
     def initialise(self) -> None:
         """Build the script and start checking all its motions, off the tick; nothing is sent until it passes."""
+        self.action = self.action_label()
         self._steps = self.plan()
         self._index = 0
         self._handles: list[CommandHandle] = []
@@ -163,7 +169,7 @@ class DeviceSkill(Skill, register=False):
         """Poll the current step; move on when it is done; never waits."""
         if self._check is not None:
             if not self._check.done():
-                self.feedback_message = f"{self.ACTION}: checking the motion script"
+                self.feedback_message = f"{self.action}: checking the motion script"
                 return Status.RUNNING
             refusal = self._check.result()
             if refusal:  # the script would take an arm out of bounds: send nothing
@@ -173,7 +179,7 @@ class DeviceSkill(Skill, register=False):
             if not self._handles:
                 if self._step_needs_check():
                     self.feedback_message = self._said(
-                        f"{self.ACTION}: checking step {self._index + 1}'s motions"
+                        f"{self.action}: checking step {self._index + 1}'s motions"
                     )
                     return Status.RUNNING
                 self._start_step()
@@ -190,7 +196,7 @@ class DeviceSkill(Skill, register=False):
             if any(s is HandleState.PENDING for s in states):
                 progress = min(h.progress for h in self._handles)
                 self.feedback_message = self._said(
-                    f"{self.ACTION}: {self._index + 1}/{len(self._steps)} {step.label} ({progress:.0%})"
+                    f"{self.action}: {self._index + 1}/{len(self._steps)} {step.label} ({progress:.0%})"
                 )
                 return Status.RUNNING
             if any(s is HandleState.CANCELLED for s in states):
@@ -207,7 +213,7 @@ class DeviceSkill(Skill, register=False):
                 step.after(results)
             self._index += 1
             self._handles = []
-        self.feedback_message = self._said(f"{self.ACTION}: done")
+        self.feedback_message = self._said(f"{self.action}: done")
         self.finish()
         return Status.SUCCESS
 

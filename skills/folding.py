@@ -29,10 +29,13 @@ class Fold(DeviceSkill):
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
     ACTION = "folding"
 
+    def action_label(self) -> str:
+        """``"folding {side} wing"``, the side from the ``side`` port."""
+        return f"folding {self.get_input('side')} wing"
+
     def plan(self) -> list[Step]:
         """Open, approach the corner, grasp, lift, carry over the target, lay down, release, retreat."""
         cell, side = self.ctx.cell, self.get_input("side")
-        self.ACTION = f"folding {side} wing"
         pos_mm, angle_deg = _fold_values(build_parameters(self.ctx, self.get_input("design")), side)
         folder = cell.folder
         corner = on_sheet(cell, corner_position(side))
@@ -65,10 +68,13 @@ class PressCrease(DeviceSkill):
     INPUT_PORTS = {"side": SIDE_PORT, "design": DESIGN_PORT}
     ACTION = "pressing"
 
+    def action_label(self) -> str:
+        """``"pressing {side} crease"``, the side from the ``side`` port."""
+        return f"pressing {self.get_input('side')} crease"
+
     def plan(self) -> list[Step]:
         """Approach one end of the crease, lower, stroke to the other end, lift."""
         cell, side = self.ctx.cell, self.get_input("side")
-        self.ACTION = f"pressing {side} crease"
         pos_mm, angle_deg = _fold_values(build_parameters(self.ctx, self.get_input("design")), side)
         start_xy, end_xy = crease_segment(side, pos_mm, angle_deg)
         presser = cell.presser

@@ -73,6 +73,17 @@ def test_fold_makes_the_crease_the_design_asks_for(sim):
     assert crease.pressed
 
 
+def test_a_fold_says_which_wing_without_changing_its_class(sim):
+    ctx, _ = sim
+    tick_until_done(bind(LoadPaper("load", ctx)), ctx)
+    node = bind(Fold("fold_right_wing", ctx), side=Side.RIGHT, design=GOOD_DESIGN)
+    node.tick_once()
+    assert node.feedback_message.startswith("folding right wing: ")
+    assert tick_until_done(node, ctx) == Status.SUCCESS
+    assert node.feedback_message == "folding right wing: done"
+    assert Fold.ACTION == "folding" and PressCrease.ACTION == "pressing"
+
+
 def test_full_build_throw_and_measure_records_the_flight(sim, tmp_path):
     ctx, world = sim
     ctx.artifacts_dir = tmp_path / "trials"

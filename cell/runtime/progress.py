@@ -118,7 +118,9 @@ class SkillLines:
             what = f"{self._prefix(began_in)}: {_short(node.name)}"
             feedback = node.feedback_message or ""
             if status is Status.SUCCESS:
-                plain = feedback in ("", "done", f"{getattr(node, 'ACTION', '')}: done")
+                # a device skill's label for this run ("folding left wing"), else the class's ACTION
+                action = getattr(node, "action", None) or getattr(node, "ACTION", "")
+                plain = feedback in ("", "done", f"{action}: done")
                 ended.append(f"{what} done in {now - began:.1f} s" + ("" if plain else f": {feedback}"))
             elif status is Status.FAILURE:
                 ended.append(
