@@ -91,6 +91,11 @@ class Step:
     whole script is checked against the arms' limits before its first step
     (:func:`cell.devices.safety.check_motion_script`); build motion steps with
     :func:`skills.cell_steps.move` and :func:`skills.cell_steps.moves`, which fill it in.
+
+    ``when`` makes the step conditional: it is asked as the step's turn comes, and the step is
+    skipped if it says False (e.g. what an earlier step's ``after`` found). The script checked
+    before the first step holds the steps whose condition holds then; a step whose condition
+    turns true later has its motions checked as it comes (:meth:`DeviceSkill.update`).
     """
 
     label: str
@@ -98,6 +103,13 @@ class Step:
     check: Callable[[list[Any]], DeviceFault | None] | None = None
     after: Callable[[list[Any]], None] | None = None
     motions: Sequence[tuple[Arm, Motion]] = ()  #: what the step will make which arm do, for the safety check
+    when: Callable[[], bool] | None = (
+        None  #: run the step only if this says True as its turn comes (None: always)
+    )
+
+    def applies(self) -> bool:
+        """Whether the step runs, as far as can be told now (its ``when``, or always)."""
+        return self.when is None or self.when()
 
 
 class DeviceSkill(Skill, register=False):
@@ -122,14 +134,18 @@ class DeviceSkill(Skill, register=False):
         self.action = self.action_label()
         self._steps = self.plan()
         self._index = 0
+        self._steps_run = 0
         self._handles: list[CommandHandle] = []
         self._assumed_held: list[str] = []  # steps whose hold no sensor saw (see expect_held)
-        script = [(step.label, step.motions) for step in self._steps]
+        script = [(step.label, step.motions) for step in self._steps if step.applies()]
         self._check: Future[str | None] | None = (
-            self.ctx.check_job(check_motion_script, script)
-            if any(step.motions for step in self._steps)
-            else None
+            self.ctx.check_job(check_motion_script, script) if any(motions for _, motions in script) else None
         )
+
+    def _position(self) -> str:
+        """``"k/n"``: the current step's number, of the steps run and those ahead whose condition holds now."""
+        ahead = sum(1 for step in self._steps[self._index :] if step.applies())
+        return f"{self._steps_run + 1}/{self._steps_run + ahead}"
 
     def _start_step(self) -> None:
         started = self._steps[self._index].start()
@@ -153,7 +169,7 @@ class DeviceSkill(Skill, register=False):
         ]
         if not unknown:
             return False
-        label = f"step {self._index + 1}/{len(self._steps)} '{step.label}'"
+        label = f"step {self._position()} '{step.label}'"
 
         def check() -> str | None:
             for arm, motions in unknown:
@@ -177,9 +193,12 @@ class DeviceSkill(Skill, register=False):
             self._check = None
         while self._index < len(self._steps):
             if not self._handles:
+                if not self._steps[self._index].applies():
+                    self._index += 1
+                    continue
                 if self._step_needs_check():
                     self.feedback_message = self._said(
-                        f"{self.action}: checking step {self._index + 1}'s motions"
+                        f"{self.action}: checking step {self._steps_run + 1}'s motions"
                     )
                     return Status.RUNNING
                 self._start_step()
@@ -196,7 +215,7 @@ class DeviceSkill(Skill, register=False):
             if any(s is HandleState.PENDING for s in states):
                 progress = min(h.progress for h in self._handles)
                 self.feedback_message = self._said(
-                    f"{self.action}: {self._index + 1}/{len(self._steps)} {step.label} ({progress:.0%})"
+                    f"{self.action}: {self._position()} {step.label} ({progress:.0%})"
                 )
                 return Status.RUNNING
             if any(s is HandleState.CANCELLED for s in states):
@@ -212,6 +231,7 @@ class DeviceSkill(Skill, register=False):
             if step.after is not None:
                 step.after(results)
             self._index += 1
+            self._steps_run += 1
             self._handles = []
         self.feedback_message = self._said(f"{self.action}: done")
         self.finish()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from cell.devices.interfaces import AirplaneCell, Arm, Pose
 from cell.devices.safety import Home, MoveTo
@@ -22,15 +22,21 @@ def on_sheet(cell: AirplaneCell, xy: tuple[float, float], height_mm: float = 0.0
     return Pose(ox + xy[0], oy + xy[1], cell.table_z_mm + height_mm)
 
 
-def move(arm: Arm, pose: Pose, label: str, speed_mm_s: float | None = None) -> Step:
-    """A step moving ``arm`` to ``pose``."""
-    return moves(label, (arm, pose, speed_mm_s))
+def move(
+    arm: Arm, pose: Pose, label: str, speed_mm_s: float | None = None, when: Callable[[], bool] | None = None
+) -> Step:
+    """A step moving ``arm`` to ``pose`` (only if ``when`` says so, see :attr:`Step.when`)."""
+    return moves(label, (arm, pose, speed_mm_s), when=when)
 
 
-def moves(label: str, *targets: tuple[Arm, Pose, float | None]) -> Step:
+def moves(
+    label: str, *targets: tuple[Arm, Pose, float | None], when: Callable[[], bool] | None = None
+) -> Step:
     """A step moving several arms at once, each ``(arm, pose, speed_mm_s or None)``."""
     motions = tuple((arm, MoveTo(pose, speed)) for arm, pose, speed in targets)
-    return Step(label, lambda: [arm.move_to(m.pose, m.speed_mm_s) for arm, m in motions], motions=motions)
+    return Step(
+        label, lambda: [arm.move_to(m.pose, m.speed_mm_s) for arm, m in motions], motions=motions, when=when
+    )
 
 
 def home_all(arms: Sequence[Arm], label: str) -> Step:

@@ -38,15 +38,16 @@ class DiscardSheet(DeviceSkill):
         cell = self.ctx.cell
         presser = cell.presser
         grip_point = on_sheet(cell, (SHEET_WIDTH_MM * 0.5, SHEET_LENGTH_MM * 0.3))
-        self._picked = False
+        self._picked: bool | None = None  # whether the cup found a sheet: None until it has tried
 
         def picked(results: list) -> None:
             self._picked = bool(results[0])
-            if not self._picked:  # nothing on the table: switch off and lift clear instead of carrying
-                self._steps[self._index + 1 :] = [
-                    Step("suction off", lambda: presser.set_suction(False)),
-                    move(presser, above(grip_point), "lift clear"),
-                ]
+
+        def carrying() -> bool:  # until the cup has tried, the script is as if it finds a sheet
+            return self._picked is not False
+
+        def found_none() -> bool:  # nothing on the table: switch off and lift clear instead of carrying
+            return self._picked is False
 
         return [
             move(presser, cell.bin_pose, "move over the bin"),
@@ -57,9 +58,11 @@ class DiscardSheet(DeviceSkill):
             move(presser, above(grip_point), "move above the sheet"),
             move(presser, grip_point, "lower the suction cup"),
             Step("suction on", lambda: presser.set_suction(True), after=picked),
-            move(presser, above(grip_point, 80.0), "lift the sheet"),
-            move(presser, cell.bin_pose, "carry to the bin"),
-            Step("suction off", lambda: presser.set_suction(False)),
+            move(presser, above(grip_point, 80.0), "lift the sheet", when=carrying),
+            move(presser, cell.bin_pose, "carry to the bin", when=carrying),
+            Step("suction off", lambda: presser.set_suction(False), when=carrying),
+            Step("suction off", lambda: presser.set_suction(False), when=found_none),
+            move(presser, above(grip_point), "lift clear", when=found_none),
         ]
 
     def finish(self) -> None:

@@ -128,6 +128,34 @@ def test_a_slipped_fold_spoils_the_sheet_and_discard_sheet_removes_it(tmp_path):
     assert tick_until_done(again, ctx) == Status.SUCCESS and again.feedback_message == "no sheet on the table"
 
 
+def _steps_said(node, ctx) -> list[str]:
+    """The ``k/n label`` of each step ``node``'s feedback went through, ticked to its end."""
+    said: list[str] = []
+    while node.status in (Status.INVALID, Status.RUNNING):
+        node.tick_once()
+        step = node.feedback_message.partition(": ")[2].rpartition(" (")[0]
+        if step and step[0].isdigit() and step not in said:
+            said.append(step)
+        concurrent.futures.wait(ctx.cell.clock.held_work(), timeout=0.1)
+        ctx.cell.clock.advance(0.1)
+    return said
+
+
+@pytest.mark.parametrize("sheet", [True, False])
+def test_discard_sheet_numbers_only_the_steps_it_runs(sim, sheet):
+    ctx, world = sim
+    if sheet:
+        tick_until_done(bind(LoadPaper("load", ctx)), ctx)
+    discard = bind(DiscardSheet("discard", ctx))
+    said = _steps_said(discard, ctx)
+    assert discard.status == Status.SUCCESS and world.sheet is None
+    assert said[4] == "5/8 suction on"  # the cup tries: until then the script is planned as carrying
+    if sheet:
+        assert said[5:] == ["6/8 lift the sheet", "7/8 carry to the bin", "8/8 suction off"]
+    else:  # nothing found: the carrying steps are skipped, the conditional two run instead
+        assert said[5:] == ["6/7 suction off", "7/7 lift clear"]
+
+
 def test_a_lost_holder_fails_attach_holder_and_uses_up_a_holder(tmp_path):
     ctx, world = make_context(tmp_path, FaultRates(holder_miss=1.0))
     before = ctx.cell.holders.holders_left
