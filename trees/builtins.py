@@ -441,53 +441,11 @@ class Timeout(_Builtin, py_trees.decorators.Timeout, register=False):
         self.stop(Status.FAILURE)
 
 
-class Inverter(_Builtin, py_trees.decorators.Inverter, register=False):
-    """BT.CPP ``Inverter``: SUCCESS becomes FAILURE and FAILURE becomes SUCCESS; RUNNING passes."""
+class _SimpleDecorator(_Builtin, register=False):
+    """A BT.CPP decorator without parameters: the py_trees decorator it is listed with, under BT.CPP's tag.
 
-    def __init__(
-        self,
-        name: str,
-        child: Behaviour,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(name=name, child=child, behaviour_class_name=behaviour_class_name)
-
-
-class ForceSuccess(_Builtin, py_trees.decorators.FailureIsSuccess, register=False):
-    """BT.CPP ``ForceSuccess``: a finished child is SUCCESS whatever it returned; RUNNING passes."""
-
-    def __init__(
-        self,
-        name: str,
-        child: Behaviour,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(name=name, child=child, behaviour_class_name=behaviour_class_name)
-
-
-class ForceFailure(_Builtin, py_trees.decorators.SuccessIsFailure, register=False):
-    """BT.CPP ``ForceFailure``: a finished child is FAILURE whatever it returned; RUNNING passes."""
-
-    def __init__(
-        self,
-        name: str,
-        child: Behaviour,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(name=name, child=child, behaviour_class_name=behaviour_class_name)
-
-
-class KeepRunningUntilFailure(_Builtin, py_trees.decorators.SuccessIsRunning, register=False):
-    """BT.CPP ``KeepRunningUntilFailure``: re-run a succeeding child; FAILURE ends it.
-
-    The child's SUCCESS is reported as RUNNING and the child starts afresh on the next tick;
-    its FAILURE is FAILURE.
+    Each one names that py_trees class as its second base; this class gives them the constructor
+    the loader calls (``name``, ``child`` and the keyword ``context``, which they do not use).
     """
 
     def __init__(
@@ -499,6 +457,26 @@ class KeepRunningUntilFailure(_Builtin, py_trees.decorators.SuccessIsRunning, re
         behaviour_class_name: str | None = None,
     ) -> None:
         super().__init__(name=name, child=child, behaviour_class_name=behaviour_class_name)
+
+
+class Inverter(_SimpleDecorator, py_trees.decorators.Inverter, register=False):
+    """BT.CPP ``Inverter``: SUCCESS becomes FAILURE and FAILURE becomes SUCCESS; RUNNING passes."""
+
+
+class ForceSuccess(_SimpleDecorator, py_trees.decorators.FailureIsSuccess, register=False):
+    """BT.CPP ``ForceSuccess``: a finished child is SUCCESS whatever it returned; RUNNING passes."""
+
+
+class ForceFailure(_SimpleDecorator, py_trees.decorators.SuccessIsFailure, register=False):
+    """BT.CPP ``ForceFailure``: a finished child is FAILURE whatever it returned; RUNNING passes."""
+
+
+class KeepRunningUntilFailure(_SimpleDecorator, py_trees.decorators.SuccessIsRunning, register=False):
+    """BT.CPP ``KeepRunningUntilFailure``: re-run a succeeding child; FAILURE ends it.
+
+    The child's SUCCESS is reported as RUNNING and the child starts afresh on the next tick;
+    its FAILURE is FAILURE.
+    """
 
 
 ##############################################################################
