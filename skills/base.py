@@ -28,8 +28,9 @@ import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation, PortsMixin
 
+from cell.devices.cells import GripperCell
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
-from cell.devices.interfaces import Arm, GripperCell
+from cell.devices.interfaces import Arm
 from cell.devices.safety import Motion, check_motion_script
 from cell.tasks import TASKS as ALL_TASKS
 from skills.context import SkillContext

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from cell.devices.interfaces import AirplaneCell, Arm, Pose
+from cell.devices.cells import AirplaneCell
+from cell.devices.interfaces import Arm, Pose
 from cell.devices.safety import Home, MoveTo
 from skills.base import Step
 

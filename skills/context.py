@@ -22,9 +22,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from cell.devices.cells import AirplaneCell
 from cell.devices.clock import Clock
 from cell.devices.handles import DeviceFault
-from cell.devices.interfaces import AirplaneCell
 from cell.devices.worker_thread import WorkerThread, run_now
 from optimizer.base import Optimizer
 from optimizer.space import DesignSpace

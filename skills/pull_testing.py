@@ -20,9 +20,10 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
+from cell.devices.cells import GripperCell
 from cell.devices.force import grip_force
 from cell.devices.handles import DeviceFault
-from cell.devices.interfaces import GripperCell, Pose
+from cell.devices.interfaces import Pose
 from cell.devices.safety import MoveTo
 from cell.devices.worker_thread import run_now
 from skills.base import DeviceSkill, Skill, Step, expect_held

@@ -7,6 +7,8 @@ from dataclasses import replace
 import pytest
 
 from cell.config import CellConfig, CellConfigError, GripperCellConfig
+from cell.devices.cells import Cell
+from cell.factory import build_cell
 from cell.tasks import (
     DEFAULT_TASK,
     TASKS,
@@ -34,6 +36,18 @@ def test_each_task_says_its_model_sim_cell_spaces_tree_and_reward():
         assert task.tree_file.is_file() and task.tree_file.name == f"{task.name}.xml"
         assert isinstance(task.sim_config(), task.cell_model) and task.sim_config().simulated
         assert hash(task) == hash(TASKS[task.name])
+
+
+def test_each_task_builds_a_cell_with_the_shared_lifecycle():
+    for task in TASKS.values():
+        cell = build_cell(task.sim_config(), seed=0)
+        assert isinstance(cell, Cell) and set(cell.arms) <= set(cell.devices)
+        cell.begin_attempt(1, 1)
+        cell.open()
+        cell.halt()
+        assert cell.close() == []  # simulated devices: nothing to release
+    with pytest.raises(TypeError, match="abstract"):
+        Cell()  # type: ignore[abstract]  # a cell says which devices are its arms and which it opens
 
 
 def test_every_design_space_belongs_to_one_task():

@@ -1,23 +1,57 @@
-"""Typed interfaces of the airplane cell's devices.
+"""Typed interfaces of the cells' devices: arms, paper feeder, holder rack, cameras, cutter, load cells.
 
 Each device is a small protocol whose commands return a :class:`~cell.devices.handles.CommandHandle`
 at once; nothing here blocks. A simulated implementation lives in :mod:`cell.sim`, and a real
-driver implements the same protocol, so the skills cannot tell them apart.
+driver implements the same protocol, so the skills cannot tell them apart. The cells that hold
+these devices, :class:`~cell.devices.cells.AirplaneCell` and
+:class:`~cell.devices.cells.GripperCell`, are in :mod:`cell.devices.cells` (importing them from
+here still works until release 0.2, with a DeprecationWarning).
 
 Coordinates: one cell frame in millimetres, z up, origin at the corner of the folding table;
-angles in degrees. The sheet lies flat on the table at ``Cell.sheet_origin_mm`` with its short
-edge (216 mm) along x and its long edge (279 mm) along y. The runway starts at the throwing arm
-and runs along its +x axis; landing positions are in metres on the runway floor.
+angles in degrees. The sheet lies flat on the table at ``AirplaneCell.sheet_origin_mm`` with its
+short edge (216 mm) along x and its long edge (279 mm) along y. The runway starts at the throwing
+arm and runs along its +x axis; landing positions are in metres on the runway floor.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-from cell.devices.clock import Clock
 from cell.devices.handles import CommandHandle
-from cell.devices.lifecycle import close_devices, open_devices
+
+__all__ = [
+    "Arm",
+    "Cutter",
+    "HolderRack",
+    "Landing",
+    "LoadCells",
+    "PaperFeeder",
+    "Pose",
+    "RunwayCameras",
+]
+
+_MOVED_TO_CELLS = ("AirplaneCell", "GripperCell")
+"""The names that moved to :mod:`cell.devices.cells`, still given here (see ``__getattr__``) until release 0.2."""
+
+
+def __getattr__(name: str) -> Any:
+    """``AirplaneCell`` and ``GripperCell``, which moved to :mod:`cell.devices.cells`: warn, then give them.
+
+    The old import, ``from cell.devices.interfaces import AirplaneCell``, works until release 0.2.
+    """
+    if name not in _MOVED_TO_CELLS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(
+        f"cell.devices.interfaces.{name} moved to cell.devices.cells.{name}; "
+        "the old name goes in release 0.2",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    from cell.devices import cells  # here, not at the top: cells imports this module
+
+    return getattr(cells, name)
 
 
 @dataclass(frozen=True)
@@ -155,103 +189,3 @@ class LoadCells(Protocol):
     def record(self, n_samples: int = 240) -> CommandHandle:
         """Record ``n_samples`` at 80 Hz; the result is ``(t_s, left_n, right_n)`` arrays in newtons."""
         ...
-
-
-@dataclass
-class GripperCell:
-    """The devices of the kirigami gripper cell, and the clock they run on.
-
-    Frame: the fixture's object is centred at ``fixture_pose``; the sheet's pulling diagonal lies
-    along x there, so its pulled corners are ``corner_offset_mm`` either side in x.
-    """
-
-    clock: Clock
-    left_arm: Arm
-    right_arm: Arm
-    cutter: Cutter
-    load_cells: LoadCells
-    mat_pose: Pose = Pose(450.0, -300.0, 0.0)
-    fixture_pose: Pose = Pose(450.0, 0.0, 0.0)
-    corner_offset_mm: float = 53.88
-    bin_pose: Pose = Pose(150.0, -350.0, 120.0)
-    object_size_cm: float = 5.0
-    kind: str = "sim"
-    fault_counts: dict[str, int] | None = None
-    random_streams: tuple[Any, ...] = ()  # simulated devices' streams, re-keyed per build attempt
-    run_seed: int = 0
-
-    def begin_attempt(self, trial: int, attempt: int) -> None:
-        """A build attempt starts: simulated devices draw its randomness from (run seed, trial, attempt)."""
-        for stream in self.random_streams:
-            stream.begin_attempt(self.run_seed, trial, attempt)
-
-    @property
-    def arms(self) -> tuple[Arm, ...]:
-        """Both arms, for parking and halting."""
-        return (self.left_arm, self.right_arm)
-
-    def halt(self) -> None:
-        """Stop every arm now."""
-        for arm in self.arms:
-            arm.halt()
-
-    @property
-    def devices(self) -> tuple[object, ...]:
-        """Every device, in the order they are opened."""
-        return (self.left_arm, self.right_arm, self.cutter, self.load_cells)
-
-    def open(self) -> None:
-        """Open every device that talks to hardware (DeviceOpenError names the first that cannot)."""
-        open_devices(self.devices)
-
-    def close(self) -> list[str]:
-        """Release every device connection; returns the problems met (never raises)."""
-        return close_devices(reversed(self.devices))
-
-
-@dataclass
-class AirplaneCell:
-    """The devices of the airplane cell, and the clock they run on."""
-
-    clock: Clock
-    folder: Arm
-    presser: Arm
-    feeder: PaperFeeder
-    holders: HolderRack
-    cameras: RunwayCameras
-    sheet_origin_mm: tuple[float, float] = (300.0, -108.0)
-    table_z_mm: float = 0.0
-    bin_pose: Pose = Pose(150.0, -350.0, 120.0)
-    throw_pose: Pose = Pose(0.0, 0.0, 450.0)
-    kind: str = "sim"
-    fault_counts: dict[str, int] | None = None  # simulated cells: faults injected so far, by kind
-    random_streams: tuple[Any, ...] = ()  # simulated devices' streams, re-keyed per build attempt
-    run_seed: int = 0
-
-    def begin_attempt(self, trial: int, attempt: int) -> None:
-        """A build attempt starts: simulated devices draw its randomness from (run seed, trial, attempt)."""
-        for stream in self.random_streams:
-            stream.begin_attempt(self.run_seed, trial, attempt)
-
-    @property
-    def arms(self) -> tuple[Arm, ...]:
-        """Both arms, for parking and halting."""
-        return (self.folder, self.presser)
-
-    def halt(self) -> None:
-        """Stop every arm now."""
-        for arm in self.arms:
-            arm.halt()
-
-    @property
-    def devices(self) -> tuple[object, ...]:
-        """Every device, in the order they are opened."""
-        return (self.folder, self.presser, self.feeder, self.holders, self.cameras)
-
-    def open(self) -> None:
-        """Open every device that talks to hardware (DeviceOpenError names the first that cannot)."""
-        open_devices(self.devices)
-
-    def close(self) -> list[str]:
-        """Release every device connection; returns the problems met (never raises)."""
-        return close_devices(reversed(self.devices))

@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from cell.config import TOOL_TCP_OFFSET_MM, AnyCellConfig, CellConfig, GripperCellConfig
+from cell.devices.cells import AirplaneCell, GripperCell
 from cell.devices.clock import Clock, SimClock, WallClock
-from cell.devices.interfaces import AirplaneCell, Arm, GripperCell, Pose
+from cell.devices.interfaces import Arm, Pose
 from cell.devices.safety import ArmMount, GuardedArm, SwingGeometry, Workspace
 from cell.sheet.gripper_cuts import HALF_DIAGONAL_MM
 
