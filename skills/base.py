@@ -22,18 +22,20 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation, PortsMixin
 
-from cell.devices.cells import GripperCell
+from cell.devices.cells import AirplaneCell, Cell, GripperCell
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
 from cell.devices.interfaces import Arm
 from cell.devices.safety import Motion, check_motion_script
 from cell.tasks import TASKS as ALL_TASKS
 from skills.context import SkillContext
+
+CellT = TypeVar("CellT", bound=Cell)
 
 NO_PORTS: Mapping[str, PortInformation] = MappingProxyType({})
 """The ports of a skill that declares none: read-only, since every such skill class shares it."""
@@ -68,11 +70,18 @@ class Skill(PortsMixin, py_trees.behaviour.Behaviour):
             raise RuntimeError(f"node {self.name!r} was built without a run context and cannot be ticked")
         return self.context
 
+    def airplane_cell(self) -> AirplaneCell:
+        """The run's cell as the airplane cell; a clear error when the tree runs on another cell."""
+        return self._cell_of(AirplaneCell, "airplane")
+
     def gripper_cell(self) -> GripperCell:
         """The run's cell as the gripper cell; a clear error when the tree runs on another cell."""
+        return self._cell_of(GripperCell, "gripper")
+
+    def _cell_of(self, kind: type[CellT], task: str) -> CellT:
         cell = self.ctx.cell
-        if not isinstance(cell, GripperCell):
-            raise TypeError(f"{self.name}: this skill needs the gripper cell, not {type(cell).__name__}")
+        if not isinstance(cell, kind):
+            raise TypeError(f"{self.name}: this skill needs the {task} cell, not {type(cell).__name__}")
         return cell
 
     def fail_with(self, fault: DeviceFault) -> Status:

@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from cell.devices.cells import AirplaneCell
+from cell.devices.cells import Cell
 from cell.devices.clock import Clock
 from cell.devices.handles import DeviceFault
 from cell.devices.worker_thread import WorkerThread, run_now
@@ -53,7 +53,7 @@ pauses at once, arms untouched, and ``paperbot resume`` goes on once it is done.
 class SkillContext:
     """Shared state of one run, reachable from every node."""
 
-    cell: AirplaneCell
+    cell: Cell  # the task's cell: skills.base.Skill.airplane_cell() / gripper_cell() give it typed
     optimizer: Optimizer
     space: DesignSpace
     space_name: str

@@ -35,7 +35,7 @@ class Fold(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Open, approach the corner, grasp, lift, carry over the target, lay down, release, retreat."""
-        cell, side = self.ctx.cell, self.get_input("side")
+        cell, side = self.airplane_cell(), self.get_input("side")
         pos_mm, angle_deg = _fold_values(build_parameters(self.ctx, self.get_input("design")), side)
         folder = cell.folder
         corner = on_sheet(cell, corner_position(side))
@@ -74,7 +74,7 @@ class PressCrease(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Approach one end of the crease, lower, stroke to the other end, lift."""
-        cell, side = self.ctx.cell, self.get_input("side")
+        cell, side = self.airplane_cell(), self.get_input("side")
         pos_mm, angle_deg = _fold_values(build_parameters(self.ctx, self.get_input("design")), side)
         start_xy, end_xy = crease_segment(side, pos_mm, angle_deg)
         presser = cell.presser

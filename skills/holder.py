@@ -24,7 +24,7 @@ class AttachHolder(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Rack, suck, lift, carry over the plane, press down, release, lift."""
-        cell = self.ctx.cell
+        cell = self.airplane_cell()
         presser, rack = cell.presser, cell.holders
         slot = rack.slot_pose()
         spot = on_sheet(cell, HOLDER_SPOT_MM)

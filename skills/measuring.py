@@ -31,7 +31,7 @@ class MeasureLanding(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Two steps: the cameras locate the plane; the measurement is committed and its images saved."""
-        cameras = self.ctx.cell.cameras
+        cameras = self.airplane_cell().cameras
         self._landing: Landing | None = None
 
         def check(results: list[Any]) -> DeviceFault | None:
@@ -79,4 +79,4 @@ class ClearRunway(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """One step: capture a new background."""
-        return [Step("capture a new runway background", self.ctx.cell.cameras.capture_background)]
+        return [Step("capture a new runway background", self.airplane_cell().cameras.capture_background)]

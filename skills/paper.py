@@ -16,7 +16,7 @@ class LoadPaper(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """One step: the printer feeds a sheet."""
-        feeder = self.ctx.cell.feeder
+        feeder = self.airplane_cell().feeder
         return [
             Step("feed a blank sheet", feeder.feed_sheet, expect_held(feeder.name, "misfeed", "no sheet fed"))
         ]
@@ -35,7 +35,7 @@ class DiscardSheet(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Empty the cup over the bin, approach the sheet, suck, carry it to the bin, release."""
-        cell = self.ctx.cell
+        cell = self.airplane_cell()
         presser = cell.presser
         grip_point = on_sheet(cell, (SHEET_WIDTH_MM * 0.5, SHEET_LENGTH_MM * 0.3))
         self._picked: bool | None = None  # whether the cup found a sheet: None until it has tried

@@ -23,7 +23,7 @@ class Throw(DeviceSkill):
 
     def plan(self) -> list[Step]:
         """Open, approach the holder, grasp, lift, go to the throwing pose, swing and release."""
-        cell = self.ctx.cell
+        cell = self.airplane_cell()
         folder = cell.folder
         self._release = build_parameters(self.ctx, self.get_input("design"))["release_deg"]
         holder = on_sheet(cell, HOLDER_SPOT_MM, height_mm=12.0)

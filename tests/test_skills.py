@@ -10,8 +10,10 @@ import pytest
 from py_trees.common import Status
 
 from cell.devices.handles import HandleState
+from cell.factory import build_cell
 from cell.sheet.airplane_folds import fold_from_crease
 from cell.sim.faults import FaultRates
+from cell.tasks import TASKS
 from optimizer.strategies.random_search import RandomSearch
 from skills import (
     AskNextDesign,
@@ -26,6 +28,7 @@ from skills import (
     ProposeDesign,
     RecordFailedTrial,
     RecordTrial,
+    Tare,
     Throw,
     TrialsRemaining,
 )
@@ -420,3 +423,12 @@ def test_a_skill_without_ports_inherits_read_only_empty_ones():
     assert LoadPaper.INPUT_PORTS is HomeArms.INPUT_PORTS  # one shared mapping...
     with pytest.raises(TypeError):
         LoadPaper.INPUT_PORTS["sheet"] = None  # type: ignore[index]  # ...that no skill can change for all
+
+
+def test_a_skill_of_one_task_refuses_the_other_tasks_cell(sim):
+    ctx, _ = sim
+    with pytest.raises(TypeError, match="tare: this skill needs the gripper cell, not AirplaneCell"):
+        bind(Tare("tare", ctx)).tick_once()
+    ctx.cell = build_cell(TASKS["gripper"].sim_config(), seed=0)
+    with pytest.raises(TypeError, match="load: this skill needs the airplane cell, not GripperCell"):
+        bind(LoadPaper("load", ctx)).tick_once()
