@@ -14,6 +14,7 @@ simulated time passes at wall speed while the cell waits on one.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -49,6 +50,33 @@ STOP_THE_RUN = {
 pauses at once, arms untouched, and ``paperbot resume`` goes on once it is done."""
 
 
+class _Renamed:
+    """A context attribute's old name: reads and writes the new one, with a DeprecationWarning (until release 0.2)."""
+
+    def __init__(self, new: str) -> None:
+        self.new = new
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.old = name
+
+    def _warn(self) -> None:
+        warnings.warn(
+            f"SkillContext.{self.old} is now SkillContext.{self.new}; the old name goes in release 0.2",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+
+    def __get__(self, context: Any, owner: type | None = None) -> Any:
+        if context is None:
+            return self
+        self._warn()
+        return getattr(context, self.new)
+
+    def __set__(self, context: Any, value: Any) -> None:
+        self._warn()
+        setattr(context, self.new, value)
+
+
 @dataclass
 class SkillContext:
     """Shared state of one run, reachable from every node."""
@@ -64,10 +92,12 @@ class SkillContext:
         default_factory=lambda: ThreadPoolExecutor(1, thread_name_prefix="optimizer")
     )
     current_trial: int | None = None
-    pending_ask: Future | None = None
+    design_future: Future[np.ndarray] | None = None  # the optimizer's ask on the thinker: the next design
     ask_started_at: float = 0.0
     ask_done_at: float = 0.0
-    ask_pending: list[int] = field(default_factory=list)  # other cells' trials in progress when the ask began
+    other_cells_in_progress: list[int] = field(
+        default_factory=list
+    )  # trials other cells built as the ask began
     ask_observations: int = 0  # the trials the optimizer had been told when the ask began
     artifacts_dir: Path | None = None  # where skills save what a trial made (RUN_DIR/trials)
     images: str = "all"  # the camera images a trial keeps: all, masks (no frames), failed (IMAGE_MODES)
@@ -85,6 +115,9 @@ class SkillContext:
     store_worker: StoreWorker = field(init=False)
     files: WorkerThread | None = field(init=False, default=None)
     motion_checks: WorkerThread | None = field(init=False, default=None)
+
+    pending_ask = _Renamed("design_future")  #: the old name of :attr:`design_future`, until release 0.2
+    ask_pending = _Renamed("other_cells_in_progress")  #: the old name of :attr:`other_cells_in_progress`
 
     def __post_init__(self) -> None:
         """Start the workers the tick hands its waits to (none with ``inline_io``)."""

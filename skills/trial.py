@@ -85,15 +85,15 @@ class ProposeDesign(Skill):
             if self._resumed is not None:
                 trial = self._resumed.trial
                 self._commit = ctx.store_job(lambda store: store.events(trial))
-            elif ctx.pending_ask is None:
+            elif ctx.design_future is None:
                 start_thinking(ctx)
         if self._commit is None:  # thinking
-            future = ctx.pending_ask
+            future = ctx.design_future
             assert future is not None
             if not future.done():
                 self.feedback_message = f"thinking over {ctx.optimizer.n_observations} observations"
                 return Status.RUNNING
-            ctx.pending_ask = None
+            ctx.design_future = None
             self._design = ctx.space.as_dict(future.result())  # an optimizer error stops the run
             self._commit = self._propose(self._design)
         if not self._commit.done():
@@ -148,7 +148,7 @@ class ProposeDesign(Skill):
         refuse_near = None
         if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
             info["observations"] = ctx.ask_observations
-            info["pending_trials"] = list(ctx.ask_pending)
+            info["pending_trials"] = list(ctx.other_cells_in_progress)
             if self._tries:
                 info["proposal_tries"] = list(self._tries)
             refuse_near = repeat_check(ctx, design)
@@ -178,7 +178,7 @@ def ask_again(ctx: SkillContext, others: list[TrialRecord], apart: bool) -> None
     ``apart``: the asks so far all repeated one, so take a uniform draw apart from them instead
     (:meth:`~optimizer.base.Optimizer.random_design_apart`).
     """
-    ctx.ask_pending = [record.trial for record in others]
+    ctx.other_cells_in_progress = [record.trial for record in others]
     ctx.ask_observations = ctx.optimizer.n_observations
     pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float)
 
@@ -199,12 +199,12 @@ def start_thinking(ctx: SkillContext) -> None:
     propose one of them again. With one cell there are neither, and it is asked as always.
     """
     ctx.ask_started_at = ctx.ask_done_at = ctx.clock.now()
-    ctx.ask_pending, ctx.ask_observations = [], ctx.optimizer.n_observations
+    ctx.other_cells_in_progress, ctx.ask_observations = [], ctx.optimizer.n_observations
     reading = ctx.store_job(lambda store: (ctx.catch_up(), store.others_in_progress())[1])
 
     def think() -> np.ndarray:
         others = reading.result()  # the store's answer (a lost study is raised to ProposeDesign)
-        ctx.ask_pending = [record.trial for record in others]
+        ctx.other_cells_in_progress = [record.trial for record in others]
         ctx.ask_observations = ctx.optimizer.n_observations
         if not others:  # one cell: ask() exactly as before pending designs existed
             return ctx.optimizer.ask()
@@ -216,12 +216,12 @@ def start_thinking(ctx: SkillContext) -> None:
 
 def _submit_ask(ctx: SkillContext, think: Callable[[], np.ndarray]) -> None:
     """Run ``think`` on the optimizer's thread as the context's pending ask, noting when it is done."""
-    ctx.pending_ask = ctx.thinker.submit(think)
+    ctx.design_future = ctx.thinker.submit(think)
 
     def finished(_future: object) -> None:
         ctx.ask_done_at = ctx.clock.now()  # the runner keeps simulated time in step with wall time meanwhile
 
-    ctx.pending_ask.add_done_callback(finished)
+    ctx.design_future.add_done_callback(finished)
 
 
 class AskNextDesign(Skill):
@@ -235,7 +235,7 @@ class AskNextDesign(Skill):
     def update(self) -> Status:
         """Submit the ask unless one is pending or no trial remains."""
         ctx = self.ctx
-        if ctx.pending_ask is not None:
+        if ctx.design_future is not None:
             self.feedback_message = "already thinking"
         elif ctx.all_trials_started()[0]:
             self.feedback_message = "no trial left to think about"

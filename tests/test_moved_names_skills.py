@@ -1,7 +1,9 @@
-"""Names that moved keep working from their old import path until release 0.2, with a DeprecationWarning.
+"""Names that moved or were renamed keep working under their old name until release 0.2, with a DeprecationWarning.
 
 ``AirplaneCell`` and ``GripperCell`` moved from :mod:`cell.devices.interfaces` (the device
-protocols) to :mod:`cell.devices.cells` (the cells and their shared lifecycle).
+protocols) to :mod:`cell.devices.cells` (the cells and their shared lifecycle). The run
+context's ``pending_ask`` is ``design_future`` (the design being computed) and ``ask_pending`` is
+``other_cells_in_progress`` (the trials other cells were building when the ask began).
 """
 
 from __future__ import annotations
@@ -31,3 +33,15 @@ def test_interfaces_has_no_other_name_of_its_own_to_give():
     interfaces = importlib.import_module("cell.devices.interfaces")
     with pytest.raises(AttributeError, match="Cell"):
         interfaces.Cell  # noqa: B018 - the base class is new in cells, never was in interfaces
+
+
+@pytest.mark.parametrize(
+    ("old", "new"), [("pending_ask", "design_future"), ("ask_pending", "other_cells_in_progress")]
+)
+def test_a_context_field_read_or_written_by_its_old_name_warns_and_is_the_new_one(sim, old, new):
+    ctx, _ = sim
+    with pytest.warns(DeprecationWarning, match=f"SkillContext.{new}.*release 0.2"):
+        setattr(ctx, old, [7])
+    assert getattr(ctx, new) == [7]
+    with pytest.warns(DeprecationWarning, match=f"SkillContext.{old} is now"):
+        assert getattr(ctx, old) is getattr(ctx, new)

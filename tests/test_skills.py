@@ -268,7 +268,7 @@ def gated(sim):
 
 def wait_for_answer(ctx) -> None:
     """Wait (with a deadline) until the pending ask has answered."""
-    done, _ = concurrent.futures.wait([ctx.pending_ask], timeout=GATE_DEADLINE_S)
+    done, _ = concurrent.futures.wait([ctx.design_future], timeout=GATE_DEADLINE_S)
     assert done, "the released ask did not answer"
 
 
@@ -293,7 +293,7 @@ def test_propose_design_thinks_off_the_tick_and_commits_before_building(gated):
     record = ctx.store.get(trial)
     assert record.state == "proposed" and record.design == design
     assert ctx.space.is_feasible(ctx.space.from_mapping(design))
-    assert ctx.pending_ask is None
+    assert ctx.design_future is None
 
 
 def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_its_answer(gated):
@@ -303,7 +303,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     assert think_ahead.status == Status.SUCCESS  # at once, while the ask still blocks
     assert strategy.started.wait(timeout=GATE_DEADLINE_S), "no ask started"
     assert strategy.threads == [strategy.threads[0]] and strategy.threads[0].startswith("optimizer")
-    pending = ctx.pending_ask
+    pending = ctx.design_future
     assert pending is not None and not pending.done()
     # the cell resets (the tree's reset_cell) while the ask is thinking
     assert tick_until_done(bind(ClearRunway("clear_runway_after", ctx)), ctx) == Status.SUCCESS
@@ -311,7 +311,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     assert not pending.done()
     again = bind(AskNextDesign("think_ahead_again", ctx))
     assert tick_until_done(again, ctx) == Status.SUCCESS and again.feedback_message == "already thinking"
-    assert ctx.pending_ask is pending
+    assert ctx.design_future is pending
     strategy.gate.set()
     wait_for_answer(ctx)
     propose = bind(ProposeDesign("propose", ctx))
@@ -322,7 +322,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     design = read_output(propose, "design")
     assert design == ctx.space.as_dict(strategy.answers[0])
     assert ctx.store.get(read_output(propose, "trial")).design == design
-    assert ctx.pending_ask is None
+    assert ctx.design_future is None
 
 
 def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
@@ -336,7 +336,7 @@ def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
     node = bind(AskNextDesign("think_ahead", ctx))
     assert tick_until_done(node, ctx) == Status.SUCCESS
     assert node.feedback_message == "no trial left to think about"
-    assert ctx.pending_ask is None and strategy.threads == []
+    assert ctx.design_future is None and strategy.threads == []
 
 
 def test_propose_design_reuses_the_trial_left_in_progress(sim):

@@ -114,7 +114,7 @@ def propose_together(contexts: list[SkillContext]) -> list[ProposeDesign]:
             if node.status != Status.SUCCESS:
                 node.tick_once()
         work = [
-            f for ctx in contexts for f in (*ctx.cell.clock.held_work(), ctx.pending_ask) if f is not None
+            f for ctx in contexts for f in (*ctx.cell.clock.held_work(), ctx.design_future) if f is not None
         ]
         if work and not any(f.done() for f in work):
             done, _ = concurrent.futures.wait(work, timeout=WAIT_S, return_when="FIRST_COMPLETED")

@@ -115,7 +115,7 @@ class Runner:
         if not getattr(clock, "simulated", False):
             wall.sleep(max(0.0, self.period - (wall.now() - started_wall)))
             return
-        pending = self.context.pending_ask
+        pending = self.context.design_future
         working = [pending] if pending is not None and not pending.done() else []
         working += clock.held_work()  # type: ignore[attr-defined]  # the cameras' image work, store and file jobs
         if working:  # real computation the cell waits on: simulated time goes at wall speed meanwhile
