@@ -377,9 +377,10 @@ class _TrialCount(Skill):
 
     BT_KIND = "Condition"
 
-    def _all_done(self) -> bool:
-        done, self.feedback_message = self.ctx.all_trials_started()
-        return done
+    def _all_trials_started(self) -> bool:
+        """Whether no more trials are to be started (:meth:`SkillContext.all_trials_started`); the count is the feedback."""
+        started, self.feedback_message = self.ctx.all_trials_started()
+        return started
 
 
 class TrialsRemaining(_TrialCount):
@@ -391,7 +392,7 @@ class TrialsRemaining(_TrialCount):
 
     def update(self) -> Status:
         """Compare the store's completed count with the plan."""
-        return Status.FAILURE if self._all_done() else Status.SUCCESS
+        return Status.FAILURE if self._all_trials_started() else Status.SUCCESS
 
 
 class AllTrialsDone(_TrialCount):
@@ -399,4 +400,4 @@ class AllTrialsDone(_TrialCount):
 
     def update(self) -> Status:
         """Compare the store's completed count with the plan."""
-        return Status.SUCCESS if self._all_done() else Status.FAILURE
+        return Status.SUCCESS if self._all_trials_started() else Status.FAILURE
