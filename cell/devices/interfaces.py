@@ -22,8 +22,10 @@ from typing import Any, Protocol, runtime_checkable
 from cell.devices.handles import CommandHandle
 
 __all__ = [
+    "AirplaneCell",  # noqa: F822 - moved to cell.devices.cells, given by __getattr__ until release 0.2
     "Arm",
     "Cutter",
+    "GripperCell",  # noqa: F822 - moved to cell.devices.cells, given by __getattr__ until release 0.2
     "HolderRack",
     "Landing",
     "LoadCells",
