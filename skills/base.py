@@ -18,27 +18,42 @@ that the tree's Retry and Fallback branches recover. A skill never turns a fault
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from types import MappingProxyType
+from typing import Any, ClassVar, TypeVar
 
 import py_trees
 from py_trees.common import Status
-from py_trees.ports import PortsMixin
+from py_trees.ports import PortInformation, PortsMixin
 
+from cell.devices.cells import AirplaneCell, Cell, GripperCell
 from cell.devices.handles import CommandHandle, DeviceFault, HandleState
-from cell.devices.interfaces import Arm, GripperCell
+from cell.devices.interfaces import Arm
 from cell.devices.safety import Motion, check_motion_script
 from cell.tasks import TASKS as ALL_TASKS
 from skills.context import SkillContext
 
+CellT = TypeVar("CellT", bound=Cell)
+
+NO_PORTS: Mapping[str, PortInformation] = MappingProxyType({})
+"""The ports of a skill that declares none: read-only, since every such skill class shares it."""
+
 
 class Skill(PortsMixin, py_trees.behaviour.Behaviour):
-    """A behaviour bound to a run context; subclasses declare ``INPUT_PORTS`` / ``OUTPUT_PORTS``."""
+    """A behaviour bound to a run context, with the ``INPUT_PORTS`` / ``OUTPUT_PORTS`` it declares.
+
+    A skill without inputs or outputs leaves them out: both default to :data:`NO_PORTS`. A class
+    with ports and an ``update`` is a concrete node, which py_trees registers under its class name;
+    a base class of skills that has an ``update`` says ``register=False`` (see :class:`DeviceSkill`).
+    """
 
     BT_KIND = "Action"
     DESCRIPTION = ""
+
+    INPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = NO_PORTS
+    OUTPUT_PORTS: ClassVar[Mapping[str, PortInformation]] = NO_PORTS
 
     TASKS: ClassVar[frozenset[str]] = frozenset(ALL_TASKS)
     """The tasks whose cell this skill can drive (the bookkeeping skills serve every task)."""
@@ -55,11 +70,18 @@ class Skill(PortsMixin, py_trees.behaviour.Behaviour):
             raise RuntimeError(f"node {self.name!r} was built without a run context and cannot be ticked")
         return self.context
 
+    def airplane_cell(self) -> AirplaneCell:
+        """The run's cell as the airplane cell; a clear error when the tree runs on another cell."""
+        return self._cell_of(AirplaneCell, "airplane")
+
     def gripper_cell(self) -> GripperCell:
         """The run's cell as the gripper cell; a clear error when the tree runs on another cell."""
+        return self._cell_of(GripperCell, "gripper")
+
+    def _cell_of(self, kind: type[CellT], task: str) -> CellT:
         cell = self.ctx.cell
-        if not isinstance(cell, GripperCell):
-            raise TypeError(f"{self.name}: this skill needs the gripper cell, not {type(cell).__name__}")
+        if not isinstance(cell, kind):
+            raise TypeError(f"{self.name}: this skill needs the {task} cell, not {type(cell).__name__}")
         return cell
 
     def fail_with(self, fault: DeviceFault) -> Status:
@@ -79,6 +101,11 @@ class Step:
     whole script is checked against the arms' limits before its first step
     (:func:`cell.devices.safety.check_motion_script`); build motion steps with
     :func:`skills.cell_steps.move` and :func:`skills.cell_steps.moves`, which fill it in.
+
+    ``when`` makes the step conditional: it is asked as the step's turn comes, and the step is
+    skipped if it says False (e.g. what an earlier step's ``after`` found). The script checked
+    before the first step holds the steps whose condition holds then; a step whose condition
+    turns true later has its motions checked as it comes (:meth:`DeviceSkill.update`).
     """
 
     label: str
@@ -86,12 +113,24 @@ class Step:
     check: Callable[[list[Any]], DeviceFault | None] | None = None
     after: Callable[[list[Any]], None] | None = None
     motions: Sequence[tuple[Arm, Motion]] = ()  #: what the step will make which arm do, for the safety check
+    when: Callable[[], bool] | None = (
+        None  #: run the step only if this says True as its turn comes (None: always)
+    )
+
+    def applies(self) -> bool:
+        """Whether the step runs, as far as can be told now (its ``when``, or always)."""
+        return self.when is None or self.when()
 
 
-class DeviceSkill(Skill):
+class DeviceSkill(Skill, register=False):
     """A skill that runs a motion script built by :meth:`plan` each time it starts."""
 
-    ACTION = "working"
+    ACTION: ClassVar[str] = "working"
+    """What the skill does, the start of its feedback: ``"loading paper: 1/1 feed a blank sheet (40%)"``."""
+
+    def action_label(self) -> str:
+        """The label of this run's feedback, read as it starts: :attr:`ACTION`, or more from the ports (which wing)."""
+        return self.ACTION
 
     def plan(self) -> list[Step]:
         """The steps for this run of the skill, from its ports and the cell (called in initialise)."""
@@ -102,16 +141,21 @@ class DeviceSkill(Skill):
 
     def initialise(self) -> None:
         """Build the script and start checking all its motions, off the tick; nothing is sent until it passes."""
+        self.action = self.action_label()
         self._steps = self.plan()
         self._index = 0
+        self._steps_run = 0
         self._handles: list[CommandHandle] = []
         self._assumed_held: list[str] = []  # steps whose hold no sensor saw (see expect_held)
-        script = [(step.label, step.motions) for step in self._steps]
+        script = [(step.label, step.motions) for step in self._steps if step.applies()]
         self._check: Future[str | None] | None = (
-            self.ctx.check_job(check_motion_script, script)
-            if any(step.motions for step in self._steps)
-            else None
+            self.ctx.check_job(check_motion_script, script) if any(motions for _, motions in script) else None
         )
+
+    def _position(self) -> str:
+        """``"k/n"``: the current step's number, of the steps run and those ahead whose condition holds now."""
+        ahead = sum(1 for step in self._steps[self._index :] if step.applies())
+        return f"{self._steps_run + 1}/{self._steps_run + ahead}"
 
     def _start_step(self) -> None:
         started = self._steps[self._index].start()
@@ -135,7 +179,7 @@ class DeviceSkill(Skill):
         ]
         if not unknown:
             return False
-        label = f"step {self._index + 1}/{len(self._steps)} '{step.label}'"
+        label = f"step {self._position()} '{step.label}'"
 
         def check() -> str | None:
             for arm, motions in unknown:
@@ -151,7 +195,7 @@ class DeviceSkill(Skill):
         """Poll the current step; move on when it is done; never waits."""
         if self._check is not None:
             if not self._check.done():
-                self.feedback_message = f"{self.ACTION}: checking the motion script"
+                self.feedback_message = f"{self.action}: checking the motion script"
                 return Status.RUNNING
             refusal = self._check.result()
             if refusal:  # the script would take an arm out of bounds: send nothing
@@ -159,9 +203,12 @@ class DeviceSkill(Skill):
             self._check = None
         while self._index < len(self._steps):
             if not self._handles:
+                if not self._steps[self._index].applies():
+                    self._index += 1
+                    continue
                 if self._step_needs_check():
                     self.feedback_message = self._said(
-                        f"{self.ACTION}: checking step {self._index + 1}'s motions"
+                        f"{self.action}: checking step {self._steps_run + 1}'s motions"
                     )
                     return Status.RUNNING
                 self._start_step()
@@ -178,7 +225,7 @@ class DeviceSkill(Skill):
             if any(s is HandleState.PENDING for s in states):
                 progress = min(h.progress for h in self._handles)
                 self.feedback_message = self._said(
-                    f"{self.ACTION}: {self._index + 1}/{len(self._steps)} {step.label} ({progress:.0%})"
+                    f"{self.action}: {self._position()} {step.label} ({progress:.0%})"
                 )
                 return Status.RUNNING
             if any(s is HandleState.CANCELLED for s in states):
@@ -194,8 +241,9 @@ class DeviceSkill(Skill):
             if step.after is not None:
                 step.after(results)
             self._index += 1
+            self._steps_run += 1
             self._handles = []
-        self.feedback_message = self._said(f"{self.ACTION}: done")
+        self.feedback_message = self._said(f"{self.action}: done")
         self.finish()
         return Status.SUCCESS
 

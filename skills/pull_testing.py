@@ -20,8 +20,9 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
+from cell.devices.cells import GripperCell
 from cell.devices.handles import DeviceFault
-from cell.devices.interfaces import GripperCell, Pose
+from cell.devices.interfaces import Pose
 from cell.devices.safety import MoveTo
 from cell.devices.worker_thread import run_now
 from cell.signals.grip_force import grip_force
@@ -67,8 +68,6 @@ class GraspCorners(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "grasping the corners"
 
     def plan(self) -> list[Step]:
@@ -93,8 +92,6 @@ class Tare(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "taring the load cells"
 
     def plan(self) -> list[Step]:
@@ -107,7 +104,6 @@ class PullTest(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
     OUTPUT_PORTS = {"traces": PortInformation(dict, required=False, description="{t_s, left_n, right_n}")}
     ACTION = "pull test"
 
@@ -211,8 +207,6 @@ class ReleaseCorners(DeviceSkill):
 
     TASKS = frozenset({"gripper"})
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
     ACTION = "releasing the corners"
 
     def plan(self) -> list[Step]:

@@ -56,7 +56,6 @@ class ProposeDesign(Skill):
     the distance). One cell never has another's design to repeat: its asks are as they were.
     """
 
-    INPUT_PORTS: dict = {}
     OUTPUT_PORTS = {
         "design": PortInformation(
             dict, required=False, description="the design to build, {parameter: value}"
@@ -86,15 +85,15 @@ class ProposeDesign(Skill):
             if self._resumed is not None:
                 trial = self._resumed.trial
                 self._commit = ctx.store_job(lambda store: store.events(trial))
-            elif ctx.pending_ask is None:
+            elif ctx.design_future is None:
                 start_thinking(ctx)
         if self._commit is None:  # thinking
-            future = ctx.pending_ask
+            future = ctx.design_future
             assert future is not None
             if not future.done():
                 self.feedback_message = f"thinking over {ctx.optimizer.n_observations} observations"
                 return Status.RUNNING
-            ctx.pending_ask = None
+            ctx.design_future = None
             self._design = ctx.space.as_dict(future.result())  # an optimizer error stops the run
             self._commit = self._propose(self._design)
         if not self._commit.done():
@@ -149,7 +148,7 @@ class ProposeDesign(Skill):
         refuse_near = None
         if ctx.store.cell is not None:  # a study: what this cell's ask knew of the other cells
             info["observations"] = ctx.ask_observations
-            info["pending_trials"] = list(ctx.ask_pending)
+            info["pending_trials"] = list(ctx.other_cells_in_progress)
             if self._tries:
                 info["proposal_tries"] = list(self._tries)
             refuse_near = repeat_check(ctx, design)
@@ -179,7 +178,7 @@ def ask_again(ctx: SkillContext, others: list[TrialRecord], apart: bool) -> None
     ``apart``: the asks so far all repeated one, so take a uniform draw apart from them instead
     (:meth:`~optimizer.base.Optimizer.random_design_apart`).
     """
-    ctx.ask_pending = [record.trial for record in others]
+    ctx.other_cells_in_progress = [record.trial for record in others]
     ctx.ask_observations = ctx.optimizer.n_observations
     pending = np.array([ctx.space.from_mapping(r.design) for r in others], dtype=float)
 
@@ -200,12 +199,12 @@ def start_thinking(ctx: SkillContext) -> None:
     propose one of them again. With one cell there are neither, and it is asked as always.
     """
     ctx.ask_started_at = ctx.ask_done_at = ctx.clock.now()
-    ctx.ask_pending, ctx.ask_observations = [], ctx.optimizer.n_observations
+    ctx.other_cells_in_progress, ctx.ask_observations = [], ctx.optimizer.n_observations
     reading = ctx.store_job(lambda store: (ctx.catch_up(), store.others_in_progress())[1])
 
     def think() -> np.ndarray:
         others = reading.result()  # the store's answer (a lost study is raised to ProposeDesign)
-        ctx.ask_pending = [record.trial for record in others]
+        ctx.other_cells_in_progress = [record.trial for record in others]
         ctx.ask_observations = ctx.optimizer.n_observations
         if not others:  # one cell: ask() exactly as before pending designs existed
             return ctx.optimizer.ask()
@@ -217,12 +216,12 @@ def start_thinking(ctx: SkillContext) -> None:
 
 def _submit_ask(ctx: SkillContext, think: Callable[[], np.ndarray]) -> None:
     """Run ``think`` on the optimizer's thread as the context's pending ask, noting when it is done."""
-    ctx.pending_ask = ctx.thinker.submit(think)
+    ctx.design_future = ctx.thinker.submit(think)
 
     def finished(_future: object) -> None:
         ctx.ask_done_at = ctx.clock.now()  # the runner keeps simulated time in step with wall time meanwhile
 
-    ctx.pending_ask.add_done_callback(finished)
+    ctx.design_future.add_done_callback(finished)
 
 
 class AskNextDesign(Skill):
@@ -233,13 +232,10 @@ class AskNextDesign(Skill):
     parks its arms, and :class:`ProposeDesign` then picks up the answer. Succeeds at once.
     """
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
-
     def update(self) -> Status:
         """Submit the ask unless one is pending or no trial remains."""
         ctx = self.ctx
-        if ctx.pending_ask is not None:
+        if ctx.design_future is not None:
             self.feedback_message = "already thinking"
         elif ctx.all_trials_started()[0]:
             self.feedback_message = "no trial left to think about"
@@ -249,7 +245,7 @@ class AskNextDesign(Skill):
         return Status.SUCCESS
 
 
-class _StoreStep(Skill):
+class _StoreStep(Skill, register=False):
     """A bookkeeping node whose change runs on the store's thread: RUNNING until it is committed."""
 
     def initialise(self) -> None:
@@ -281,7 +277,6 @@ class BeginAttempt(_StoreStep):
     """A retry above this node counts attempts and keeps its count across a resume (trees.builtins)."""
 
     INPUT_PORTS = {"trial": TRIAL_PORT}
-    OUTPUT_PORTS: dict = {}
 
     def submit(self, ctx: SkillContext) -> Future[Any]:
         """Commit the attempt."""
@@ -339,7 +334,6 @@ class RecordFailedTrial(_StoreStep):
     """
 
     INPUT_PORTS = {"trial": TRIAL_PORT}
-    OUTPUT_PORTS: dict = {}
 
     def update(self) -> Status:
         """No trial was proposed (the study is full): nothing to record; else commit the failure."""
@@ -382,12 +376,11 @@ class _TrialCount(Skill):
     """A condition on the number of completed trials against the plan."""
 
     BT_KIND = "Condition"
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS: dict = {}
 
-    def _all_done(self) -> bool:
-        done, self.feedback_message = self.ctx.all_trials_started()
-        return done
+    def _all_trials_started(self) -> bool:
+        """Whether no more trials are to be started (:meth:`SkillContext.all_trials_started`); the count is the feedback."""
+        started, self.feedback_message = self.ctx.all_trials_started()
+        return started
 
 
 class TrialsRemaining(_TrialCount):
@@ -399,7 +392,7 @@ class TrialsRemaining(_TrialCount):
 
     def update(self) -> Status:
         """Compare the store's completed count with the plan."""
-        return Status.FAILURE if self._all_done() else Status.SUCCESS
+        return Status.FAILURE if self._all_trials_started() else Status.SUCCESS
 
 
 class AllTrialsDone(_TrialCount):
@@ -407,4 +400,4 @@ class AllTrialsDone(_TrialCount):
 
     def update(self) -> Status:
         """Compare the store's completed count with the plan."""
-        return Status.SUCCESS if self._all_done() else Status.FAILURE
+        return Status.SUCCESS if self._all_trials_started() else Status.FAILURE

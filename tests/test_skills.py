@@ -10,8 +10,10 @@ import pytest
 from py_trees.common import Status
 
 from cell.devices.handles import HandleState
+from cell.factory import build_cell
 from cell.sheet.airplane_folds import fold_from_crease
 from cell.sim.faults import FaultRates
+from cell.tasks import TASKS
 from optimizer.strategies.random_search import RandomSearch
 from skills import (
     AskNextDesign,
@@ -26,6 +28,7 @@ from skills import (
     ProposeDesign,
     RecordFailedTrial,
     RecordTrial,
+    Tare,
     Throw,
     TrialsRemaining,
 )
@@ -73,6 +76,17 @@ def test_fold_makes_the_crease_the_design_asks_for(sim):
     assert crease.pressed
 
 
+def test_a_fold_says_which_wing_without_changing_its_class(sim):
+    ctx, _ = sim
+    tick_until_done(bind(LoadPaper("load", ctx)), ctx)
+    node = bind(Fold("fold_right_wing", ctx), side=Side.RIGHT, design=GOOD_DESIGN)
+    node.tick_once()
+    assert node.feedback_message.startswith("folding right wing: ")
+    assert tick_until_done(node, ctx) == Status.SUCCESS
+    assert node.feedback_message == "folding right wing: done"
+    assert Fold.ACTION == "folding" and PressCrease.ACTION == "pressing"
+
+
 def test_full_build_throw_and_measure_records_the_flight(sim, tmp_path):
     ctx, world = sim
     ctx.artifacts_dir = tmp_path / "trials"
@@ -115,6 +129,34 @@ def test_a_slipped_fold_spoils_the_sheet_and_discard_sheet_removes_it(tmp_path):
     assert discard.feedback_message == "sheet discarded"
     again = bind(DiscardSheet("discard_again", ctx))
     assert tick_until_done(again, ctx) == Status.SUCCESS and again.feedback_message == "no sheet on the table"
+
+
+def _steps_said(node, ctx) -> list[str]:
+    """The ``k/n label`` of each step ``node``'s feedback went through, ticked to its end."""
+    said: list[str] = []
+    while node.status in (Status.INVALID, Status.RUNNING):
+        node.tick_once()
+        step = node.feedback_message.partition(": ")[2].rpartition(" (")[0]
+        if step and step[0].isdigit() and step not in said:
+            said.append(step)
+        concurrent.futures.wait(ctx.cell.clock.held_work(), timeout=0.1)
+        ctx.cell.clock.advance(0.1)
+    return said
+
+
+@pytest.mark.parametrize("sheet", [True, False])
+def test_discard_sheet_numbers_only_the_steps_it_runs(sim, sheet):
+    ctx, world = sim
+    if sheet:
+        tick_until_done(bind(LoadPaper("load", ctx)), ctx)
+    discard = bind(DiscardSheet("discard", ctx))
+    said = _steps_said(discard, ctx)
+    assert discard.status == Status.SUCCESS and world.sheet is None
+    assert said[4] == "5/8 suction on"  # the cup tries: until then the script is planned as carrying
+    if sheet:
+        assert said[5:] == ["6/8 lift the sheet", "7/8 carry to the bin", "8/8 suction off"]
+    else:  # nothing found: the carrying steps are skipped, the conditional two run instead
+        assert said[5:] == ["6/7 suction off", "7/7 lift clear"]
 
 
 def test_a_lost_holder_fails_attach_holder_and_uses_up_a_holder(tmp_path):
@@ -226,7 +268,7 @@ def gated(sim):
 
 def wait_for_answer(ctx) -> None:
     """Wait (with a deadline) until the pending ask has answered."""
-    done, _ = concurrent.futures.wait([ctx.pending_ask], timeout=GATE_DEADLINE_S)
+    done, _ = concurrent.futures.wait([ctx.design_future], timeout=GATE_DEADLINE_S)
     assert done, "the released ask did not answer"
 
 
@@ -251,7 +293,7 @@ def test_propose_design_thinks_off_the_tick_and_commits_before_building(gated):
     record = ctx.store.get(trial)
     assert record.state == "proposed" and record.design == design
     assert ctx.space.is_feasible(ctx.space.from_mapping(design))
-    assert ctx.pending_ask is None
+    assert ctx.design_future is None
 
 
 def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_its_answer(gated):
@@ -261,7 +303,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     assert think_ahead.status == Status.SUCCESS  # at once, while the ask still blocks
     assert strategy.started.wait(timeout=GATE_DEADLINE_S), "no ask started"
     assert strategy.threads == [strategy.threads[0]] and strategy.threads[0].startswith("optimizer")
-    pending = ctx.pending_ask
+    pending = ctx.design_future
     assert pending is not None and not pending.done()
     # the cell resets (the tree's reset_cell) while the ask is thinking
     assert tick_until_done(bind(ClearRunway("clear_runway_after", ctx)), ctx) == Status.SUCCESS
@@ -269,7 +311,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     assert not pending.done()
     again = bind(AskNextDesign("think_ahead_again", ctx))
     assert tick_until_done(again, ctx) == Status.SUCCESS and again.feedback_message == "already thinking"
-    assert ctx.pending_ask is pending
+    assert ctx.design_future is pending
     strategy.gate.set()
     wait_for_answer(ctx)
     propose = bind(ProposeDesign("propose", ctx))
@@ -280,7 +322,7 @@ def test_ask_next_design_thinks_while_the_cell_resets_and_propose_design_takes_i
     design = read_output(propose, "design")
     assert design == ctx.space.as_dict(strategy.answers[0])
     assert ctx.store.get(read_output(propose, "trial")).design == design
-    assert ctx.pending_ask is None
+    assert ctx.design_future is None
 
 
 def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
@@ -294,7 +336,7 @@ def test_ask_next_design_does_not_ask_when_no_trial_remains(gated):
     node = bind(AskNextDesign("think_ahead", ctx))
     assert tick_until_done(node, ctx) == Status.SUCCESS
     assert node.feedback_message == "no trial left to think about"
-    assert ctx.pending_ask is None and strategy.threads == []
+    assert ctx.design_future is None and strategy.threads == []
 
 
 def test_propose_design_reuses_the_trial_left_in_progress(sim):
@@ -374,3 +416,19 @@ def test_catch_up_tells_and_decodes_only_the_trials_the_optimizer_was_not_told(t
     assert len(decoded) == 1  # the one record read: an ask's cost does not grow with the store
     assert 18 in ctx.told and ctx.optimizer.n_observations == 1
     assert ctx.catch_up() == 0
+
+
+def test_a_skill_without_ports_inherits_read_only_empty_ones():
+    assert dict(LoadPaper.input_ports()) == {} and dict(LoadPaper.output_ports()) == {}
+    assert LoadPaper.INPUT_PORTS is HomeArms.INPUT_PORTS  # one shared mapping...
+    with pytest.raises(TypeError):
+        LoadPaper.INPUT_PORTS["sheet"] = None  # type: ignore[index]  # ...that no skill can change for all
+
+
+def test_a_skill_of_one_task_refuses_the_other_tasks_cell(sim):
+    ctx, _ = sim
+    with pytest.raises(TypeError, match="tare: this skill needs the gripper cell, not AirplaneCell"):
+        bind(Tare("tare", ctx)).tick_once()
+    ctx.cell = build_cell(TASKS["gripper"].sim_config(), seed=0)
+    with pytest.raises(TypeError, match="load: this skill needs the airplane cell, not GripperCell"):
+        bind(LoadPaper("load", ctx)).tick_once()
