@@ -158,7 +158,35 @@ class _Builtin(PortsMixin, register=False):
 ##############################################################################
 
 
-class Sequence(_Builtin, py_trees.composites.Sequence, register=False):
+class _Composite(_Builtin, register=False):
+    """A BT.CPP control node: the py_trees composite it names as its second base, with or without memory.
+
+    :attr:`MEMORY` is the one difference between a control node and its reactive twin: with
+    memory a RUNNING child is resumed on the next tick; without it every tick starts again from
+    the first child. This class gives them the constructor the loader calls (``name``,
+    ``children`` and the keyword ``context``, which they do not use); a node without a name is
+    called by its class, as BT.CPP calls it by its tag.
+    """
+
+    MEMORY: ClassVar[bool]
+
+    def __init__(
+        self,
+        name: str | None = None,
+        children: list[Behaviour] | None = None,
+        *,
+        context: object | None = None,
+        behaviour_class_name: str | None = None,
+    ) -> None:
+        super().__init__(
+            name=type(self).__name__ if name is None else name,
+            memory=self.MEMORY,
+            children=children,
+            behaviour_class_name=behaviour_class_name,
+        )
+
+
+class Sequence(_Composite, py_trees.composites.Sequence, register=False):
     """BT.CPP ``Sequence``: tick children in order until one fails.
 
     A RUNNING child is resumed on the next tick without re-ticking the children before it; a
@@ -166,73 +194,37 @@ class Sequence(_Builtin, py_trees.composites.Sequence, register=False):
     py_trees' sequence *with* memory.
     """
 
-    def __init__(
-        self,
-        name: str = "Sequence",
-        children: list[Behaviour] | None = None,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(name=name, memory=True, children=children, behaviour_class_name=behaviour_class_name)
+    MEMORY = True
 
 
-class ReactiveSequence(_Builtin, py_trees.composites.Sequence, register=False):
+class ReactiveSequence(_Composite, py_trees.composites.Sequence, register=False):
     """BT.CPP ``ReactiveSequence``: every tick re-checks all children from the first.
 
     Use it to guard a long action with conditions: if an earlier child fails while a later one
     is RUNNING, the later one is halted (INVALID). This is py_trees' sequence *without* memory.
     """
 
-    def __init__(
-        self,
-        name: str = "ReactiveSequence",
-        children: list[Behaviour] | None = None,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(
-            name=name, memory=False, children=children, behaviour_class_name=behaviour_class_name
-        )
+    MEMORY = False
 
 
-class Fallback(_Builtin, py_trees.composites.Selector, register=False):
+class Fallback(_Composite, py_trees.composites.Selector, register=False):
     """BT.CPP ``Fallback``: tick children in order until one succeeds (how recovery is written).
 
     A RUNNING child is resumed on the next tick without re-trying the children that already
     failed. This is py_trees' selector *with* memory.
     """
 
-    def __init__(
-        self,
-        name: str = "Fallback",
-        children: list[Behaviour] | None = None,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(name=name, memory=True, children=children, behaviour_class_name=behaviour_class_name)
+    MEMORY = True
 
 
-class ReactiveFallback(_Builtin, py_trees.composites.Selector, register=False):
+class ReactiveFallback(_Composite, py_trees.composites.Selector, register=False):
     """BT.CPP ``ReactiveFallback``: every tick re-tries the children from the first.
 
     If a higher-priority child succeeds or runs while a lower one is RUNNING, the lower one is
     halted (INVALID). This is py_trees' selector *without* memory.
     """
 
-    def __init__(
-        self,
-        name: str = "ReactiveFallback",
-        children: list[Behaviour] | None = None,
-        *,
-        context: object | None = None,
-        behaviour_class_name: str | None = None,
-    ) -> None:
-        super().__init__(
-            name=name, memory=False, children=children, behaviour_class_name=behaviour_class_name
-        )
+    MEMORY = False
 
 
 ##############################################################################

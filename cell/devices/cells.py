@@ -11,7 +11,7 @@ The devices themselves are the protocols of :mod:`cell.devices.interfaces`;
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import KW_ONLY, dataclass
 from typing import Any
 
 from cell.devices.clock import Clock
@@ -19,21 +19,21 @@ from cell.devices.interfaces import Arm, Cutter, HolderRack, LoadCells, PaperFee
 from cell.devices.lifecycle import close_devices, open_devices
 
 
+@dataclass
 class Cell(ABC):
     """What every cell has and does: devices on one clock, attempts, halting, opening and closing.
 
-    A subclass is a dataclass that declares the attributes below as its own fields (with
-    ``kind``, ``fault_counts``, ``random_streams`` and ``run_seed`` defaulted, after its devices)
-    and says which of its devices are :attr:`arms` and which it opens (:attr:`devices`). This
-    base is no dataclass, so that its fields do not come before a subclass's: the cells'
-    constructors take their devices first.
+    A subclass is a dataclass that declares its devices (and their poses) as fields and says
+    which of them are :attr:`arms` and which it opens (:attr:`devices`). The fields here are
+    keyword-only, so that a cell's constructor takes the clock and then its devices first.
     """
 
     clock: Clock
-    kind: str  #: "sim", "real" or "mixed" (the cell file's ``kind``)
-    fault_counts: dict[str, int] | None  #: simulated cells: faults injected so far, by kind
-    random_streams: tuple[Any, ...]  #: simulated devices' streams, re-keyed per build attempt
-    run_seed: int
+    _: KW_ONLY
+    kind: str = "sim"  #: "sim", "real" or "mixed" (the cell file's ``kind``)
+    fault_counts: dict[str, int] | None = None  #: simulated cells: faults injected so far, by kind
+    random_streams: tuple[Any, ...] = ()  #: simulated devices' streams, re-keyed per build attempt
+    run_seed: int = 0
 
     @property
     @abstractmethod
@@ -72,7 +72,6 @@ class GripperCell(Cell):
     along x there, so its pulled corners are ``corner_offset_mm`` either side in x.
     """
 
-    clock: Clock
     left_arm: Arm
     right_arm: Arm
     cutter: Cutter
@@ -82,10 +81,6 @@ class GripperCell(Cell):
     corner_offset_mm: float = 53.88
     bin_pose: Pose = Pose(150.0, -350.0, 120.0)
     object_size_cm: float = 5.0
-    kind: str = "sim"
-    fault_counts: dict[str, int] | None = None
-    random_streams: tuple[Any, ...] = ()
-    run_seed: int = 0
 
     @property
     def arms(self) -> tuple[Arm, ...]:
@@ -102,7 +97,6 @@ class GripperCell(Cell):
 class AirplaneCell(Cell):
     """The devices of the airplane cell, and the clock they run on."""
 
-    clock: Clock
     folder: Arm
     presser: Arm
     feeder: PaperFeeder
@@ -112,10 +106,6 @@ class AirplaneCell(Cell):
     table_z_mm: float = 0.0
     bin_pose: Pose = Pose(150.0, -350.0, 120.0)
     throw_pose: Pose = Pose(0.0, 0.0, 450.0)
-    kind: str = "sim"
-    fault_counts: dict[str, int] | None = None
-    random_streams: tuple[Any, ...] = ()
-    run_seed: int = 0
 
     @property
     def arms(self) -> tuple[Arm, ...]:

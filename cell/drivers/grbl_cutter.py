@@ -187,21 +187,17 @@ class GrblCutter(SerialLineDevice):
         timeouts += (homing_timeout_s,)
         if min(timeouts) <= 0 or wake_delay_s < 0:
             raise ValueError("timeouts and intervals must be positive")
-        self.port = port
-        self.baud = baud
-        self.name = name
+        super().__init__(port, baud, name, read_timeout_s)
         self.wake_delay_s = wake_delay_s
         self.reply_timeout_s = reply_timeout_s
         self.status_interval_s = status_interval_s
         self.hold_timeout_s = hold_timeout_s
-        self.read_timeout_s = read_timeout_s
         self.reset_timeout_s = reset_timeout_s
         self.homing = homing
         self.homing_timeout_s = homing_timeout_s
         self.version: str | None = None  #: the newest banner's ``Grbl 1.1h`` (None until one is seen)
         self.messages: deque[str] = deque(maxlen=50)  #: GRBL's ``[MSG:...]`` and other feedback lines
         self.work_offset: tuple[float, ...] | None = None  #: the newest ``WCO`` GRBL reported (mm)
-        self._serial: serial.SerialBase | None = None
         self._reader: threading.Thread | None = None
         self._worker: threading.Thread | None = None
         self._job_handle: CommandHandle | None = None

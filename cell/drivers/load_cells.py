@@ -219,9 +219,7 @@ class SerialLoadCells(SerialLineDevice):
             raise ValueError(f"rate_check is 'fail', 'warn' or 'off', got {rate_check!r}")
         if rate_check_samples < 3 or resync_lines < 2:
             raise ValueError("rate_check_samples must be at least 3 and resync_lines at least 2")
-        self.port = port
-        self.baud = baud
-        self.name = name
+        super().__init__(port, baud, name, read_timeout_s)
         self.sample_timeout_s = sample_timeout_s
         self.open_timeout_s = open_timeout_s
         self.expected_rate_hz = expected_rate_hz
@@ -229,10 +227,8 @@ class SerialLoadCells(SerialLineDevice):
         self.rate_check = rate_check
         self.rate_check_samples = rate_check_samples
         self.resync_lines = resync_lines
-        self.read_timeout_s = read_timeout_s
         self._calibration = calibration
         self._lock = threading.Lock()
-        self._serial: serial.SerialBase | None = None
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self._synced = threading.Event()

@@ -32,20 +32,25 @@ from cell.devices.handles import DeviceFault
 class SerialLineDevice:
     """The port's lifecycle, once for every serial line driver: open, close, ``with``, :attr:`is_open`.
 
-    A subclass sets :attr:`DISCONNECTED` (the fault kind of a port that cannot be opened), keeps
-    ``port``, ``baud``, ``name`` and ``read_timeout_s`` as attributes and the open port in
-    ``_serial`` (``None`` while closed), and implements :meth:`open` and :meth:`close` with
-    :meth:`_open_port` and :meth:`_close_port`.
+    A subclass sets :attr:`DISCONNECTED` (the fault kind of a port that cannot be opened), calls
+    this constructor, keeps the open port in ``_serial`` (``None`` while closed), and implements
+    :meth:`open` and :meth:`close` with :meth:`_open_port` and :meth:`_close_port`.
     """
 
     #: ``DeviceFault.kind`` raised when the port cannot be opened, e.g. ``"cutter_disconnected"``.
     DISCONNECTED: ClassVar[str]
 
-    port: str
-    baud: int
-    name: str
-    read_timeout_s: float
-    _serial: serial.SerialBase | None
+    def __init__(self, port: str, baud: int, name: str, read_timeout_s: float) -> None:
+        """The device on ``port`` (a path or a pyserial URL) at ``baud``, called ``name`` in faults and logs.
+
+        ``read_timeout_s``: how long one ``read()`` of the port waits, so that a reader thread
+        sees a stop request within it. Nothing is opened yet.
+        """
+        self.port = port
+        self.baud = baud
+        self.name = name
+        self.read_timeout_s = read_timeout_s
+        self._serial: serial.SerialBase | None = None
 
     def open(self) -> None:
         """Open the port and make the device ready (the subclass's)."""
