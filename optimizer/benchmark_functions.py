@@ -4,7 +4,7 @@ The simulated cell cannot say how far a strategy is from the best design; a test
 known global minimum ``f*`` can. The functions are BoTorch's
 (:mod:`botorch.test_functions.synthetic`, evaluated in float64 with ``evaluate_true``), not ours,
 grouped in families of landscape, so that a setting can be chosen on some families and scored on
-another (leave-one-family-out, :func:`cell.runtime.bench.leave_one_family_out`):
+another (leave-one-family-out, :func:`cell.runtime.function_suite.leave_one_family_out`):
 
 ==============  ===========================================================================
 family          functions (dimension)
