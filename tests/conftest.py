@@ -88,6 +88,7 @@ SERVICE_OF_FIXTURE = {
     "study": "postgres",
     "start_printer": "ippeveprinter",
     "small_disk": "tmpfs",
+    "browser_off_machine": "netns",
 }
 
 

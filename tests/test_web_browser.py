@@ -6,19 +6,36 @@ reload (the trials done and the running node change); "stop after this trial" is
 the run ends paused once its trial in progress is recorded, and resumes from the command line.
 Nothing downloads a browser: without ``chromium`` and ``chromium-driver`` (apt) the test is
 skipped with the reason, and fails where CI is set (``.ci/run`` installs them).
+
+Off the machine (:func:`tests.web_processes.off_machine_address`: a dashboard bound to an address
+that is not loopback, in a network namespace whose only device is its loopback), the page is
+read-only without the token, a stop forged from the page without it is refused and changes
+nothing, and the page opened with the token stops the run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from cell.runtime.stop_request import STOP_REQUEST_FILE
 from tests.helpers import WAIT_S, unavailable
-from tests.web_processes import CLI, dashboard, killed_if_left, start_run, status_of, tick_log_line
+from tests.web_processes import (
+    CLI,
+    dashboard,
+    killed_if_left,
+    off_machine_address,
+    start_run,
+    status_of,
+    tick_log_line,
+)
 
 pytestmark = pytest.mark.slow(seconds=70)
 
@@ -28,9 +45,9 @@ CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 SCREENSHOTS = os.environ.get("PAPERBOT_SCREENSHOTS")  # a folder: the test also saves its screenshots there
 
 
-@pytest.fixture
-def browser():
-    """Headless Chromium (the system's), or a skip with the reason (a failure under CI)."""
+@contextlib.contextmanager
+def chromium() -> Iterator[Any]:
+    """Headless Chromium (the system's) under Selenium, or a skip with the reason (a failure under CI)."""
     if CHROMIUM is None or not Path(CHROMIUM).exists() or not Path(CHROMEDRIVER).exists():
         unavailable(
             "Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)"
@@ -55,6 +72,20 @@ def browser():
         yield driver
     finally:
         driver.quit()
+
+
+@pytest.fixture
+def browser():
+    """A headless Chromium on this machine's network."""
+    with chromium() as driver:
+        yield driver
+
+
+@pytest.fixture
+def browser_off_machine():
+    """A headless Chromium and the address of a dashboard off the machine, in a network namespace of their own."""
+    with off_machine_address() as address, chromium() as driver:
+        yield driver, address
 
 
 def waiting(driver):
@@ -121,3 +152,40 @@ def test_the_run_page_follows_the_run_live_and_stops_it_after_the_trial(browser,
     )
     assert resumed.returncode == 0, resumed.stderr
     assert status_of(run_dir)["state"] == "completed"
+
+
+STOP_WITHOUT_TOKEN = """
+const done = arguments[arguments.length - 1];
+fetch(arguments[0], {method: "POST", body: new URLSearchParams({after_trial: "1"})})
+    .then(async (answer) => done([answer.status, await answer.text()]))
+    .catch((error) => done([0, String(error)]));
+"""
+
+
+def test_off_the_machine_the_page_is_read_only_without_the_token_and_the_token_stops_the_run(
+    browser_off_machine, tmp_path
+):
+    browser, address = browser_off_machine
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    run_dir = runs / "night"
+    wait = waiting(browser)
+    with killed_if_left(start_run(run_dir, trials=3, sim_speed=10)) as proc:
+        tick_log_line(run_dir, proc, event="run_started")
+        with dashboard(runs, address) as (base, token):
+            browser.get(f"{base}/run/night")
+            wait.until(lambda d: text_of(d, "trials-done"))  # the live page, read
+            assert not browser.find_elements("id", "stop-after-trial"), "controls shown without the token"
+            assert "Read-only: the controls need the dashboard's token" in browser.page_source
+            assert token not in browser.page_source
+            status, answer = browser.execute_async_script(STOP_WITHOUT_TOKEN, f"{base}/run/night/stop")
+            assert (status, answer) == (403, "the controls need the dashboard's token")
+            assert not (run_dir / STOP_REQUEST_FILE).exists() and proc.poll() is None
+            assert status_of(run_dir)["state"] == "running"
+            browser.get(f"{base}/run/night?token={token}")
+            wait.until(lambda d: d.find_elements("id", "stop-after-trial")).pop().click()
+            wait.until(lambda d: "stop once the trial in progress is recorded" in text_of(d, "notice"))
+            proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 130
+    after = status_of(run_dir)
+    assert after["state"] == "paused" and "after the trial" in after["reason"]
