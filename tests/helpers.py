@@ -76,8 +76,15 @@ POLL_S = 0.005
 T = TypeVar("T")
 
 
-def wait_until(predicate: Callable[[], T], what: str = "", timeout_s: float = WAIT_S) -> T:
-    """Poll ``predicate`` until it returns something true and return that; AssertionError naming ``what`` at the ceiling."""
+def wait_until(
+    predicate: Callable[[], T], what: str = "", timeout_s: float = WAIT_S, poll_s: float = POLL_S
+) -> T:
+    """Poll ``predicate`` until it returns something true and return that; AssertionError naming ``what`` at the ceiling.
+
+    ``poll_s``: the pause between looks; longer for a predicate that costs the machine something
+    (one that opens a database connection each time would otherwise load the very processes it
+    waits on).
+    """
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
@@ -85,7 +92,7 @@ def wait_until(predicate: Callable[[], T], what: str = "", timeout_s: float = WA
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"still waiting after {timeout_s:g} s for {what or predicate!r}")
-        time.sleep(POLL_S)
+        time.sleep(poll_s)
 
 
 def wait_for(handle: CommandHandle, timeout_s: float = WAIT_S) -> HandleState:

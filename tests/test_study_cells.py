@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -23,15 +24,18 @@ from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.postgres import PostgresTrialStore
 from optimizer.stores.rules import StoreError
-from tests.helpers import WAIT_S, wait_until
+from tests.helpers import WAIT_S, T, wait_until
 from tests.link_proxy import LinkProxy
 from tests.postgres_server import admin, free_port, server_fixtures
 
 pytestmark = [pytest.mark.slow(seconds=110), pytest.mark.postgres]
 
 #: The ceiling on a wait for cell processes to get somewhere (start, import torch, run trials): only a
-#: guard against a hang, long because a loaded machine runs several such processes at once.
-PROCESSES_S = 300.0
+#: guard against a hang, long because a loaded machine runs several such processes at once (three
+#: cells importing torch beside three CPU burners and a Ray bench took over 300 s).
+PROCESSES_S = 900.0
+#: How often a wait on the cells looks again: each look may open a connection to the study's server.
+STUDY_POLL_S = 0.2
 HOST = "127.0.0.212"  # this file's own loopback address
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -92,6 +96,19 @@ def none_ended(procs: list[subprocess.Popen]) -> None:
                 f"events:\n{_last_ticks(proc)}\nits stderr:\n{_stderr(proc)}",
                 pytrace=False,
             )
+
+
+def cells_wait_until(cells: list[subprocess.Popen], predicate: Callable[[], T], what: str) -> T:
+    """:func:`wait_until` with :data:`PROCESSES_S`, looking every :data:`STUDY_POLL_S`; at the ceiling the failure shows every cell's last tick events and stderr."""
+    try:
+        return wait_until(predicate, what, PROCESSES_S, poll_s=STUDY_POLL_S)
+    except AssertionError as exc:
+        shown = "\n".join(
+            f"cell {proc.args[proc.args.index('--cell-name') + 1]} (running: {proc.poll() is None}), its last "
+            f"tick events:\n{_last_ticks(proc)}\nits stderr:\n{_stderr(proc)}"
+            for proc in cells
+        )
+        pytest.fail(f"{exc}\n{shown}", pytrace=False)
 
 
 def finished(proc: subprocess.Popen, timeout: float = PROCESSES_S) -> str:
@@ -203,8 +220,8 @@ def test_a_cell_killed_mid_trial_leaves_it_to_its_own_resume_and_the_study_loses
             return None
         return current if current is not None and current.state == "building" and current.trial > 2 else None
 
-    caught = wait_until(
-        b_building_a_trial_past_the_second, "cell b to be building a trial past the second", PROCESSES_S
+    caught = cells_wait_until(
+        [a, b], b_building_a_trial_past_the_second, "cell b to be building a trial past the second"
     )
     b.send_signal(signal.SIGKILL)
     b.wait()
@@ -289,8 +306,8 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
             return sum(t.state == "completed" for t in trials)
 
         # three cell processes start (each imports torch) and run: minutes on a loaded machine
-        wait_until(
-            lambda: completed_so_far() >= 3, "three trials completed, with every cell at work", PROCESSES_S
+        cells_wait_until(
+            cells, lambda: completed_so_far() >= 3, "three trials completed, with every cell at work"
         )
         proxy.cut()
         # every cell notices, parks and tries to reconnect at least once while the link is down
@@ -301,10 +318,10 @@ def test_a_dropped_link_parks_the_cells_until_the_server_answers_and_nothing_is_
             return ticks.exists() and bool(tick_events(tmp_path / name, "store_still_lost"))
 
         for name in "abc":
-            wait_until(
+            cells_wait_until(
+                cells,
                 lambda name=name: failed_a_reconnect(name),
                 f"cell {name} to fail a reconnect while the link is cut",
-                PROCESSES_S,
             )
         proxy.restore()
         for proc in cells:
