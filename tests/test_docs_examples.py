@@ -10,12 +10,20 @@ shows them), in order (``...`` alone skips lines, and a line's ``...`` ends what
 from machine to machine (the tree ticks on while the simulated clock waits for the camera
 pipeline), and the page says so: numbers are compared masked, and a tick the page names
 in a later command is replaced by the tick the run really had on the line the page shows.
+
+The real-cell page's dry run (two xArm controller emulators in the background, ``cell check
+--connect``, one trial) is run as written too, in a network namespace of the test's own
+(:mod:`tests.network_namespace`), so that the page's addresses and port 502 are nobody else's.
+The page's other blocks (the gripper's dry run, whose pseudo-terminal paths the emulators
+choose) and the commands of the other pages (an overnight run, a study on a lab's server) are
+parsed with the real argument parser by ``tests/test_docs_site.py``.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -23,9 +31,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import unavailable
+from tests.helpers import WAIT_S, unavailable, wait_until
+from tests.network_namespace import private_network
 
-pytestmark = pytest.mark.slow(seconds=60)
+pytestmark = pytest.mark.slow(seconds=100)
 
 REPO = Path(__file__).resolve().parents[1]
 #: (file, the section of it that is run or None for the whole page, the session it belongs to)
@@ -157,3 +166,65 @@ def test_the_readme_tour_getting_started_debugging_and_tree_editing_work_as_writ
     assert (tmp_path / "debugging" / "runs" / "faulty.btlog").is_file() and (
         tmp_path / "debugging" / "runs" / "faulty-report" / "report.md"
     ).is_file()
+
+
+#: The real-cell page's dry run on two xArm controller emulators: its first code block, and the
+#: line it shows ``cell check --connect`` printing for the folding arm.
+REAL_CELL_PAGE = "docs/real-cell.md"
+REAL_CELL_BLOCK_AFTER = "Try it against two controller emulators"
+REAL_CELL_SHOWN_AFTER = "`cell check --connect` prints, per device, what answered:"
+
+
+def paperbot_command(line: str) -> list[str]:
+    """A page's ``paperbot ...`` line as this interpreter's command (the venv's ``paperbot``, whatever PATH says)."""
+    words = shlex.split(line)
+    assert words[0] == "paperbot", line
+    return [sys.executable, "-m", "cell.runtime.cli", *words[1:]]
+
+
+@pytest.mark.port502
+@pytest.mark.netns
+def test_the_real_cell_pages_dry_run_on_two_emulated_xarms_works_as_written(tmp_path):
+    """The page's four lines, in order: two emulators in the background, ``cell check --connect``, one trial.
+
+    Run inside a network namespace of the test's own, so the page's 127.0.0.21 and .22 (port 502)
+    are nobody else's. A line ending in ``&`` is started in the background and, as at a terminal,
+    the next line comes once it has printed its first line (the emulator listening).
+    """
+    text = (REPO / REAL_CELL_PAGE).read_text()
+    lang, lines = blocks(text[text.index(REAL_CELL_BLOCK_AFTER) :])[0]
+    shown = text[text.index(REAL_CELL_SHOWN_AFTER) :].split("`")[3]
+    assert lang == "" and len(lines) == 4 and shown.startswith("folder "), (lines, shown)
+    (tmp_path / "cell").symlink_to(REPO / "cell")  # the page's paths are relative to the repository
+    background: list[subprocess.Popen] = []
+    outputs: dict[str, str] = {}
+    with private_network():
+        try:
+            for n, line in enumerate(lines):
+                if line.endswith(" &"):
+                    log = tmp_path / f"background{n}.log"
+                    with log.open("w") as sink:
+                        proc = subprocess.Popen(
+                            paperbot_command(line[:-2]), cwd=tmp_path, stdout=sink, stderr=subprocess.STDOUT
+                        )
+                    background.append(proc)
+                    wait_until(
+                        lambda log=log, proc=proc: proc.poll() is None and log.read_text().strip(),
+                        f"{line!r} to say it listens",
+                    )
+                    outputs[line] = log.read_text()
+                    continue
+                result = subprocess.run(
+                    paperbot_command(line), cwd=tmp_path, capture_output=True, text=True, timeout=WAIT_S * 5
+                )
+                assert result.returncode == 0, f"{line}\n{result.stdout}\n{result.stderr}"
+                outputs[line] = result.stdout + result.stderr
+        finally:
+            for proc in background:
+                proc.terminate()
+                proc.wait(timeout=WAIT_S)
+    first, second, check, run = lines
+    assert "on 127.0.0.21: commands :502" in outputs[first] and "on 127.0.0.22" in outputs[second]
+    assert masked(shown) in [masked(line) for line in outputs[check].splitlines()], outputs[check]
+    assert "state      completed (all planned trials completed)" in outputs[run], outputs[run]
+    assert "trials     1/1 completed, 0 failed" in outputs[run], outputs[run]

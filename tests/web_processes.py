@@ -7,16 +7,13 @@ line, an answer) with :data:`tests.helpers.WAIT_S` as their ceiling.
 A dashboard bound off loopback is tried without leaving the machine (:func:`off_machine_address`):
 in a network namespace of the test's own, an address that is no loopback address (10.231.0.1)
 is put on the namespace's loopback device, so the dashboard sees a client off the machine while
-every packet stays on that device, and the namespace has no route anywhere else.
+every packet stays on that device (:mod:`tests.network_namespace`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
-import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -29,7 +26,8 @@ import httpx
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.status import run_status
 from cell.runtime.web.token import TOKEN_FILE
-from tests.helpers import unavailable, wait_until
+from tests.helpers import wait_until
+from tests.network_namespace import private_network
 
 CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
@@ -120,37 +118,15 @@ def dashboard(runs: Path, host: str) -> Iterator[tuple[str, str]]:
         proc.communicate(timeout=60)
 
 
-CLONE_NEWNET = 0x40000000  #: unshare(2)/setns(2): the network namespace
 OFF_MACHINE_ADDRESS = "10.231.0.1"  #: no loopback address, yet only ever on a private loopback device
 
 
 @contextlib.contextmanager
 def off_machine_address(address: str = OFF_MACHINE_ADDRESS) -> Iterator[str]:
-    """The calling thread in a new network namespace with ``address`` on its loopback device, until the block ends.
+    """A private network namespace (:func:`tests.network_namespace.private_network`) with ``address`` on its loopback.
 
-    Processes started inside the block (``paperbot serve``, the browser) share the namespace; a
-    dashboard bound to ``address`` takes its clients for clients off the machine (the address is
-    not in 127.0.0.0/8), yet nothing can leave: the namespace's only device is its loopback.
-    Needs root (CAP_SYS_ADMIN) and ``ip`` (iproute2); without them the test is skipped with the
-    reason (a failure under CI, which runs as root). On leaving, the thread returns to the
-    namespace it came from.
+    A dashboard bound to ``address`` there takes its clients for clients off the machine (the
+    address is not in 127.0.0.0/8), yet nothing can leave the namespace.
     """
-    ip = shutil.which("ip") or next((p for p in ("/usr/sbin/ip", "/sbin/ip") if os.path.exists(p)), None)
-    if ip is None:
-        unavailable("iproute2's ip is not installed (apt-get install iproute2)")
-    libc = ctypes.CDLL(None, use_errno=True)
-    original = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
-    try:
-        if libc.unshare(CLONE_NEWNET) != 0:
-            unavailable(
-                f"a network namespace of the test's own needs root: {os.strerror(ctypes.get_errno())}"
-            )
-        try:
-            for command in (["link", "set", "lo", "up"], ["addr", "add", f"{address}/32", "dev", "lo"]):
-                subprocess.run([ip, *command], check=True, capture_output=True, timeout=60)
-            yield address
-        finally:
-            if libc.setns(original, CLONE_NEWNET) != 0:
-                raise OSError(ctypes.get_errno(), "could not return to the test's network namespace")
-    finally:
-        os.close(original)
+    with private_network(address):
+        yield address
