@@ -224,6 +224,11 @@ class BtcppTree:
     nodes: tuple[BtcppNode, ...]
     uid_of: Mapping[str, int]
     """py_trees name (the tick log's ``node``) -> UID."""
+    by_instance: tuple[int, ...] = ()
+    """Every UID, subtree instance by instance in the order they were instantiated (``Tree::subtrees``),
+    each instance's nodes in creation order, a SubTree node in its parent's instance: the order of
+    ``subtree->nodes`` over ``tree.subtrees``, in which BT.CPP's ``Groot2Publisher`` lays out its
+    status buffer (:mod:`cell.runtime.groot2_publisher`)."""
 
 
 def btcpp_tree(tree_file: Path, registry: Mapping[str, type] | None = None) -> BtcppTree:
@@ -263,7 +268,8 @@ def btcpp_tree(tree_file: Path, registry: Mapping[str, type] | None = None) -> B
             f"{tree_file}: {len(builder.nodes)} nodes; a .btlog transition holds a 16-bit UID (at most {MAX_UID})"
         )
     uid_of = {node.log_path: node.uid for node in builder.nodes if node.log_path is not None}
-    return BtcppTree(xml=builder.xml(), nodes=tuple(builder.nodes), uid_of=uid_of)
+    by_instance = tuple(uid for members in builder.members for uid in members)
+    return BtcppTree(xml=builder.xml(), nodes=tuple(builder.nodes), uid_of=uid_of, by_instance=by_instance)
 
 
 def _is_port_name(name: str) -> bool:
@@ -289,6 +295,7 @@ class _Instantiation:
         self.nodes: list[BtcppNode] = []
         self.out = ET.Element("root", {"BTCPP_format": "4"})
         self._instances: list[ET.Element] = []
+        self.members: list[list[int]] = []  #: each instance's UIDs, instances in instantiation order
 
     def run(self) -> None:
         main = self.source.get("main_tree_to_execute") or next(iter(self.trees))
@@ -298,15 +305,24 @@ class _Instantiation:
         """``recursivelyCreateSubtree``: a new instance element, then its nodes from its root."""
         instance = ET.SubElement(self.out, "BehaviorTree", {"ID": tree_id, "_fullpath": instance_path})
         self._instances.append(instance)
+        members: list[int] = []
+        self.members.append(members)
         root_element = next(iter(self.trees[tree_id]))
         prefix = f"{instance_path}/" if instance_path else ""
-        self._create(root_element, instance, prefix, instance_path, log_prefix)
+        self._create(root_element, instance, prefix, instance_path, log_prefix, members)
 
     def _create(
-        self, element: ET.Element, parent: ET.Element, prefix: str, instance_path: str, log_prefix: str
+        self,
+        element: ET.Element,
+        parent: ET.Element,
+        prefix: str,
+        instance_path: str,
+        log_prefix: str,
+        members: list[int],
     ) -> None:
         """``createNodeFromXML`` and the recursion of ``recursiveStep``: pre-order, subtrees in place."""
         uid = len(self.nodes) + 1
+        members.append(uid)
         tag = element.tag
         is_subtree = tag == _SUBTREE_TAG
         type_id = element.get("ID", "") if is_subtree else tag
@@ -339,7 +355,7 @@ class _Instantiation:
         attributes.update((k, v) for k, v in element.attrib.items() if k in _PRE_POST_CONDITIONS)
         out = ET.SubElement(parent, tag, attributes)
         for child in element:
-            self._create(child, out, prefix, instance_path, log_name)
+            self._create(child, out, prefix, instance_path, log_name, members)
 
     def _defaults(self, tag: str, given: Mapping[str, str]) -> dict[str, str]:
         """The model's defaults for ports the element leaves out, as ``createNodeFromXML`` adds them."""
