@@ -45,22 +45,31 @@ class CliError(Exception):
 # -- run and resume -------------------------------------------------------------------------------
 
 
-def _execute(
-    run: RunDirectory, quiet: bool, skill_lines: bool | None = None, heading: str | None = None
-) -> int:
+def _execute(run: RunDirectory, args: argparse.Namespace, heading: str | None = None) -> int:
     """Run a session of ``run`` with its progress shown; ``heading`` is said once the session has started."""
+    from cell.runtime.groot2_publisher import Groot2Error
     from cell.runtime.progress import RunProgress
     from cell.runtime.session import CellOpenError, execute
 
+    quiet, skill_lines = args.quiet, args.skill_lines
     config = run.read()
     progress = RunProgress(
         int(config["trials_planned"]), quiet, skill_lines=skill_lines, task=config["task"], heading=heading
     )
     try:
-        outcome = execute(run, on_tick=progress, on_tree=lambda root: _started(progress, root))
+        outcome = execute(
+            run,
+            on_tick=progress,
+            on_tree=lambda root: _started(progress, root),
+            groot2_port=args.groot2_port,
+            groot2_host=args.groot2_host,
+        )
     except CellOpenError as exc:
         print(f"paperbot: {exc}; nothing moved: fix it, then 'paperbot resume {run.path}'", file=sys.stderr)
         return EXIT_CELL
+    except Groot2Error as exc:
+        print(f"paperbot: {exc}; nothing moved: 'paperbot resume {run.path}' starts it", file=sys.stderr)
+        return EXIT_USAGE
     finally:
         progress.close()
     status = run_status(run)
@@ -98,7 +107,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _run(args)
 
 
+def _require_groot2(args: argparse.Namespace) -> None:
+    """``--groot2-port`` without pyzmq: one line, before anything is made or moves."""
+    if args.groot2_port is not None:
+        from cell.runtime.groot2_publisher import Groot2Error, require_pyzmq
+
+        try:
+            require_pyzmq()
+        except Groot2Error as exc:
+            raise CliError(str(exc)) from None
+
+
 def _run(args: argparse.Namespace) -> int:
+    _require_groot2(args)
     run_dir = _early_run_dir(args)
     marker, made, run = None, None, None
     if run_dir is not None:
@@ -111,7 +132,7 @@ def _run(args: argparse.Namespace) -> int:
             if marker is not None:
                 clear_starting(marker, None if (marker.parent / RUN_FILE).exists() else made)
         print(f"run directory: {run.path}", file=sys.stderr)
-        return _execute(run, args.quiet, args.skill_lines)
+        return _execute(run, args)
     except startup_signals.StartUpInterrupted:
         # no tick ran, so no trial began: what this command made goes, as if it never started
         gone = made if made is not None else (run.path if run is not None else None)
@@ -149,6 +170,7 @@ def _plan(args: argparse.Namespace, run_dir: Path | None) -> RunDirectory:
 
 def cmd_resume(args: argparse.Namespace) -> int:
     """``paperbot resume``."""
+    _require_groot2(args)
     run = RunDirectory.open(args.run_dir)
     status = run_status(run)
     if status["state"] == "completed":  # resuming is idempotent, so a restart loop can always call it
@@ -156,7 +178,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
         print(f"{run.path}: run already completed; nothing to resume", file=sys.stderr)
         return EXIT_OK
     with output_may_go():  # as for run
-        return _execute(run, args.quiet, args.skill_lines, heading=resume_line(status))
+        return _execute(run, args, heading=resume_line(status))
 
 
 def resume_line(status: dict[str, Any]) -> str:

@@ -26,6 +26,26 @@ def _skill_lines_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _groot2_options(parser: argparse.ArgumentParser) -> None:
+    """``--groot2-port``/``--groot2-host`` of ``run`` and ``resume``: Groot2 watches the run live."""
+    parser.add_argument(
+        "--groot2-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="serve the tree and its live node statuses to Groot2's monitor, as a BT.CPP program's "
+        "Groot2Publisher does: requests on PORT, publisher on PORT+1 (BT.CPP's default is 1667); "
+        "read-only, off the tick (pip install 'paperbot[groot2]')",
+    )
+    parser.add_argument(
+        "--groot2-host",
+        default="127.0.0.1",
+        metavar="ADDRESS",
+        help="with --groot2-port: the address to bind (default 127.0.0.1, this machine only); another "
+        "address, or 0.0.0.0, exposes the tree and its statuses to that network, without a password",
+    )
+
+
 _BAD_NUMBER = re.compile(r"argument (\S+): invalid (int|float) value: (.*)")
 
 
@@ -135,6 +155,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     )
     run.add_argument("--quiet", action="store_true", help="no progress output")
     _skill_lines_option(run)
+    _groot2_options(run)
     run.set_defaults(func=commands["cmd_run"])
 
     resume = sub.add_parser(
@@ -145,6 +166,7 @@ def build_parser(commands: Mapping[str, Command]) -> argparse.ArgumentParser:
     resume.add_argument("run_dir")
     resume.add_argument("--quiet", action="store_true")
     _skill_lines_option(resume)
+    _groot2_options(resume)
     resume.set_defaults(func=commands["cmd_resume"])
 
     status = sub.add_parser(

@@ -31,6 +31,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import py_trees
 from py_trees.common import Status
@@ -43,6 +44,9 @@ from cell.runtime.ticklog import TickLog
 from optimizer.stores.postgres_connection import StudyConnectionError
 from skills.base import Skill
 from skills.context import SkillContext
+
+if TYPE_CHECKING:
+    from cell.runtime.groot2_publisher import Groot2Publisher
 
 PARK_TIMEOUT_S = 120.0
 STORE_RETRY_FIRST_S = 1.0
@@ -83,6 +87,7 @@ class Runner:
         sim_speed: float | None = None,
         wall: WallClock | None = None,
         stop_request: Path | None = None,
+        groot2: Groot2Publisher | None = None,
     ) -> None:
         """Prepare to tick ``root`` every ``tick_period_s`` seconds of the cell's clock.
 
@@ -93,6 +98,9 @@ class Runner:
         clock whose sleeps only move it on. What a tick costs is measured on the real clock
         whatever ``wall`` is. ``stop_request``: the file whose appearance asks the run to stop once
         the trial in progress is recorded (:mod:`cell.runtime.stop_request`; None: not watched).
+        ``groot2``: a publisher Groot2 watches the run through (:mod:`cell.runtime.groot2_publisher`),
+        handed the statuses after each tick (a snapshot, no I/O on the tick) and closed when the
+        session's ticking ends, however it ends.
         """
         self.root = root
         self.context = context
@@ -104,6 +112,9 @@ class Runner:
         self.wall = wall if wall is not None else WallClock()
         self.stop = StopSignals(lambda: _haltable(context.cell))
         self.stop_request = StopRequestWatcher(stop_request)
+        self.groot2 = groot2
+        if groot2 is not None:
+            groot2.watch(root)
         self.longest_tick_s = 0.0  #: the longest tick of this session, wall seconds (the tick never waits)
         tick_log.attach(root, lambda: context.current_trial)
 
@@ -167,6 +178,8 @@ class Runner:
                 try:
                     ctx.store_worker.raise_if_failed()  # a posted store change that failed: as if it failed here
                     self.tick_log.tick(self.tick, self.root, ctx.sim_time)
+                    if self.groot2 is not None:
+                        self.groot2.offer()
                     overhead += time.monotonic() - tick_started
                     if self.on_tick is not None:
                         self.on_tick(self.tick)
@@ -258,6 +271,8 @@ class Runner:
         finally:
             self.stop.__exit__(None, None, None)
             self.stop_request.close()
+            if self.groot2 is not None:
+                self.groot2.close()
         with contextlib.suppress(OSError):
             self.tick_log.event("run_ended", tick=self.tick, state=outcome_state, reason=reason)
         outcome = RunOutcome(

@@ -21,7 +21,7 @@ import contextlib
 import sqlite3
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import py_trees
 
@@ -50,6 +50,9 @@ from optimizer.stores.rules import StoreError, TrialStoreBase
 from optimizer.stores.sqlite import TrialStore
 from skills.context import IMAGE_MODES, SkillContext
 
+if TYPE_CHECKING:
+    from cell.runtime.groot2_publisher import Groot2Publisher
+
 __all__ = [
     "WEIGHTS_FILE",
     "WORKERS_CLOSE_S",
@@ -77,11 +80,17 @@ def execute(
     run: RunDirectory | str | Path,
     on_tick: Callable[[SkillContext, int], None] | None = None,
     on_tree: Callable[[py_trees.behaviour.Behaviour], None] | None = None,
+    groot2_port: int | None = None,
+    groot2_host: str = "127.0.0.1",
 ) -> RunOutcome:
     """Run (or resume) the run in ``run`` until it completes, is stopped, or aborts.
 
     ``on_tick(context, tick)`` is called after every tick, ``on_tree(root)`` once with the tree
     before the first (progress displays use both; neither may change the run).
+
+    ``groot2_port``: serve the tree and its live statuses to Groot2 on that port of ``groot2_host``
+    (and publish on the next), for the session (:mod:`cell.runtime.groot2_publisher`); bound
+    before the session is recorded, so an address in use (Groot2Error) changes nothing.
 
     What the xArm SDK logs during the session (its ``[SDK][ERROR]...`` lines, from its own
     threads) goes to the tick log as ``sdk_log`` events, not to the terminal
@@ -95,8 +104,19 @@ def execute(
     kind = "run" if not run.read().get("sessions") else "resume"
     lock = run.lock(kind)
     try:
-        with SdkLogRoute() as sdk_log:
-            return _execute_session(run, kind, on_tick, on_tree, sdk_log)
+        with SdkLogRoute() as sdk_log, contextlib.ExitStack() as resources:
+
+            def open_groot2(tree_file: Path) -> Groot2Publisher | None:
+                """The session's publisher, closed on every way out of it (None: not asked for)."""
+                if groot2_port is None:
+                    return None
+                from cell.runtime.btlog_export import btcpp_tree
+                from cell.runtime.groot2_publisher import Groot2Publisher
+
+                publisher = Groot2Publisher(btcpp_tree(tree_file), groot2_port, groot2_host)
+                return resources.enter_context(publisher)
+
+            return _execute_session(run, kind, on_tick, on_tree, sdk_log, open_groot2)
     finally:
         lock.release()
 
@@ -115,8 +135,12 @@ def _execute_session(
     on_tick: Callable[[SkillContext, int], None] | None,
     on_tree: Callable[[py_trees.behaviour.Behaviour], None] | None = None,
     sdk_log: SdkLogRoute | None = None,
+    open_groot2: Callable[[Path], Groot2Publisher | None] | None = None,
 ) -> RunOutcome:
-    """One session of a run, under its lock; ``sdk_log`` holds what the xArm SDK logs meanwhile."""
+    """One session of a run, under its lock; ``sdk_log`` holds what the xArm SDK logs meanwhile.
+
+    ``open_groot2(tree_file)`` gives the publisher Groot2 watches the session through, or None.
+    """
     run.check_store(clear_unborn=True)
     config = run.read()
     tree_file = (
@@ -130,6 +154,7 @@ def _execute_session(
             "start a new run for the edited tree"
         )
     tree = validate_tree_file(tree_file)
+    groot2 = open_groot2(tree_file) if open_groot2 is not None else None  # bound before anything is recorded
     # everything run.json names is read and checked before the session is recorded: a refusal changes nothing
     cell_config = cell_config_from_record(config["cell"])
     images = config.get("images", "all")  # runs made before --images kept every image
@@ -214,6 +239,7 @@ def _execute_session(
         on_tick=after_tick,
         sim_speed=config.get("sim_speed"),
         stop_request=run.path / STOP_REQUEST_FILE,
+        groot2=groot2,
     )
     if on_tree is not None:
         on_tree(root)
