@@ -2,6 +2,7 @@
 
 - A manual clock (:class:`ManualClock`) for an emulator that takes one: time moves only when the
   test says, and :meth:`ManualClock.settle` waits until the emulator's own thread has run a turn.
+  A wall clock for the runner (:class:`SteppingWallClock`) whose sleeps only move it on.
 - Waiting. A test never sleeps for a fixed time and then asserts: it waits on the event itself (a
   command handle resolved, a state an emulator reports, a row in the store, a line in a log),
   polling it (:func:`wait_until`, :func:`wait_for`). The ceiling :data:`WAIT_S` only keeps a
@@ -32,6 +33,7 @@ import py_trees
 import pytest
 from py_trees.common import Status
 
+from cell.devices.clock import WallClock
 from cell.devices.fault_rates import FaultRates
 from cell.devices.handles import CommandHandle, HandleState
 from cell.factory import build_airplane_cell
@@ -161,6 +163,25 @@ class ManualClock:
         finally:
             stop.set()
             thread.join()
+
+
+class SteppingWallClock(WallClock):
+    """A wall clock whose ``sleep`` only moves it on: the runner's waits take no real time."""
+
+    def __init__(self, start: float = 5000.0) -> None:
+        self._now = start
+        self._lock = threading.Lock()
+        self.slept = 0.0
+
+    def now(self) -> float:
+        with self._lock:
+            return self._now
+
+    def sleep(self, seconds: float) -> None:
+        with self._lock:
+            self._now += seconds
+            self.slept += seconds
+        time.sleep(0)  # let the other threads run, as a real sleep does
 
 
 # -- a service this machine lacks ---------------------------------------------------------------------

@@ -11,10 +11,7 @@ following reconnects fail a given number of times, as a server that is down for 
 from __future__ import annotations
 
 import json
-import threading
-import time
 
-from cell.devices.clock import WallClock
 from cell.factory import build_airplane_cell
 from cell.runtime.runner import STORE_RETRY_FIRST_S, Runner
 from cell.runtime.ticklog import TickLog
@@ -24,27 +21,9 @@ from optimizer.spaces import get_space
 from optimizer.stores.postgres_connection import StudyConnectionError
 from optimizer.stores.sqlite import TrialStore
 from skills.context import SkillContext
+from tests.helpers import SteppingWallClock
 from trees.loader import load_tree
 from trees.registry import TASK_TREES, skill_nodes
-
-
-class SteppingWallClock(WallClock):
-    """A wall clock whose ``sleep`` only moves it on: the runner's waits take no real time."""
-
-    def __init__(self, start: float = 5000.0) -> None:
-        self._now = start
-        self._lock = threading.Lock()
-        self.slept = 0.0
-
-    def now(self) -> float:
-        with self._lock:
-            return self._now
-
-    def sleep(self, seconds: float) -> None:
-        with self._lock:
-            self._now += seconds
-            self.slept += seconds
-        time.sleep(0)  # let the other threads run, as a real sleep does
 
 
 class StudyDownForAWhile(TrialStore):
