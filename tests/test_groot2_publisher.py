@@ -14,6 +14,7 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from cell.runtime import cli
 from cell.runtime.btlog_export import MAGIC, btcpp_tree, export_btlog
 from skills.base import Skill
 from tests.helpers import POLL_S, SteppingWallClock, finished_run, unavailable, wait_until
-from tests.test_tick_never_waits import TICKS_WHILE_STALLED, Gate, TickCounter, gate_once
+from tests.test_tick_never_waits import TICKS_WHILE_STALLED, Gate, gate_once
 from tests.web_processes import CLI, free_port, killed_if_left
 from trees.registry import TASK_TREES
 
@@ -247,6 +248,28 @@ COUNTING_TREE = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
+class HeldTicks:
+    """``on_tick``: counts the ticks while ``gate`` holds its call (not after its deadline let it go), then opens it."""
+
+    def __init__(self, gate: Gate) -> None:
+        self.gate = gate
+        self.released = threading.Event()
+        self.while_held = 0
+        hold = gate.hold
+
+        def held() -> None:
+            hold()
+            self.released.set()
+
+        gate.hold = held
+
+    def __call__(self, _ctx, _tick: int) -> None:
+        if self.gate.entered.is_set() and not self.released.is_set() and not self.gate.opened.is_set():
+            self.while_held += 1
+            if self.while_held >= TICKS_WHILE_STALLED:
+                self.gate.opened.set()
+
+
 def _counting_tree(tmp_path: Path) -> Path:
     tmp_path.mkdir()
     tree_file = tmp_path / "counting.xml"
@@ -318,7 +341,7 @@ def test_a_client_that_never_reads_or_none_at_all_leaves_the_tick_alone(tmp_path
     # thread held on its first answer: the tree ticks on meanwhile, and as often as without
     gate = Gate()
     gate_once(monkeypatch, Groot2Publisher, "answer", gate)
-    counter = TickCounter(gate)
+    counter = HeldTicks(gate)
     tree_file = _counting_tree(tmp_path / "never-reads")
     port = free_ports(HOST)
     served = publisher(tree_file, port)
@@ -336,7 +359,8 @@ def test_a_client_that_never_reads_or_none_at_all_leaves_the_tick_alone(tmp_path
         rude.close(linger=0)
         context.term()
     assert gate.threads == ["groot2-publisher"]  # the publisher's own thread answered, not the tick
-    assert counter.while_held >= TICKS_WHILE_STALLED
+    assert counter.while_held >= TICKS_WHILE_STALLED  # ticks went by while the answer was held
+    assert gate.opened.is_set()  # and it was they that opened the gate, not its deadline
 
 
 def test_without_pyzmq_run_says_how_to_install_it_in_one_line_and_makes_nothing(
