@@ -26,11 +26,24 @@ def _skill_lines_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _groot2_port(text: str) -> int:
+    """A port Groot2 can have, and the one after it: 1..65534."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= port <= 65534:
+        raise argparse.ArgumentTypeError(
+            f"{port}: must be 1..65534 (the publisher binds it and the port after it)"
+        )
+    return port
+
+
 def _groot2_options(parser: argparse.ArgumentParser) -> None:
     """``--groot2-port``/``--groot2-host`` of ``run`` and ``resume``: Groot2 watches the run live."""
     parser.add_argument(
         "--groot2-port",
-        type=int,
+        type=_groot2_port,
         default=None,
         metavar="PORT",
         help="serve the tree and its live node statuses to Groot2's monitor, as a BT.CPP program's "
