@@ -183,14 +183,15 @@ def test_the_dashboard_reads_a_read_only_run_directory(runs, tmp_path):
 
 
 def test_only_files_inside_the_run_directory_are_served(runs, tmp_path):
+    # the links go into a copy: the module's run is shared, and a link loop in it would break a copy of it
+    shared = runs
+    runs = tmp_path / "runs"
+    shutil.copytree(shared / "night", runs / "night")
     run = runs / "night"
     secret = tmp_path / "secret.txt"
     secret.write_text("not the run's")
-    (run / "out_link").unlink(missing_ok=True)
     (run / "out_link").symlink_to(secret)
-    (run / "in_link").unlink(missing_ok=True)
     (run / "in_link").symlink_to(run / "run.json")
-    (run / "loop").unlink(missing_ok=True)
     (run / "loop").symlink_to(run / "loop")
     assert inside(run, "run.json") == (run / "run.json").resolve()
     assert inside(run, "in_link") == (run / "run.json").resolve()  # a link that stays inside
