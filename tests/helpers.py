@@ -294,3 +294,43 @@ def tick_until_done(node, ctx, max_ticks: int = 5000, period: float = 0.1) -> St
             concurrent.futures.wait(held, timeout=period)
         ctx.cell.clock.advance(period)
     raise AssertionError(f"{node.name} still RUNNING after {max_ticks} ticks: {node.feedback_message}")
+
+
+# -- a call held on a gate the test opens ------------------------------------------------------------
+
+
+GATE_S = 30.0
+"""A gated call waits this long at most: the stall of a study whose server stopped answering."""
+
+TICKS_WHILE_STALLED = 20
+"""How many ticks the test sees go by while the gated call is held before it opens the gate."""
+
+
+class Gate:
+    """A call that blocks, on whichever thread makes it, until the test opens the gate (or GATE_S)."""
+
+    def __init__(self) -> None:
+        self.entered = threading.Event()
+        self.opened = threading.Event()
+        self.released = threading.Event()  # the held call went on (opened, or at GATE_S)
+        self.threads: list[str] = []
+        self.held_at: float | None = None
+
+    def hold(self) -> None:
+        self.threads.append(threading.current_thread().name)
+        self.held_at = time.monotonic()
+        self.entered.set()
+        self.opened.wait(GATE_S)
+        self.released.set()
+
+
+def gate_once(monkeypatch, owner: type, method: str, gate: Gate) -> None:
+    """Make the first call of ``owner.method`` wait on ``gate``, then do what it does."""
+    original = getattr(owner, method)
+
+    def gated(self, *args, **kwargs):
+        if not gate.entered.is_set():
+            gate.hold()
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(owner, method, gated)

@@ -24,8 +24,16 @@ from py_trees.common import Status
 from cell.runtime import cli
 from cell.runtime.btlog_export import MAGIC, btcpp_tree, export_btlog
 from skills.base import Skill
-from tests.helpers import POLL_S, SteppingWallClock, finished_run, unavailable, wait_until
-from tests.test_tick_never_waits import TICKS_WHILE_STALLED, Gate, gate_once
+from tests.helpers import (
+    POLL_S,
+    TICKS_WHILE_STALLED,
+    Gate,
+    SteppingWallClock,
+    finished_run,
+    gate_once,
+    unavailable,
+    wait_until,
+)
 from tests.web_processes import CLI, free_port, killed_if_left
 from trees.registry import TASK_TREES
 

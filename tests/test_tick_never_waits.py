@@ -21,52 +21,23 @@ from cell.runtime.status import run_status
 from cell.runtime.stop_signals import StopSignals
 from cell.vision.landing import LandingMeasurement
 from optimizer.stores.sqlite import TrialStore
+from tests.helpers import GATE_S, TICKS_WHILE_STALLED, Gate, gate_once
 from tests.test_real_cell import quick_cell
-
-GATE_S = 30.0
-"""A gated call waits this long at most: the stall of a study whose server stopped answering."""
-
-TICKS_WHILE_STALLED = 20
-"""How many ticks the test sees go by while the gated call is held before it opens the gate."""
-
-
-class Gate:
-    """A call that blocks, on whichever thread makes it, until the test opens the gate (or GATE_S)."""
-
-    def __init__(self) -> None:
-        self.entered = threading.Event()
-        self.opened = threading.Event()
-        self.threads: list[str] = []
-        self.held_at: float | None = None
-
-    def hold(self) -> None:
-        self.threads.append(threading.current_thread().name)
-        self.held_at = time.monotonic()
-        self.entered.set()
-        self.opened.wait(GATE_S)
-
-
-def gate_once(monkeypatch, owner: type, method: str, gate: Gate) -> None:
-    """Make the first call of ``owner.method`` wait on ``gate``, then do what it does."""
-    original = getattr(owner, method)
-
-    def gated(self, *args, **kwargs):
-        if not gate.entered.is_set():
-            gate.hold()
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(owner, method, gated)
 
 
 class TickCounter:
-    """``on_tick``: counts the ticks that begin while ``gate`` holds its call, and opens it after enough."""
+    """``on_tick``: counts the ticks that begin while ``gate`` holds its call, and opens it after enough.
+
+    Only while the call is really held: a call let go at :data:`GATE_S` (the gate never opened,
+    because the ticks did not come) ends the count, so ticks after it do not pass for ticks beside it.
+    """
 
     def __init__(self, gate: Gate) -> None:
         self.gate = gate
         self.while_held = 0
 
     def __call__(self, _ctx, _tick: int) -> None:
-        if self.gate.entered.is_set() and not self.gate.opened.is_set():
+        if self.gate.entered.is_set() and not self.gate.released.is_set() and not self.gate.opened.is_set():
             self.while_held += 1
             if self.while_held >= TICKS_WHILE_STALLED:
                 self.gate.opened.set()

@@ -159,6 +159,15 @@ class Runner:
         failed = [h for h in handles if h.state is not HandleState.DONE]
         return "arms parked" if not failed else f"parking failed: {failed[0].fault}"
 
+    def _a_trial_began(self, trial_when_done: int | None) -> bool:
+        """Whether a trial is in progress that began after a stop after the trial was due (see :meth:`run`).
+
+        The tick's own trial number (set when a proposal is committed, on the tick thread) is
+        compared, not only the store worker's view, which may not show a proposal made a moment ago.
+        """
+        ctx = self.context
+        return ctx.current_trial != trial_when_done or ctx.store_worker.view.in_progress is not None
+
     # -- main loop --------------------------------------------------------------------------------
 
     def run(self) -> RunOutcome:
@@ -170,6 +179,7 @@ class Runner:
         wall_start, sim_start = self.wall.now(), ctx.clock.now()
         overhead = 0.0
         finishing: set[str] | None = None
+        trial_when_done: int | None = None  # the tick's trial when the stop after the trial began finishing
         outcome_state, reason = "", ""
         try:
             while True:
@@ -236,6 +246,7 @@ class Runner:
                 if self.stop.count == 1 or (trial_done and finishing is None):
                     if finishing is None:
                         finishing = _running_skills(self.root)
+                        trial_when_done = ctx.current_trial
                         self.tick_log.event(
                             "signal",
                             tick=self.tick,
@@ -243,6 +254,22 @@ class Runner:
                             action="finish running skill, park, pause",
                             running=sorted(finishing),
                         )
+                if (
+                    finishing is not None
+                    and not (finishing & _running_skills(self.root))
+                    and self.stop.count == 0
+                    and self._a_trial_began(trial_when_done)
+                ):
+                    # a skill that was finishing began the next trial (a proposal): a stop after the
+                    # trial must not pause inside it, so it waits for that trial to be recorded too
+                    after_trial = _finished(ctx.store_worker.view.counts) + 1
+                    finishing = None
+                    self.tick_log.event(
+                        "stop_after_trial",
+                        tick=self.tick,
+                        reason="a trial began while the running skills finished: stop after it",
+                        trial=ctx.current_trial,
+                    )
                 if finishing is not None and not (finishing & _running_skills(self.root)):
                     self._halt_tree()
                     parked = self.park_arms()
