@@ -13,7 +13,7 @@ import pytest
 from cell.runtime.rundir import RunDirError
 from cell.runtime.stop_request import STOP_REQUEST_FILE, StopRequestWatcher, request_stop
 from optimizer.stores.sqlite import TrialStore
-from tests.helpers import finished_run, wait_until
+from tests.helpers import Gate, finished_run, wait_until
 
 
 def test_the_watcher_sees_a_request_made_during_the_session_and_clears_it_at_both_ends(tmp_path):
@@ -59,3 +59,47 @@ def test_a_run_held_on_another_host_is_stopped_there(finished, tmp_path):
     with pytest.raises(RunDirError, match="runs on cell-2 \\(process 4242\\): run 'paperbot stop' there"):
         request_stop(run_dir, after_trial=True)
     assert not (run_dir / STOP_REQUEST_FILE).exists()
+
+
+def test_a_request_between_trials_waits_for_the_trial_the_running_skill_begins(tmp_path, monkeypatch):
+    """The request comes while the next trial's proposal is in flight: the run pauses after that trial, not inside it.
+
+    The second proposal's commit is held on a gate (the store's worker thread) while the request
+    file is written and seen; the gate opens on the next tick. The skill then finishing is the
+    proposal, which begins trial 2: pausing once it ends would leave trial 2 in progress.
+    """
+    from cell.runtime.session import execute, plan_run
+
+    gate = Gate()
+    original = TrialStore.propose
+    proposals = []
+
+    def propose(self, *args, **kwargs):
+        proposals.append(1)
+        if len(proposals) == 2:
+            gate.hold()
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(TrialStore, "propose", propose)
+    watchers: list[StopRequestWatcher] = []
+    start = StopRequestWatcher.start
+    monkeypatch.setattr(StopRequestWatcher, "start", lambda self: (watchers.append(self), start(self))[1])
+    run = plan_run("airplane", trials=3, optimizer="random", seed=3, run_dir=tmp_path / "run")
+    seen_at: list[int] = []
+
+    def on_tick(_ctx, tick: int) -> None:
+        if gate.entered.is_set() and not seen_at:
+            (run.path / STOP_REQUEST_FILE).write_text("{}")
+            wait_until(lambda: watchers[0].requested, "the runner's watcher to see the request")
+            seen_at.append(tick)
+        elif seen_at and not gate.opened.is_set():
+            gate.opened.set()  # the runner took the request at the tick it was seen
+
+    outcome = execute(run, on_tick=on_tick)
+    assert outcome.state == "paused" and "after the trial" in outcome.reason, outcome
+    store = TrialStore(run.store_file)
+    try:
+        assert [(r.trial, r.state) for r in store.trials()] == [(1, "completed"), (2, "completed")]
+        assert store.in_progress() is None
+    finally:
+        store.close()
