@@ -10,13 +10,13 @@ from __future__ import annotations
 import queue
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
+from tests.helpers import CLI
+
 REPO = Path(__file__).resolve().parents[1]
 WAIT_S = 30.0  #: the longest wait for an event (a line, an exit), on a loaded 2-core machine
 

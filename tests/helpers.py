@@ -24,6 +24,8 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import os
+import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -67,6 +69,17 @@ ALIAS_BOMB_YAML = "".join(
     for before, name in zip(["", *"abcdef"], "abcdefg", strict=True)
 )
 """Seven lines of YAML whose aliases, nine to a level, expand to millions of values."""
+
+CLI = [sys.executable, "-m", "cell.runtime.cli"]
+"""``paperbot`` as this interpreter runs it (the venv's, whatever PATH says): the tests' command line."""
+
+
+def free_port(host: str) -> int:
+    """A TCP port on ``host`` that nothing listens on now."""
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return int(probe.getsockname()[1])
+
 
 WAIT_S = 120.0
 """The ceiling on any wait for an event in a test: only a guard against hanging for ever (a loaded

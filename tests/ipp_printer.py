@@ -38,7 +38,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import unavailable
+from tests.helpers import free_port, unavailable
 
 SBIN = ("/usr/sbin", "/usr/local/sbin", "/sbin")  # ippeveprinter lives in sbin, often not on a user's PATH
 START_TIMEOUT_S = 10.0
@@ -64,12 +64,6 @@ def _tool(name: str) -> str | None:
 
 
 _unavailable = unavailable  # a missing printer emulator skips, or fails under CI
-
-
-def _free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as probe:
-        probe.bind((host, 0))
-        return int(probe.getsockname()[1])
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -158,7 +152,7 @@ def start_printer(system_bus: str, tmp_path: Path) -> Iterator[Callable[..., Pri
     def start(command: str, formats: str | None = None) -> Printer:
         problem = "no output"
         for _attempt in range(3):  # a free port may be taken on ::1, or between probe and bind
-            port = _free_port()
+            port = free_port("127.0.0.1")
             spool, log = tmp_path / f"spool-{port}", tmp_path / f"ippeveprinter-{port}.log"
             spool.mkdir()
             args = [str(exe), "-r", "off", "-n", "localhost", "-p", str(port), "-d", str(spool), "-k"]

@@ -14,7 +14,6 @@ import os
 import pwd
 import shutil
 import signal
-import socket
 import subprocess
 import tempfile
 from collections.abc import Iterator
@@ -25,7 +24,7 @@ from typing import Any
 import pytest
 
 from optimizer.stores.postgres_connection import INSTALL_HINT
-from tests.helpers import unavailable
+from tests.helpers import free_port, unavailable
 
 START_TIMEOUT_S = 30
 
@@ -37,13 +36,6 @@ def postgres_bin_dir() -> Path | None:
         return Path(found).resolve().parent
     versions = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"), key=lambda p: int(p.parts[-3]))
     return versions[-1].parent if versions else None
-
-
-def free_port(host: str) -> int:
-    """A TCP port on ``host`` that nothing listens on now."""
-    with socket.socket() as probe:
-        probe.bind((host, 0))
-        return int(probe.getsockname()[1])
 
 
 @dataclass

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import WAIT_S, unavailable, wait_until
+from tests.helpers import CLI, WAIT_S, unavailable, wait_until
 from tests.network_namespace import private_network
 
 pytestmark = pytest.mark.slow(seconds=100)
@@ -179,7 +179,7 @@ def paperbot_command(line: str) -> list[str]:
     """A page's ``paperbot ...`` line as this interpreter's command (the venv's ``paperbot``, whatever PATH says)."""
     words = shlex.split(line)
     assert words[0] == "paperbot", line
-    return [sys.executable, "-m", "cell.runtime.cli", *words[1:]]
+    return [*CLI, *words[1:]]
 
 
 @pytest.mark.port502

@@ -30,11 +30,12 @@ from tests.helpers import (
     Gate,
     SteppingWallClock,
     finished_run,
+    free_port,
     gate_once,
     unavailable,
     wait_until,
 )
-from tests.web_processes import CLI, free_port, killed_if_left
+from tests.web_processes import CLI, killed_if_left
 from trees.registry import TASK_TREES
 
 try:

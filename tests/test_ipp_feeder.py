@@ -50,8 +50,8 @@ from cell.drivers.ipp_protocol import JOB_CANCELED, PRINTER_TAG, decode_response
 from cell.factory import build_airplane_cell
 from cell.tasks import load_cell_config
 from tests import ipp_printer
-from tests.helpers import wait_until
-from tests.ipp_printer import Printer, _free_port, _unavailable, print_command, script
+from tests.helpers import free_port, wait_until
+from tests.ipp_printer import Printer, _unavailable, print_command, script
 
 # The printer's fixtures (tests/ipp_printer.py), named in this module so that its tests can ask for them
 system_bus = ipp_printer.system_bus
@@ -283,7 +283,7 @@ def test_cell_file_ipp_feeder_entries(tmp_path):
 
 def test_an_unreachable_printer_is_a_one_line_open_error():
     host = own_loopback()
-    uri = f"ipp://{host}:{_free_port(host)}/ipp/print"  # nothing listens there
+    uri = f"ipp://{host}:{free_port(host)}/ipp/print"  # nothing listens there
     feeder = IppFeeder("feeder", IppFeederSettings(uri))
     with pytest.raises(DeviceOpenError) as err:
         feeder.open()

@@ -13,7 +13,6 @@ import json
 import logging
 import re
 import subprocess
-import sys
 from types import SimpleNamespace
 
 import py_trees
@@ -24,10 +23,8 @@ from rich.console import Console
 from cell.drivers.xarm_sdk_import import SdkLogRoute, quiet_sdk_import
 from cell.runtime.progress import RunProgress, SkillLines
 from skills.base import Skill
+from tests.helpers import CLI
 from tests.test_real_cell import TIME_SCALE, quick_cell
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
-
 
 # -- the skill lines of a small tree, without devices ---------------------------------------------
 

@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
 from cell.runtime.runner import Runner
 from cell.runtime.session import execute, plan_run
 from cell.runtime.tree_at_tick import TickNotInLog, render_tree, tree_at
-from tests.helpers import wait_until
+from tests.helpers import CLI, wait_until
 
 pytestmark = pytest.mark.slow(seconds=50)
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 @pytest.fixture

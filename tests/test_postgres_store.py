@@ -27,7 +27,8 @@ import pytest
 from optimizer.stores.postgres import PostgresTrialStore
 from optimizer.stores.postgres_connection import INSTALL_HINT, StudyConnectionError, study_name
 from optimizer.stores.sqlite import StoreError
-from tests.postgres_server import admin, free_port, server_fixtures
+from tests.helpers import free_port
+from tests.postgres_server import admin, server_fixtures
 from tests.test_store_contract import finish
 
 pytestmark = pytest.mark.slow(seconds=12)

@@ -5,14 +5,12 @@ from __future__ import annotations
 import io
 import re
 import subprocess
-import sys
 
 from rich.console import Console
 
 from cell.runtime.progress import BenchProgress, RunProgress
 from cell.runtime.session import execute, plan_run
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
+from tests.helpers import CLI
 
 
 def test_without_a_terminal_each_finished_trial_is_one_plain_line(tmp_path):

@@ -13,7 +13,6 @@ import json
 import re
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +33,10 @@ from cell.tasks import load_cell_config
 from optimizer.stores.sqlite import TrialStore
 from skills import Fold, HomeArms, LoadPaper
 from skills.design_ports import Side
-from tests.helpers import GOOD_DESIGN, bind, context_for, wait_for, wait_until
+from tests.helpers import CLI, GOOD_DESIGN, bind, context_for, wait_for, wait_until
 
 pytestmark = pytest.mark.device_emulators
 
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "two-xarms.yaml"
 TIME_SCALE = 4.0
 SPEED = 300.0

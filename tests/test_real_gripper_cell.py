@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import re
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -38,12 +37,11 @@ from cell.runtime.session import CellOpenError, execute, plan_run
 from cell.sheet.cut_pattern import cut_paths, to_gcode
 from optimizer.spaces.gripper import gripper4
 from optimizer.stores.sqlite import TrialStore
-from tests.helpers import wait_for
+from tests.helpers import CLI, wait_for
 from tests.sheet_spring import PULLED_N, SheetSpring
 
 pytestmark = pytest.mark.device_emulators
 
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "cell" / "examples" / "gripper-real.yaml"
 TIME_SCALE = 4.0
 #: The emulated board's own calibration: the file's slopes, and zero offsets the tare must find.

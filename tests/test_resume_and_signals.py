@@ -7,7 +7,6 @@ import random
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,10 +16,9 @@ from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import StoreError, TrialRecord, TrialStore, connect_readonly
+from tests.helpers import CLI
 
 pytestmark = pytest.mark.slow(seconds=120)
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 def start(args: list[str], cwd: Path) -> subprocess.Popen:

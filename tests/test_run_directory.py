@@ -7,7 +7,6 @@ import shutil
 import signal
 import sqlite3
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,12 +15,10 @@ from cell.runtime.rundir import RunDirectory, RunDirError
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import TrialStore
-from tests.helpers import wait_until
+from tests.helpers import CLI, wait_until
 from trees.registry import TASK_TREES
 
 pytestmark = pytest.mark.slow(seconds=80)
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -11,7 +11,6 @@ import select
 import shutil
 import signal
 import subprocess
-import sys
 import termios
 from pathlib import Path
 
@@ -23,9 +22,7 @@ from cell.runtime.runner import Runner, RunOutcome
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import TrialStore
-from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML, WAIT_S, wait_until
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
+from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML, CLI, WAIT_S, wait_until
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -24,9 +23,9 @@ from cell.runtime.session import PlanError, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.postgres import PostgresTrialStore
 from optimizer.stores.rules import StoreError
-from tests.helpers import WAIT_S, T, wait_until
+from tests.helpers import CLI, WAIT_S, T, free_port, wait_until
 from tests.link_proxy import LinkProxy
-from tests.postgres_server import admin, free_port, server_fixtures
+from tests.postgres_server import admin, server_fixtures
 
 pytestmark = [pytest.mark.slow(seconds=110), pytest.mark.postgres]
 
@@ -37,7 +36,6 @@ PROCESSES_S = 900.0
 #: How often a wait on the cells looks again: each look may open a connection to the study's server.
 STUDY_POLL_S = 0.2
 HOST = "127.0.0.212"  # this file's own loopback address
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 server, study = server_fixtures(HOST)

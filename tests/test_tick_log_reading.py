@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import random
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,8 +12,7 @@ import pytest
 from cell.runtime.session import execute, plan_run
 from cell.runtime.ticklog_index import TICKS_PER_ENTRY, index_path, read_index
 from cell.runtime.ticklog_reader import read_tick_log
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
+from tests.helpers import CLI
 
 
 def scan(log: Path) -> list[dict]:

@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import pytest
 
+from tests.helpers import CLI
 from trees.loader import load_tree
 from trees.outline import render_outline, to_dot, tree_outline
 from trees.registry import resolve_tree_file, skill_nodes
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 @pytest.mark.parametrize("task", ["airplane", "gripper"])

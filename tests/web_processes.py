@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import socket
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,10 +24,8 @@ import httpx
 from cell.runtime.rundir import RunDirectory
 from cell.runtime.status import run_status
 from cell.runtime.web.token import TOKEN_FILE
-from tests.helpers import wait_until
+from tests.helpers import CLI, free_port, wait_until
 from tests.network_namespace import private_network
-
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 
 
 def start_run(run_dir: Path, trials: int, seed: int = 2, sim_speed: float | None = 20.0) -> subprocess.Popen:
@@ -82,13 +78,6 @@ def tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields: Any) -> dict[
 def status_of(run_dir: Path) -> dict[str, Any]:
     """``paperbot status --json``'s object of the run."""
     return run_status(RunDirectory.open(run_dir))
-
-
-def free_port(host: str) -> int:
-    """A port free on ``host`` now."""
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
 
 
 @contextlib.contextmanager
