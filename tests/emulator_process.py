@@ -15,10 +15,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from tests.helpers import CLI
+from tests.helpers import CLI, WAIT_S
 
 REPO = Path(__file__).resolve().parents[1]
-WAIT_S = 30.0  #: the longest wait for an event (a line, an exit), on a loaded 2-core machine
 
 
 class EmulatorProcess:

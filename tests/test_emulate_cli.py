@@ -21,7 +21,8 @@ from cell.drivers.load_cells import LoadCellCalibration
 from cell.drivers.serial_lines import LineAssembler
 from cell.emulators.grbl import GrblFaultPlan
 from cell.emulators.hx711 import HX711FaultPlan, HX711Firmware
-from tests.emulator_process import CLI, REPO, WAIT_S, EmulatorProcess
+from tests.emulator_process import REPO, EmulatorProcess
+from tests.helpers import CLI, WAIT_S
 
 pytestmark = pytest.mark.device_emulators
 

@@ -26,14 +26,13 @@ from cell.emulators.xarm.pytest_plugin import next_loopback_address
 from cell.sheet.airplane_folds import HOLDER_GRIP_MM
 from skills import Fold, LoadPaper, Throw
 from skills.design_ports import Side
-from tests.emulator_process import CLI, REPO, EmulatorProcess, emulator_process
-from tests.helpers import GOOD_DESIGN, bind, settle, tick_until_done, wait_for, wait_until
+from tests.emulator_process import REPO, EmulatorProcess, emulator_process
+from tests.helpers import CLI, GOOD_DESIGN, WAIT_S, bind, settle, tick_until_done, wait_for, wait_until
 from tests.test_skills import build_plane
 
 xarm_wrapper = pytest.importorskip("xarm.wrapper")
 
 SCALE = 5.0  # the fingers move five times faster than on the real gripper
-WAIT_S = 30.0  # the longest wait for an event, on a loaded machine: a ceiling against hanging only
 HOLDER_WIDTH_PULSES = round(HOLDER_GRIP_MM * GRIPPER_PULSES_PER_MM)  # 79
 
 

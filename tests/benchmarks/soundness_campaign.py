@@ -59,10 +59,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository, 
 from cell.runtime.cli import main as paperbot  # noqa: E402
 from cell.runtime.session import execute, plan_run  # noqa: E402
 from optimizer.stores.sqlite import TrialStore  # noqa: E402
-from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML  # noqa: E402
+from tests.helpers import AIRPLANE_SIM_CELL_YAML, ALIAS_BOMB_YAML, CLI  # noqa: E402
 from trees.registry import TASK_TREES  # noqa: E402
 
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 EXAMPLE_CELL = Path(__file__).resolve().parents[2] / "cell" / "examples" / "two-xarms.yaml"
 SIM_CELL_YAML = """\
 name: sim-airplane

@@ -50,9 +50,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from optimizer.stores.postgres import PostgresTrialStore  # noqa: E402
 from optimizer.stores.sqlite import TrialStore  # noqa: E402
+from tests.helpers import CLI  # noqa: E402
 
 HOST = "127.0.0.213"  # the tests have .210 and .212, the store benchmark .211
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 GATE = [sys.executable, str(Path(__file__).resolve().parent / "ask_gate.py")]
 
 

@@ -28,9 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from optimizer.stores.postgres import PostgresTrialStore  # noqa: E402
 from optimizer.stores.rules import StoreError  # noqa: E402
+from tests.helpers import CLI  # noqa: E402
 
 HOST = "127.0.0.214"
-CLI = [sys.executable, "-m", "cell.runtime.cli"]
 CELLS = ("a", "b", "c")
 
 
