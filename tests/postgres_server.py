@@ -85,12 +85,14 @@ class ServerUnavailableError(Exception):
     """This machine cannot run a PostgreSQL server for us (the reason says what is missing)."""
 
 
-def start_server(host: str) -> Server:
+def start_server(host: str, superuser: str = "paperbot", host_auth: str = "trust") -> Server:
     """A new PostgreSQL server on ``host`` and a free port, its files in a new temporary directory.
 
-    Its one role is ``paperbot`` (trust authentication, loopback only). As root it runs as the
-    ``postgres`` system user. Raises ServerUnavailableError when that cannot be, RuntimeError when
-    initdb or the start fails. Stop it with ``stop()``, then remove ``root``.
+    Its one role is ``superuser`` (``paperbot`` by default), trusted on the server's Unix socket;
+    connections over loopback authenticate by ``host_auth`` (``trust`` by default; a lab's server
+    as Debian makes it has superuser ``postgres`` and ``scram-sha-256``, a password). As root it
+    runs as the ``postgres`` system user. Raises ServerUnavailableError when that cannot be,
+    RuntimeError when initdb or the start fails. Stop it with ``stop()``, then remove ``root``.
     """
     try:
         import psycopg  # noqa: F401
@@ -122,12 +124,12 @@ def start_server(host: str) -> Server:
     server = Server(host, free_port(host), root, bin_dir, as_user)
     try:
         made = server.tool(
-            "initdb", "-D", str(root / "data"), "-U", "paperbot", "-A", "trust", "-E", "UTF8", "--no-sync"
+            "initdb", "-D", str(root / "data"), "-U", superuser, "-A", "trust", "-E", "UTF8", "--no-sync"
         )
         if made.returncode != 0:
             raise RuntimeError(f"initdb failed: {made.stderr.strip()[-500:]}")
         hba = root / "data" / "pg_hba.conf"
-        hba.write_text("local all all trust\nhost all all 127.0.0.0/8 trust\n")
+        hba.write_text(f"local all all trust\nhost all all 127.0.0.0/8 {host_auth}\n")
         if owner is not None:
             os.chown(hba, owner.pw_uid, owner.pw_gid)
         for _ in range(3):  # the free port may be taken before the server binds it
@@ -161,10 +163,10 @@ def server_fixtures(host: str) -> tuple[Any, Any]:
     return server, study
 
 
-def running_server(host: str) -> Iterator[Server]:
-    """A started server on ``host`` for a module fixture (skips or fails the tests if it cannot be)."""
+def running_server(host: str, **options: str) -> Iterator[Server]:
+    """A started server on ``host`` for a fixture (skips or fails the tests if it cannot be); ``options``: start_server's."""
     try:
-        server = start_server(host)
+        server = start_server(host, **options)
     except ServerUnavailableError as exc:
         unavailable(str(exc))
     except RuntimeError as exc:
