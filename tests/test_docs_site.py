@@ -230,6 +230,41 @@ def test_a_bench_table_marker_is_the_table_the_bench_wrote_made_again_from_its_r
     assert "| airplane5 | grid | 2 |" in rendered
 
 
+def test_a_bench_table_of_two_records_is_the_table_of_both_benches_runs_under_both_commands(
+    tmp_path, monkeypatch
+):
+    from cell.runtime.bench import bench
+
+    for name, strategy in (("a", "random"), ("b", "grid")):
+        bench(
+            [strategy],
+            ["airplane5"],
+            [0],
+            trials=3,
+            workers=1,
+            out_dir=tmp_path / "results" / name,
+            command=name,
+        )
+    bench(
+        ["random", "grid"], ["airplane5"], [0], trials=3, workers=1, out_dir=tmp_path / "both", command="both"
+    )
+    hook = _bench_tables_hook()
+    monkeypatch.setattr(hook, "DOCS", tmp_path)
+    rendered = hook.on_page_markdown(
+        "<!-- bench-table: cell results/a/curves.json results/b/curves.json -->", 0, 0, 0
+    )
+    together = (tmp_path / "both" / "table.md").read_text().strip()
+
+    def figures(table: str) -> list[str]:  # the rows less their last column, the measured think time
+        return [line.rsplit(" | ", 1)[0] for line in table.split("\n")[1:]]
+
+    assert rendered.startswith("`a` and `b`\n") and figures(rendered) == figures(together)
+    with pytest.raises(ValueError, match="more than one"):
+        hook.on_page_markdown(
+            "<!-- bench-table: cell results/a/curves.json results/a/curves.json -->", 0, 0, 0
+        )
+
+
 def test_every_table_marker_in_the_docs_names_committed_records_and_renders():
     hook = _bench_tables_hook()
     markers = 0
@@ -237,7 +272,7 @@ def test_every_table_marker_in_the_docs_names_committed_records_and_renders():
         text = page.read_text()
         for found in [*hook.STUDY_TABLE.finditer(text), *hook.BENCH_TABLE.finditer(text)]:
             markers += 1
-            paths = found.group(1).split() if found.re is hook.STUDY_TABLE else [found.group(2)]
+            paths = (found.group(1) if found.re is hook.STUDY_TABLE else found.group(2)).split()
             for path in paths:
                 assert (REPO / "docs" / path).is_file(), f"{page.name}: {path} is not committed"
         rendered = hook.on_page_markdown(text, None, None, None)
