@@ -149,12 +149,16 @@ def test_fulltree_is_the_btlog_exports_xml_with_a_unique_uid_on_every_node(tmp_p
     assert uids == btlog_uids  # the live view and a replayed .btlog name the same nodes alike
 
 
-@pytest.fixture(scope="module")
-def live_run(tmp_path_factory):
-    """A real ``paperbot run airplane`` with ``--groot2-port``, as a process: (process, client, run dir)."""
+@pytest.fixture
+def live_run(tmp_path):
+    """A real ``paperbot run airplane`` with ``--groot2-port``, as a process: (process, client, run dir).
+
+    A run of each test's own: a test that waits for the run's end would leave a run shared by the
+    module ended for the tests after it (in a shuffled order, the test of the live statuses).
+    """
     if zmq is None:
         unavailable("pyzmq, the groot2 extra: pip install -e '.[groot2]'")
-    run_dir = tmp_path_factory.mktemp("groot2") / "run"
+    run_dir = tmp_path / "run"
     port = free_ports(HOST)
     args = ["run", "airplane", "--trials", "2", "--optimizer", "random", "--sim-speed", "20"]
     args += ["--groot2-port", str(port), "--groot2-host", HOST, "--run-dir", str(run_dir), "--quiet"]
