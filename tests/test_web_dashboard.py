@@ -439,7 +439,12 @@ def test_a_study_runs_page_shows_every_cell_side_by_side():
     }
     trials = [
         {"trial": 8, "state": "completed", "cell": "east", "design": {"release_deg": 20.0}},
-        {"trial": 9, "state": "building", "cell": "west", "design": {"left_fold_mm": 95.5, "release_deg": 30.0}},
+        {
+            "trial": 9,
+            "state": "building",
+            "cell": "west",
+            "design": {"left_fold_mm": 95.5, "release_deg": 30.0},
+        },
     ]
     shown = render.study(status, trials)
     assert "study lab" in shown and "cell west" in shown
@@ -463,7 +468,9 @@ def test_the_tree_picture_draws_every_node_coloured_by_status_and_the_running_br
     failed = NodeState("root.recover", "recover", "Sequence", status="FAILURE")
     root = NodeState("root", "root", "Fallback", [steps, failed], status="RUNNING")
     svg = render.tree_picture(root, ["root", "root.steps", "root.steps.throw"])
-    boxes = re.findall(r"<g data-path='([^']+)' data-status='([A-Z]+)'>.*?<rect [^>]*fill='([^']+)' ([^/]*)/>", svg)
+    boxes = re.findall(
+        r"<g data-path='([^']+)' data-status='([A-Z]+)'>.*?<rect [^>]*fill='([^']+)' ([^/]*)/>", svg
+    )
     assert [(path, status) for path, status, _, _ in boxes] == [
         ("root", "RUNNING"),
         ("root.steps", "RUNNING"),
