@@ -4,6 +4,7 @@ docs_dir: docs
 strict: true
 exclude_docs: |
   hooks/
+  results/*/table.md
 
 theme:
   name: material
