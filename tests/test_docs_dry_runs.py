@@ -9,7 +9,9 @@ else's and no packet leaves:
 - the gripper's: two xArm controllers, the GRBL and HX711 firmware emulators, the cell file
   pointed at the pseudo-terminals they printed (as the page tells the user), the check and one
   trial, then once more with the page's cutter fault;
-- the dashboard page's ``serve`` lines, and its stop lines on a run in progress.
+- the dashboard page's ``serve`` lines, and its stop lines on a run in progress;
+- the dashboard page's cost benchmark lines, on one trial and one run per setting (on the
+  benchmark's own loopback address, 127.0.0.232, outside a namespace).
 
 A line ending in ``&`` is started in the background and, as at a terminal, the next line comes
 once it has printed its first line.
@@ -25,7 +27,7 @@ from typing import Any
 
 import pytest
 
-from tests.docs_pages import REPO, blocks, masked, page_shell, paperbot_command, shell_lines
+from tests.docs_pages import REPO, blocks, masked, page_shell, paperbot_command, section, shell_lines
 from tests.helpers import WAIT_S, wait_until
 from tests.network_namespace import private_network
 
@@ -279,3 +281,44 @@ def test_the_browser_pages_serve_and_stop_commands_work_as_written(tmp_path):
         assert "paused" in status and "after the trial" in status, status
         finished = at_shell(resume, timeout_s=WAIT_S * 3)
         assert finished.returncode == 0 and "trials     3/3 completed" in finished.stdout, finished
+
+
+#: the dashboard page's measurements of what watching costs a run, and the block of their commands
+WEB_COST_SECTION = "## What it costs a run"
+WEB_COST_SCRIPT = "python tests/benchmarks/dashboard_cost.py"
+
+
+def test_the_browser_pages_cost_benchmark_lines_run_and_print_both_settings(tmp_path):
+    """Each ``dashboard_cost.py`` line of the page, on 1 trial and 1 run per setting: alone and watched, each a figure.
+
+    The page's figures are from its lines as written (more trials, more runs); here each line is
+    run small to show that it runs and prints what the page's table is made of: per setting, the
+    wall milliseconds per tick and the runner's overhead per tick, with the watchers it names.
+    """
+    import shlex
+    import shutil
+    import sys
+
+    from tests.helpers import unavailable
+
+    text = section((REPO / WEB_PAGE).read_text(), WEB_COST_SECTION)
+    (lines,) = [body for _, body in blocks(text) if body and body[0].startswith(WEB_COST_SCRIPT)]
+    assert len(lines) == 3 and all(line.startswith(WEB_COST_SCRIPT) for line in lines), lines
+    figure = r"\s+(\d+\.\d+)"
+    for line in lines:
+        words = shlex.split(line)
+        for option in ("--trials", "--repeats"):
+            words[words.index(option) + 1] = "1"
+        clients = words[words.index("--clients") + 1] if "--clients" in words else "sse"
+        if clients == "chromium" and not (shutil.which("chromium") and shutil.which("chromedriver")):
+            unavailable(
+                "Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)"
+            )
+        result = subprocess.run(
+            [sys.executable, *words[1:]], cwd=REPO, capture_output=True, text=True, timeout=WAIT_S * 3
+        )
+        assert result.returncode == 0, (line, result.stdout[-2000:], result.stderr[-2000:])
+        assert f"1 trials per run, 1 runs each, 3 {clients} watchers" in result.stdout, result.stdout
+        for setting in ("alone", "watched"):
+            row = re.search(rf"^{setting}{figure}{figure}$", result.stdout, re.M)
+            assert row and float(row.group(1)) > 0 and float(row.group(2)) > 0, (setting, result.stdout)

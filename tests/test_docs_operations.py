@@ -1,9 +1,9 @@
 """The overnight page, the study server's set-up, the Python API page and the plugin page, run as written.
 
 The overnight page's commands (``nohup``, ``status``, ``tail -f``, ``log --follow``, the systemd
-unit's command) and the study page's set-up (a role, a database, ``~/.pgpass``, a cell's run)
-are run on runs of three trials instead of the pages' 100; the API page's Python block is
-executed; the plugin page's commands are run and its code is checked against the example
+unit's command, the ``--images failed`` soak), the study page's two cells on one study and its
+set-up (a role, a database, ``~/.pgpass``, a cell's run) are run on runs of a few trials instead
+of the pages' 100 or 3000; the API page's Python block is executed; the plugin page's commands are run and its code is checked against the example
 package's own.
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from tests.docs_pages import REPO, blocks, page_shell, without_comments
+from tests.docs_pages import REPO, blocks, page_shell, paperbot_command, without_comments
 from tests.helpers import WAIT_S, unavailable, wait_until
 
 pytestmark = pytest.mark.slow(seconds=60)
@@ -128,6 +128,35 @@ def test_the_overnight_pages_commands_work_as_written_on_a_short_run(tmp_path):
     )
     assert first.returncode == 0 and "trials     3/3 completed" in first.stdout, first
     assert again.returncode == 0 and "nothing to resume" in again.stderr, again
+
+
+#: the overnight page's example of a long run that keeps its directory small
+SOAK_COMMAND = "paperbot run airplane --trials 3000 --images failed --run-dir runs/soak"
+
+
+def test_the_overnight_pages_soak_example_keeps_masks_and_no_frame_of_a_completed_trial(tmp_path):
+    """The page's ``--images failed`` example, on 2 trials instead of 3000: each completed trial keeps its masks only.
+
+    (That a trial which did not complete keeps its frames too is ``tests/test_run_edges.py``'s.)
+    """
+    text = (REPO / OVERNIGHT_PAGE).read_text()
+    assert f"`{SOAK_COMMAND}`" in text.replace("\n", " ")
+    result = subprocess.run(
+        paperbot_command(SOAK_COMMAND.replace("--trials 3000", "--trials 2")),
+        cwd=tmp_path,
+        env=page_shell(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+    )
+    assert result.returncode == 0, result
+    kept = {
+        folder.name: {file.name for file in folder.iterdir()}
+        for folder in (tmp_path / "runs" / "soak" / "trials").iterdir()
+    }
+    assert kept == {trial: {"landing_near_mask.png", "landing_far_mask.png"} for trial in ("0001", "0002")}, (
+        kept
+    )
 
 
 #: the study page's server set-up: the blocks after this heading
@@ -270,3 +299,65 @@ def test_the_plugin_pages_commands_and_code_are_the_example_packages(tmp_path):
         assert "\n".join(line.strip() for line in without_comments(lines)) in "\n".join(
             line.strip() for line in source.splitlines()
         ), lines
+
+
+#: the study page's first block: two cells on one study, then a cell's status
+STUDY_CELLS_HOST = "127.0.0.219"  # this test's own loopback address for the study's server
+STUDY_CELLS_TRIALS = "--trials 4"
+
+
+@pytest.mark.postgres
+def test_the_study_pages_two_cells_share_the_studys_trials_as_written(tmp_path):
+    """The page's first block: cell A and cell B at once on one study, then ``status`` of cell A.
+
+    ``db.lab:5432`` is a server of the test's own (role ``lab`` trusted, as a lab's server with
+    ``~/.pgpass`` behaves), the study's database ``wing`` made by the first cell, and the page's
+    ``--trials 100`` is 4: together the two cells complete exactly 4, and cell A's status shows
+    the study's counts and both cells' shares.
+    """
+    from tests.postgres_server import running_server
+
+    ((_, lines), *_) = blocks((REPO / STUDY_PAGE).read_text())
+    cells = [line for line in lines if line.startswith("paperbot run airplane --study ")]
+    (status_line,) = [line.split("#")[0].strip() for line in lines if line.startswith("paperbot status ")]
+    assert len(cells) == 2 and all("postgresql://lab@db.lab:5432/wing" in line for line in cells), lines
+    servers = running_server(STUDY_CELLS_HOST, superuser="lab")
+    server = next(servers)
+    try:
+
+        def as_typed(line: str) -> list[str]:
+            typed = line.replace("db.lab:5432", f"{server.host}:{server.port}")
+            return paperbot_command(typed.replace("--trials 100", STUDY_CELLS_TRIALS))
+
+        env = page_shell(tmp_path)
+        for name in ("PGPASSWORD", "PGPASSFILE", "PGHOST", "PGPORT", "PGUSER"):
+            env.pop(name, None)
+        logs = [tmp_path / f"cell-{n}.out" for n in range(len(cells))]
+        running = [
+            subprocess.Popen(
+                as_typed(line), cwd=tmp_path, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT
+            )
+            for line, log in zip(cells, logs, strict=True)
+        ]
+        try:
+            codes = [cell.wait(timeout=WAIT_S * 3) for cell in running]
+        finally:
+            for cell in running:
+                cell.kill() if cell.poll() is None else None
+        assert codes == [0, 0], [log.read_text()[-2000:] for log in logs]
+        status = subprocess.run(
+            paperbot_command(status_line),
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=WAIT_S,
+        )
+        assert status.returncode == 0, status
+        assert "trials     4/4 completed, 0 failed" in status.stdout, status.stdout
+        study = f"study      postgresql://lab@{server.host}:{server.port}/wing, as cell cell-a"
+        assert study in status.stdout, status.stdout
+        shares = dict(re.findall(r"^  cell     (cell-[ab]): (\d+) completed, 0 failed", status.stdout, re.M))
+        assert set(shares) == {"cell-a", "cell-b"} and sum(map(int, shares.values())) == 4, status.stdout
+    finally:
+        servers.close()

@@ -280,3 +280,51 @@ def test_every_table_marker_in_the_docs_names_committed_records_and_renders():
         for table_line in (line for line in rendered.splitlines() if line.startswith("| ")):
             assert "nan" not in table_line.split(" | "), f"{page.name}: {table_line}"
     assert markers >= 1  # the study page's table at least
+
+
+#: the site's preview command, as docs/index.md shows it (its comment gives the address)
+SERVE_LINE = re.compile(r"^mkdocs serve\s+# (http://[\d.]+:\d+), rebuilt on every edit$")
+
+
+@pytest.mark.netns
+@pytest.mark.slow(seconds=30)
+def test_mkdocs_serve_serves_the_site_at_the_address_the_index_and_readme_give(tmp_path):
+    """``mkdocs serve`` from the repository root, as the index page's block and the README say, serves the site there.
+
+    In a network namespace of the test's own, so that the pages' 127.0.0.1:8000 is nobody else's.
+    """
+    import subprocess
+    import sys
+    import urllib.error
+    import urllib.request
+
+    from tests.helpers import WAIT_S, unavailable, wait_until
+    from tests.network_namespace import private_network
+
+    index = (REPO / "docs" / "index.md").read_text()
+    (url,) = [found.group(1) for line in index.splitlines() if (found := SERVE_LINE.match(line))]
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert f"`mkdocs serve` (at {url})" in readme, url
+    mkdocs = Path(sys.executable).parent / "mkdocs"
+    if not mkdocs.exists():
+        unavailable("MkDocs is not installed (pip install -e '.[docs]')")
+
+    def page(path: str) -> str | None:
+        try:
+            with urllib.request.urlopen(url + path, timeout=10) as answer:
+                return answer.read().decode()
+        except (urllib.error.URLError, ConnectionError):
+            return None
+
+    log = tmp_path / "serve.log"
+    with private_network(), log.open("w") as sink:
+        serving = subprocess.Popen([mkdocs, "serve"], cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
+        try:
+            home = wait_until(lambda: page("/") or serving.poll() is not None, "the site to be served")
+            assert serving.poll() is None, log.read_text()
+            assert "<title>PaperBot cell controller</title>" in home, home[:500]
+            started = page("/getting-started/")
+            assert started is not None and "Getting started" in started, log.read_text()
+        finally:
+            serving.terminate()
+            serving.wait(timeout=WAIT_S)
