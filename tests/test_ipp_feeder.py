@@ -50,7 +50,7 @@ from cell.drivers.ipp_protocol import JOB_CANCELED, PRINTER_TAG, decode_response
 from cell.factory import build_airplane_cell
 from cell.tasks import load_cell_config
 from tests import ipp_printer
-from tests.helpers import free_port, wait_until
+from tests.helpers import free_port, wait_for, wait_until
 from tests.ipp_printer import Printer, _unavailable, print_command, script
 
 # The printer's fixtures (tests/ipp_printer.py), named in this module so that its tests can ask for them
@@ -65,15 +65,13 @@ def own_loopback() -> str:
     return f"127.0.2.{next(_next_address)}"
 
 
-def run(handle: CommandHandle, within_s: float = 10.0) -> HandleState:
-    """Poll ``handle`` as the tree does until it is resolved."""
-    deadline = time.monotonic() + within_s
-    while handle.poll() is HandleState.PENDING:
-        if time.monotonic() > deadline:
-            handle.cancel()
-            pytest.fail(f"{handle} still pending after {within_s} s")
-        time.sleep(0.02)
-    return handle.state
+def run(handle: CommandHandle) -> HandleState:
+    """Poll ``handle`` as the tree does until it is resolved (cancelled if it never is)."""
+    try:
+        return wait_for(handle)
+    except AssertionError:
+        handle.cancel()
+        raise
 
 
 def feeder_for(printer: Printer, **settings: object) -> IppFeeder:

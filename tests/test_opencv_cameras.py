@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import cv2
@@ -18,15 +17,15 @@ from cell.sim.airplane_folding import fold_plane
 from cell.sim.runway_render import PAPER_GREY, RunwayObject, SimCamera, person_outline, plane_outline
 from cell.tasks import load_cell_config
 from cell.vision.runway import standard_layout
+from tests.helpers import wait_for
 
 LAYOUT = standard_layout()
 PLANE = fold_plane(60.0, 40.0, 60.0, 40.0)
 
 
-def wait(handle: CommandHandle, timeout_s: float = 10.0) -> CommandHandle:
-    deadline = time.monotonic() + timeout_s
-    while handle.poll() is HandleState.PENDING and time.monotonic() < deadline:
-        time.sleep(0.005)
+def wait(handle: CommandHandle) -> CommandHandle:
+    """``handle`` once it is resolved (the tests' one wait, :func:`tests.helpers.wait_for`)."""
+    wait_for(handle)
     return handle
 
 

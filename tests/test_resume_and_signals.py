@@ -7,7 +7,6 @@ import random
 import signal
 import sqlite3
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,7 @@ from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import StoreError, TrialRecord, TrialStore, connect_readonly
-from tests.helpers import CLI
+from tests.helpers import CLI, WAIT_S, wait_until
 
 pytestmark = pytest.mark.slow(seconds=120)
 
@@ -29,38 +28,43 @@ def start(args: list[str], cwd: Path) -> subprocess.Popen:
     )
 
 
-def wait_for_trials(run_dir: Path, n: int, timeout: float = 90.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if (run_dir / "trials.sqlite").exists():
-            store = TrialStore(run_dir / "trials.sqlite")
-            done = store.counts()["completed"]
-            store.close()
-            if done >= n:
-                return
-        time.sleep(0.05)
-    raise AssertionError(f"{n} trials not completed within {timeout} s")
+def completed_trials(run_dir: Path) -> int:
+    """How many trials the run's store holds completed (0 before it has a store)."""
+    if not (run_dir / "trials.sqlite").exists():
+        return 0
+    store = TrialStore(run_dir / "trials.sqlite")
+    try:
+        return store.counts()["completed"]
+    finally:
+        store.close()
 
 
-def wait_for_tick_log_line(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0, **fields) -> dict:
-    """Poll the running run's ticks.jsonl (with a deadline) for its first line that has ``fields``."""
+def wait_for_trials(run_dir: Path, n: int) -> None:
+    """Until the run's store holds ``n`` completed trials (the event itself, up to the tests' ceiling)."""
+    wait_until(lambda: completed_trials(run_dir) >= n, f"{n} completed trials in {run_dir}", poll_s=0.05)
+
+
+def wait_for_tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields) -> dict:
+    """The running run's first ticks.jsonl line that has ``fields``, read as it grows (up to the tests' ceiling)."""
     path, offset = run_dir / "ticks.jsonl", 0
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+
+    def next_match() -> dict | None:
+        nonlocal offset
         assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
-        data = b""
-        if path.exists():  # the run makes it once its directory is set up
-            with path.open("rb") as log:
-                log.seek(offset)
-                data = log.read()
+        if not path.exists():  # the run makes it once its directory is set up
+            return None
+        with path.open("rb") as log:
+            log.seek(offset)
+            data = log.read()
         whole = data.rfind(b"\n") + 1  # a line still being written is read next time
         offset += whole
         for raw in data[:whole].splitlines():
             line = json.loads(raw) if raw.strip() else {}
             if all(line.get(key) == value for key, value in fields.items()):
                 return line
-        time.sleep(0.005)
-    raise AssertionError(f"no tick log line with {fields} within {timeout} s")
+        return None
+
+    return wait_until(next_match, f"a tick log line with {fields}")
 
 
 def events_in(run_dir: Path) -> int:
@@ -105,16 +109,17 @@ def kill_at_points_of_progress(run_cmd: list[str], run_dir: Path, cwd: Path, poi
     reached = 0
     for point in points:
         target = max(point, reached + 1)
-        deadline = time.monotonic() + 120
-        while events_in(run_dir) < target:
+
+        def reached_target(proc: subprocess.Popen = proc, target: int = target) -> bool:
             assert proc.poll() is None, f"the run ended before {target} events: {proc.communicate()[1]}"
-            assert time.monotonic() < deadline, f"no {target} events within 120 s"
-            time.sleep(0.005)
+            return events_in(run_dir) >= target
+
+        wait_until(reached_target, f"{target} events in the run's store")
         proc.kill()
         proc.wait()
         reached = events_in(run_dir)
         proc = start(["resume", str(run_dir)], cwd)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 0, err
 
 
@@ -189,8 +194,12 @@ def test_a_trial_killed_in_a_later_build_attempt_keeps_its_attempt_count(tmp_pat
     run_cmd = ["run", "airplane", "--trials", "6", "--seed", "4", "--faults", faults, "--max-failures", "50"]
     run_cmd += ["--run-dir", str(run_dir), "--sim-speed", "1000"]
     proc, killed_in = start(run_cmd, tmp_path), []
-    deadline = time.monotonic() + 120
-    while proc.poll() is None and time.monotonic() < deadline:
+
+    def ended_killing_each_later_attempt() -> bool:
+        """One look at the run: True once its last session has ended; kills it in each later attempt of ``target``."""
+        nonlocal proc
+        if proc.poll() is not None:
+            return True
         building = in_progress(run_dir)
         if (
             building is not None
@@ -203,8 +212,11 @@ def test_a_trial_killed_in_a_later_build_attempt_keeps_its_attempt_count(tmp_pat
             proc.wait()
             killed_in.append(building.attempts)
             proc = start(["resume", str(run_dir)], tmp_path)
-        time.sleep(0.005)
-    _, err = proc.communicate(timeout=60)
+        return False
+
+    # the run and its two resumes: three sessions, so three of the ceiling (each only a hang guard)
+    wait_until(ended_killing_each_later_attempt, "the run and its resumes to end", timeout_s=3 * WAIT_S)
+    _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 0, err
     assert killed_in == [2, 3], f"kills landed in attempts {killed_in} of trial {target}"
 
@@ -221,9 +233,9 @@ def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(
     # time): flat out, it could land between two skills, where there is nothing to finish
     args = ["run", "airplane", "--trials", "3", "--seed", "2", "--run-dir", str(run_dir), "--sim-speed", "20"]
     proc = start(args, tmp_path)
-    wait_for_tick_log_line(run_dir, proc, timeout=90, trial=2, behaviour="LoadPaper", to="RUNNING")
+    wait_for_tick_log_line(run_dir, proc, trial=2, behaviour="LoadPaper", to="RUNNING")
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 130, err
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "paused" and "arms parked" in status["reason"]
@@ -240,7 +252,11 @@ def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(
     assert finished == set(running), "the running skill was not allowed to finish"
 
     resumed = subprocess.run(
-        CLI + ["resume", str(run_dir), "--quiet"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+        CLI + ["resume", str(run_dir), "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
     )
     assert resumed.returncode == 0, resumed.stderr
     status = run_status(RunDirectory.open(run_dir))
@@ -258,7 +274,7 @@ def test_second_sigint_halts_at_once(tmp_path):
     first = wait_for_tick_log_line(run_dir, proc, event="signal", action="finish running skill, park, pause")
     assert first["running"] == [loading["node"]]
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 130, err
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "paused" and status["reason"] == "halted at once by a second SIGINT"
@@ -274,7 +290,7 @@ def test_sighup_from_a_closed_terminal_stops_like_sigterm(tmp_path):
     proc = start(["run", "airplane", "--trials", "20", "--seed", "3", "--run-dir", str(run_dir)], tmp_path)
     wait_for_trials(run_dir, 1)
     proc.send_signal(signal.SIGHUP)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 130, err
     status = run_status(RunDirectory.open(run_dir))
     assert status["state"] == "paused"
