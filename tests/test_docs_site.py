@@ -293,6 +293,7 @@ def test_mkdocs_serve_serves_the_site_at_the_address_the_index_and_readme_give(t
 
     In a network namespace of the test's own, so that the pages' 127.0.0.1:8000 is nobody else's.
     """
+    import signal
     import subprocess
     import sys
     import urllib.error
@@ -326,5 +327,8 @@ def test_mkdocs_serve_serves_the_site_at_the_address_the_index_and_readme_give(t
             started = page("/getting-started/")
             assert started is not None and "Getting started" in started, log.read_text()
         finally:
-            serving.terminate()
-            serving.wait(timeout=WAIT_S)
+            serving.send_signal(signal.SIGINT)  # as Ctrl-C: it removes its temporary build
+            try:
+                serving.wait(timeout=WAIT_S)
+            finally:
+                serving.kill() if serving.poll() is None else None
