@@ -127,6 +127,15 @@ def printed_pty(announcement: str) -> str:
     return found.group(1)
 
 
+def as_printed(text: str, printed: dict[str, str]) -> str:
+    """``text`` with each of the page's pseudo-terminal paths replaced by the one its emulator printed.
+
+    In one pass: the emulators' paths are whatever the system gave them, so one may be another's
+    page path (the cutter's on ``/dev/pts/1``), which a second replacement would change again.
+    """
+    return re.sub("|".join(map(re.escape, printed)), lambda found: printed[found.group(0)], text)
+
+
 def gripper_dry_run(lines: list[str], cwd: Path) -> dict[str, str]:
     """The page's gripper block, run as a user does: the cell file pointed at the paths the emulators printed.
 
@@ -140,10 +149,8 @@ def gripper_dry_run(lines: list[str], cwd: Path) -> dict[str, str]:
         if not line.startswith("sed "):
             return line
         assert "port: /dev/pts/0|" in line and "port: /dev/pts/1|" in line, line
-        cutter, load_cells = printed_pty(outputs[grbl]), printed_pty(outputs[hx711])
-        return line.replace("port: /dev/pts/0|", f"port: {cutter}|").replace(
-            "port: /dev/pts/1|", f"port: {load_cells}|"
-        )
+        printed = {"/dev/pts/0": printed_pty(outputs[grbl]), "/dev/pts/1": printed_pty(outputs[hx711])}
+        return as_printed(line, printed)
 
     (cwd / "cell").symlink_to(REPO / "cell")  # the page's paths are relative to the repository
     return run_dry_run(lines, cwd, as_typed)
@@ -177,10 +184,8 @@ def test_the_real_cell_pages_gripper_dry_run_on_four_emulators_works_as_written(
 
     (tmp_path / "clean").mkdir()
     outputs = gripper_dry_run(lines, tmp_path / "clean")
-    cutter, load_cells = (printed_pty(outputs[lines[k]]) for k in (2, 3))
-    expected = [
-        reading_masked(line.replace("/dev/pts/0", cutter).replace("/dev/pts/1", load_cells)) for line in shown
-    ]
+    printed = {"/dev/pts/0": printed_pty(outputs[lines[2]]), "/dev/pts/1": printed_pty(outputs[lines[3]])}
+    expected = [reading_masked(as_printed(line, printed)) for line in shown]
     answered = [reading_masked(line) for line in outputs[check].splitlines()]
     assert all(line in answered for line in expected), (shown, outputs[check])
     assert "state      completed (all planned trials completed)" in outputs[run], outputs[run]
