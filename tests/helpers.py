@@ -5,7 +5,7 @@
   A wall clock for the runner (:class:`SteppingWallClock`) whose sleeps only move it on.
 - Waiting. A test never sleeps for a fixed time and then asserts: it waits on the event itself (a
   command handle resolved, a state an emulator reports, a row in the store, a line in a log),
-  polling it (:func:`wait_until`, :func:`wait_for`). The ceiling :data:`WAIT_S` only keeps a
+  polling it (:func:`wait_until`, :func:`wait_for`, :func:`tick_log_line`). The ceiling :data:`WAIT_S` only keeps a
   broken product from hanging the suite for ever; it is generous because a CI machine may be
   loaded several times over, and reaching it is a failure that says what was awaited.
 - A service a test needs that this machine lacks (:func:`unavailable`): skipped with the reason,
@@ -23,12 +23,15 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import json
 import os
 import socket
+import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 import py_trees
@@ -46,8 +49,6 @@ from optimizer.stores.sqlite import TrialStore
 from skills.context import SkillContext
 
 if TYPE_CHECKING:
-    from pathlib import Path
-
     from cell.runtime.rundir import RunDirectory
     from cell.runtime.runner import RunOutcome
 
@@ -114,6 +115,39 @@ def wait_for(handle: CommandHandle, timeout_s: float = WAIT_S) -> HandleState:
     """Poll ``handle`` until it leaves PENDING and return its state; AssertionError at the ceiling."""
     wait_until(lambda: handle.poll() is not HandleState.PENDING, f"{handle!r} to resolve", timeout_s)
     return handle.state
+
+
+def tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields: Any) -> dict[str, Any]:
+    """The running run's first tick-log line that has ``fields`` (waited for; the run must not end first)."""
+    path, offset = run_dir / "ticks.jsonl", [0]
+
+    def found() -> dict[str, Any] | None:
+        assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
+        if not path.exists():  # the run makes it once its directory is set up
+            return None
+        with path.open("rb") as log:
+            log.seek(offset[0])
+            data = log.read()
+        whole = data.rfind(b"\n") + 1  # a line still being written is read next time
+        offset[0] += whole
+        for raw in data[:whole].splitlines():
+            line = json.loads(raw) if raw.strip() else {}
+            if all(line.get(key) == value for key, value in fields.items()):
+                return line
+        return None
+
+    return wait_until(found, f"a tick-log line with {fields}")
+
+
+@contextlib.contextmanager
+def killed_if_left(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """``proc``, killed on the way out if it still runs then (a test that failed before it ended)."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
 
 
 # -- a clock the test moves ---------------------------------------------------------------------------

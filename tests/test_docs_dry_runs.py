@@ -28,7 +28,7 @@ from typing import Any
 import pytest
 
 from tests.docs_pages import REPO, blocks, masked, page_shell, paperbot_command, section, shell_lines
-from tests.helpers import WAIT_S, wait_until
+from tests.helpers import WAIT_S, killed_if_left, tick_log_line, wait_until
 from tests.network_namespace import private_network
 
 pytestmark = pytest.mark.slow(seconds=150)
@@ -219,7 +219,7 @@ def test_the_browser_pages_serve_and_stop_commands_work_as_written(tmp_path):
     """
     httpx = pytest.importorskip("httpx")
     pytest.importorskip("starlette", reason="the dashboard needs the web extra: pip install -e '.[web]'")
-    from tests.web_processes import killed_if_left, start_run, tick_log_line
+    from tests.web_processes import start_run
 
     found = blocks((REPO / WEB_PAGE).read_text())
     serve_lines, stop_lines = [line.split("#")[0].strip() for line in found[0][1]], found[1][1]

@@ -9,6 +9,7 @@ package's own.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shlex
@@ -21,7 +22,7 @@ from typing import Any
 import pytest
 
 from tests.docs_pages import REPO, blocks, page_shell, paperbot_command, without_comments
-from tests.helpers import WAIT_S, unavailable, wait_until
+from tests.helpers import WAIT_S, killed_if_left, unavailable, wait_until
 
 pytestmark = pytest.mark.slow(seconds=60)
 
@@ -163,6 +164,13 @@ def test_the_overnight_pages_soak_example_keeps_masks_and_no_frame_of_a_complete
 STUDY_PAGE, STUDY_SETUP = "docs/study.md", "## Setting up PostgreSQL"
 STUDY_HOST = "127.0.0.218"  # this test's own loopback address for its server
 STUDY_PASSWORD = "a-password-of-the-lab"
+#: libpq's variables that would connect a command otherwise than as the page says
+LIBPQ_SETTINGS = ("PGPASSWORD", "PGPASSFILE", "PGHOST", "PGPORT", "PGUSER")
+
+
+def without_libpq_settings(env: dict[str, str]) -> dict[str, str]:
+    """``env`` less libpq's connection variables: a page's command connects by what it says, as on a lab machine."""
+    return {name: value for name, value in env.items() if name not in LIBPQ_SETTINGS}
 
 
 @pytest.mark.postgres
@@ -210,9 +218,7 @@ def test_the_study_pages_server_setup_works_as_written(tmp_path):
         home, stranger = tmp_path / "home", tmp_path / "stranger"
         home.mkdir()
         stranger.mkdir()
-        env = {**page_shell(tmp_path), "HOME": str(home)}
-        for name in ("PGPASSWORD", "PGPASSFILE", "PGHOST", "PGPORT", "PGUSER"):
-            env.pop(name, None)
+        env = {**without_libpq_settings(page_shell(tmp_path)), "HOME": str(home)}
 
         def as_typed(line: str) -> str:
             typed = line.replace("db.lab:5432", address).replace("THE_PASSWORD", STUDY_PASSWORD)
@@ -329,21 +335,24 @@ def test_the_study_pages_two_cells_share_the_studys_trials_as_written(tmp_path):
             typed = line.replace("db.lab:5432", f"{server.host}:{server.port}")
             return paperbot_command(typed.replace("--trials 100", STUDY_CELLS_TRIALS))
 
-        env = page_shell(tmp_path)
-        for name in ("PGPASSWORD", "PGPASSFILE", "PGHOST", "PGPORT", "PGUSER"):
-            env.pop(name, None)
+        env = without_libpq_settings(page_shell(tmp_path))
         logs = [tmp_path / f"cell-{n}.out" for n in range(len(cells))]
-        running = [
-            subprocess.Popen(
-                as_typed(line), cwd=tmp_path, env=env, stdout=log.open("w"), stderr=subprocess.STDOUT
-            )
-            for line, log in zip(cells, logs, strict=True)
-        ]
-        try:
+        with contextlib.ExitStack() as left:
+            running = [
+                left.enter_context(
+                    killed_if_left(
+                        subprocess.Popen(
+                            as_typed(line),
+                            cwd=tmp_path,
+                            env=env,
+                            stdout=left.enter_context(log.open("w")),
+                            stderr=subprocess.STDOUT,
+                        )
+                    )
+                )
+                for line, log in zip(cells, logs, strict=True)
+            ]
             codes = [cell.wait(timeout=WAIT_S * 3) for cell in running]
-        finally:
-            for cell in running:
-                cell.kill() if cell.poll() is None else None
         assert codes == [0, 0], [log.read_text()[-2000:] for log in logs]
         status = subprocess.run(
             paperbot_command(status_line),

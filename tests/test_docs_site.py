@@ -299,7 +299,7 @@ def test_mkdocs_serve_serves_the_site_at_the_address_the_index_and_readme_give(t
     import urllib.error
     import urllib.request
 
-    from tests.helpers import WAIT_S, unavailable, wait_until
+    from tests.helpers import WAIT_S, killed_if_left, unavailable, wait_until
     from tests.network_namespace import private_network
 
     index = (REPO / "docs" / "index.md").read_text()
@@ -320,15 +320,13 @@ def test_mkdocs_serve_serves_the_site_at_the_address_the_index_and_readme_give(t
     log = tmp_path / "serve.log"
     with private_network(), log.open("w") as sink:
         serving = subprocess.Popen([mkdocs, "serve"], cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
-        try:
-            home = wait_until(lambda: page("/") or serving.poll() is not None, "the site to be served")
-            assert serving.poll() is None, log.read_text()
-            assert "<title>PaperBot cell controller</title>" in home, home[:500]
-            started = page("/getting-started/")
-            assert started is not None and "Getting started" in started, log.read_text()
-        finally:
-            serving.send_signal(signal.SIGINT)  # as Ctrl-C: it removes its temporary build
+        with killed_if_left(serving):
             try:
-                serving.wait(timeout=WAIT_S)
+                home = wait_until(lambda: page("/") or serving.poll() is not None, "the site to be served")
+                assert serving.poll() is None, log.read_text()
+                assert "<title>PaperBot cell controller</title>" in home, home[:500]
+                started = page("/getting-started/")
+                assert started is not None and "Getting started" in started, log.read_text()
             finally:
-                serving.kill() if serving.poll() is None else None
+                serving.send_signal(signal.SIGINT)  # as Ctrl-C: it removes its temporary build
+                serving.wait(timeout=WAIT_S)

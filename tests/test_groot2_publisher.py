@@ -32,10 +32,11 @@ from tests.helpers import (
     finished_run,
     free_port,
     gate_once,
+    killed_if_left,
     unavailable,
     wait_until,
 )
-from tests.web_processes import CLI, killed_if_left
+from tests.web_processes import CLI
 from trees.registry import TASK_TREES
 
 try:

@@ -15,7 +15,7 @@ from cell.runtime.rundir import RunDirectory
 from cell.runtime.session import execute, plan_run
 from cell.runtime.status import run_status
 from optimizer.stores.sqlite import StoreError, TrialRecord, TrialStore, connect_readonly
-from tests.helpers import CLI, WAIT_S, wait_until
+from tests.helpers import CLI, WAIT_S, tick_log_line, wait_until
 
 pytestmark = pytest.mark.slow(seconds=120)
 
@@ -42,29 +42,6 @@ def completed_trials(run_dir: Path) -> int:
 def wait_for_trials(run_dir: Path, n: int) -> None:
     """Until the run's store holds ``n`` completed trials (the event itself, up to the tests' ceiling)."""
     wait_until(lambda: completed_trials(run_dir) >= n, f"{n} completed trials in {run_dir}", poll_s=0.05)
-
-
-def wait_for_tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields) -> dict:
-    """The running run's first ticks.jsonl line that has ``fields``, read as it grows (up to the tests' ceiling)."""
-    path, offset = run_dir / "ticks.jsonl", 0
-
-    def next_match() -> dict | None:
-        nonlocal offset
-        assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
-        if not path.exists():  # the run makes it once its directory is set up
-            return None
-        with path.open("rb") as log:
-            log.seek(offset)
-            data = log.read()
-        whole = data.rfind(b"\n") + 1  # a line still being written is read next time
-        offset += whole
-        for raw in data[:whole].splitlines():
-            line = json.loads(raw) if raw.strip() else {}
-            if all(line.get(key) == value for key, value in fields.items()):
-                return line
-        return None
-
-    return wait_until(next_match, f"a tick log line with {fields}")
 
 
 def events_in(run_dir: Path) -> int:
@@ -233,7 +210,7 @@ def test_first_sigint_finishes_the_skill_parks_and_pauses_then_resume_completes(
     # time): flat out, it could land between two skills, where there is nothing to finish
     args = ["run", "airplane", "--trials", "3", "--seed", "2", "--run-dir", str(run_dir), "--sim-speed", "20"]
     proc = start(args, tmp_path)
-    wait_for_tick_log_line(run_dir, proc, trial=2, behaviour="LoadPaper", to="RUNNING")
+    tick_log_line(run_dir, proc, trial=2, behaviour="LoadPaper", to="RUNNING")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 130, err
@@ -269,9 +246,9 @@ def test_second_sigint_halts_at_once(tmp_path):
     # the second comes as soon as the run has logged the first: the run is still waiting for that skill
     args = ["run", "airplane", "--trials", "2", "--seed", "2", "--run-dir", str(run_dir), "--sim-speed", "5"]
     proc = start(args, tmp_path)
-    loading = wait_for_tick_log_line(run_dir, proc, event="status", behaviour="LoadPaper", to="RUNNING")
+    loading = tick_log_line(run_dir, proc, event="status", behaviour="LoadPaper", to="RUNNING")
     proc.send_signal(signal.SIGINT)
-    first = wait_for_tick_log_line(run_dir, proc, event="signal", action="finish running skill, park, pause")
+    first = tick_log_line(run_dir, proc, event="signal", action="finish running skill, park, pause")
     assert first["running"] == [loading["node"]]
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=WAIT_S)

@@ -26,15 +26,13 @@ from typing import Any
 import pytest
 
 from cell.runtime.stop_request import STOP_REQUEST_FILE
-from tests.helpers import WAIT_S, unavailable
+from tests.helpers import WAIT_S, killed_if_left, tick_log_line, unavailable
 from tests.web_processes import (
     CLI,
     dashboard,
-    killed_if_left,
     off_machine_address,
     start_run,
     status_of,
-    tick_log_line,
 )
 
 pytestmark = pytest.mark.slow(seconds=70)

@@ -27,8 +27,8 @@ from starlette.testclient import TestClient  # noqa: E402
 from cell.runtime.web.app import create_app  # noqa: E402
 from cell.runtime.web.guard import inside  # noqa: E402
 from cell.runtime.web.token import TOKEN_FILE, load_or_make  # noqa: E402
-from tests.helpers import WAIT_S, finished_run, unavailable  # noqa: E402
-from tests.web_processes import CLI, dashboard, killed_if_left, start_run, status_of, tick_log_line  # noqa: E402
+from tests.helpers import WAIT_S, finished_run, killed_if_left, tick_log_line, unavailable  # noqa: E402
+from tests.web_processes import CLI, dashboard, start_run, status_of  # noqa: E402
 
 pytestmark = pytest.mark.slow(seconds=60)
 

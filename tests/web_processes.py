@@ -13,7 +13,6 @@ every packet stays on that device (:mod:`tests.network_namespace`).
 from __future__ import annotations
 
 import contextlib
-import json
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -40,39 +39,6 @@ def start_run(run_dir: Path, trials: int, seed: int = 2, sim_speed: float | None
     return subprocess.Popen(
         CLI + args, cwd=run_dir.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-
-
-@contextlib.contextmanager
-def killed_if_left(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
-    """``proc``, killed on the way out if it still runs then (a test that failed before it ended)."""
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-
-
-def tick_log_line(run_dir: Path, proc: subprocess.Popen, **fields: Any) -> dict[str, Any]:
-    """The running run's first tick-log line that has ``fields`` (waited for; the run must not end first)."""
-    path, offset = run_dir / "ticks.jsonl", [0]
-
-    def found() -> dict[str, Any] | None:
-        assert proc.poll() is None, f"the run ended first: {proc.communicate()[1]}"
-        if not path.exists():
-            return None
-        with path.open("rb") as log:
-            log.seek(offset[0])
-            data = log.read()
-        whole = data.rfind(b"\n") + 1  # a line still being written is read next time
-        offset[0] += whole
-        for raw in data[:whole].splitlines():
-            line = json.loads(raw) if raw.strip() else {}
-            if all(line.get(key) == value for key, value in fields.items()):
-                return line
-        return None
-
-    return wait_until(found, f"a tick-log line with {fields}")
 
 
 def status_of(run_dir: Path) -> dict[str, Any]:

@@ -33,8 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import httpx  # noqa: E402
 
-from tests.helpers import WAIT_S  # noqa: E402
-from tests.web_processes import dashboard, killed_if_left, start_run, tick_log_line  # noqa: E402
+from tests.helpers import WAIT_S, killed_if_left, tick_log_line  # noqa: E402
+from tests.web_processes import dashboard, start_run  # noqa: E402
 
 HOST = "127.0.0.232"
 WATCHERS = 3
